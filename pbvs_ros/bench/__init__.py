@@ -1,0 +1,1 @@
+"""Benchmarks behind `pbvs bench NAME`, one module each (`add_arguments`, `run`)."""

@@ -1,0 +1,1 @@
+"""Subcommands of the `pbvs` command, one module each (`add_arguments`, `run`)."""

@@ -1,0 +1,95 @@
+"""What every node shares: declared parameters, message <-> array conversions, a clean main()."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import Pose, Twist
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from pbvs_ros import se3
+
+
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter: `ros2 param describe` shows `description`, its unit and range."""
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    read_only: bool = False
+    choices: Sequence[str] = field(default_factory=tuple)
+
+    def descriptor(self) -> ParameterDescriptor:
+        text = self.description
+        if self.choices:
+            text += f" (one of: {', '.join(self.choices)})"
+        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool):
+                pass
+            elif isinstance(self.default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
+            elif isinstance(self.default, float):
+                descriptor.floating_point_range = [FloatingPointRange(from_value=self.low, to_value=self.high, step=0.0)]
+        return descriptor
+
+
+def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
+    """Declare every parameter with its descriptor; return name -> value (overrides applied)."""
+    node.declare_parameters("", [(p.name, p.default, p.descriptor()) for p in params])
+    return {p.name: node.get_parameter(p.name).value for p in params}
+
+
+def main_for(node_class: Callable[[], Node]) -> Callable[[Sequence[str] | None], int]:
+    """A console-script main(): init, spin, and a clean shutdown on SIGINT or SIGTERM."""
+
+    def main(args: Sequence[str] | None = None) -> int:
+        rclpy.init(args=args)
+        node = None
+        try:
+            node = node_class()
+            rclpy.spin(node)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        return 0
+
+    return main
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    """(4, 4) transform of a geometry_msgs/Pose (quaternion x, y, z, w)."""
+    p, q = pose.position, pose.orientation
+    return se3.transform(se3.quaternion_to_matrix([q.x, q.y, q.z, q.w]), [p.x, p.y, p.z])
+
+
+def matrix_to_pose(M: np.ndarray) -> Pose:
+    """geometry_msgs/Pose of a (4, 4) transform."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in M[:3, 3])
+    x, y, z, w = se3.matrix_to_quaternion(M[:3, :3])
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = float(x), float(y), float(z), float(w)
+    return pose
+
+
+def twist_to_array(twist: Twist) -> np.ndarray:
+    """(6,) array (vx, vy, vz, wx, wy, wz) of a geometry_msgs/Twist."""
+    return np.array([twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y, twist.angular.z])
+
+
+def array_to_twist(xi: np.ndarray) -> Twist:
+    """geometry_msgs/Twist of a (6,) array (linear first)."""
+    twist = Twist()
+    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in xi[:3])
+    twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in xi[3:])
+    return twist

@@ -1,0 +1,1 @@
+"""The PyBullet world: robot, end-effector camera and LED target (no rclpy)."""

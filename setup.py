@@ -1,0 +1,34 @@
+"""ament_python package: `colcon build` installs the node executables to lib/pbvs_ros."""
+from glob import glob
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+PACKAGE = "pbvs_ros"
+# Every public module in pbvs_ros/nodes/ is a node executable of the same name (DESIGN.md).
+NODES = sorted(p.stem for p in Path(PACKAGE, "nodes").glob("*.py") if not p.stem.startswith("_"))
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+        (f"share/{PACKAGE}/urdf", glob("urdf/*")),
+    ],
+    package_data={PACKAGE: ["data/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="pbvs_ros developers",
+    maintainer_email="pbvs_ros@example.org",
+    description="Position-based visual servoing (Martinet et al.) as a ROS 2 node graph",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [f"{node} = {PACKAGE}.nodes.{node}:main" for node in NODES]
+        + ["pbvs = pbvs_ros.cli:main"],
+    },
+)

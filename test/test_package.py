@@ -1,0 +1,49 @@
+"""The package builds with colcon like any ament_python package and installs its executables."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NODES = sorted(p.stem for p in (ROOT / "pbvs_ros" / "nodes").glob("*.py") if not p.stem.startswith("_"))
+
+
+@pytest.fixture(scope="module")
+def colcon_install(tmp_path_factory) -> Path:
+    workspace = tmp_path_factory.mktemp("ws")
+    source = workspace / "src" / "pbvs_ros"
+    ignore = shutil.ignore_patterns(".venv", ".git", "build", "install", "log", "__pycache__", "*.egg-info", "bags")
+    shutil.copytree(ROOT, source, ignore=ignore)
+    colcon = Path(sys.executable).with_name("colcon")
+    result = subprocess.run(
+        [str(colcon), "build", "--base-paths", "src", "--event-handlers", "console_direct-"],
+        cwd=workspace, capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return workspace / "install" / "pbvs_ros"
+
+
+def test_colcon_installs_every_node_executable(colcon_install: Path):
+    installed = {p.name for p in (colcon_install / "lib" / "pbvs_ros").iterdir()}
+    assert set(NODES) | {"pbvs"} <= installed
+
+
+def test_colcon_installs_ament_marker_and_share_files(colcon_install: Path):
+    assert (colcon_install / "share" / "ament_index" / "resource_index" / "packages" / "pbvs_ros").is_file()
+    assert (colcon_install / "share" / "pbvs_ros" / "package.xml").is_file()
+    assert (colcon_install / "share" / "pbvs_ros" / "config" / "pbvs.yaml").is_file()
+    assert list((colcon_install / "share" / "pbvs_ros" / "config" / "scenarios").glob("*.yaml"))
+
+
+def test_installed_pbvs_command_runs(colcon_install: Path):
+    site = next((colcon_install / "lib").glob("python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    result = subprocess.run(
+        [sys.executable, str(colcon_install / "lib" / "pbvs_ros" / "pbvs"), "--help"],
+        env=env, capture_output=True, text=True, timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "kinematic" in result.stdout
