@@ -1,0 +1,139 @@
+"""Real ROS 2 processes for tests: start a node in its own OS process, listen to topics over DDS.
+
+The test run's ROS_DOMAIN_ID and localhost-only discovery come from conftest.py, so every node
+started here and every listener share one isolated domain.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from typing import Any, Callable, Iterator, Sequence
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_format(v) for v in value) + "]"
+    return str(value)
+
+
+def node_command(
+    name: str,
+    params: dict[str, Any] | None = None,
+    remaps: dict[str, str] | None = None,
+    params_file: str | None = None,
+) -> list[str]:
+    """argv that runs node `name` (module pbvs_ros.nodes.<name>) with --ros-args."""
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args"]
+    if params_file:
+        argv += ["--params-file", params_file]
+    for key, value in (params or {}).items():
+        argv += ["-p", f"{key}:={_format(value)}"]
+    for old, new in (remaps or {}).items():
+        argv += ["-r", f"{old}:={new}"]
+    return argv
+
+
+@contextlib.contextmanager
+def running_node(name: str, *, log_path: str | None = None, **kwargs: Any) -> Iterator[subprocess.Popen]:
+    """Run a node in its own process for the `with` block; SIGINT at the end, SIGKILL if it hangs."""
+    log = open(log_path, "w") if log_path else subprocess.DEVNULL
+    process = subprocess.Popen(node_command(name, **kwargs), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        yield process
+    finally:
+        stop(process)
+        if log_path:
+            log.close()
+
+
+def stop(process: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT, then SIGKILL after `timeout`; the exit code."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
+class Listener:
+    """An rclpy node in the test process, spun in a thread, that records messages per topic."""
+
+    def __init__(self, name: str = "test_listener") -> None:
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = Node(name)
+        self.messages: dict[str, list[Any]] = defaultdict(list)
+        self.receive_times: dict[str, list[float]] = defaultdict(list)
+        self._lock = threading.Lock()
+        self._executor = SingleThreadedExecutor()
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._running = True
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running and rclpy.ok():
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def subscribe(self, topic: str, msg_type: type, qos: QoSProfile | int = qos_profile_sensor_data) -> None:
+        def record(msg: Any) -> None:
+            with self._lock:
+                self.messages[topic].append(msg)
+                self.receive_times[topic].append(time.monotonic())
+
+        self.node.create_subscription(msg_type, topic, record, qos)
+
+    def publisher(self, topic: str, msg_type: type, qos: QoSProfile | int = 10):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def received(self, topic: str) -> list[Any]:
+        with self._lock:
+            return list(self.messages[topic])
+
+    def wait_for(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Poll `predicate` until it holds or `timeout` [s] passes."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return predicate()
+
+    def wait_for_count(self, topic: str, count: int, timeout: float) -> list[Any]:
+        self.wait_for(lambda: len(self.messages[topic]) >= count, timeout)
+        return self.received(topic)
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(2.0)
+        self._executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+@contextlib.contextmanager
+def listening(topics: Sequence[tuple[str, type]] = (), name: str = "test_listener") -> Iterator[Listener]:
+    listener = Listener(name)
+    for topic, msg_type in topics:
+        listener.subscribe(topic, msg_type)
+    try:
+        yield listener
+    finally:
+        listener.close()
