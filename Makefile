@@ -8,7 +8,7 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup test test-all demo bench clean
+.PHONY: setup test test-all demo clean
 
 setup: $(STAMP)
 
@@ -26,9 +26,6 @@ test-all: setup
 
 demo: setup
 	$(VENV)/bin/pbvs demo
-
-bench: setup
-	$(VENV)/bin/pbvs bench laws
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .hypothesis

@@ -1,4 +1,78 @@
-"""placeholder"""
-HELP = "x"
-def add_arguments(p): pass
-def run(a): return 0
+"""`pbvs kinematic`: the paper's closed loop on a perfect (kinematic) robot, no DDS."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from pbvs_ros import laws, scenario
+from pbvs_ros.kinematic import run_loop
+
+HELP = "run a control law in the kinematic closed-loop simulator (the paper's experiment or simulation)"
+
+
+def add_law_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs a law on a scenario."""
+    parser.add_argument("--scenario", default="paper-exp", help="scenario name in config/scenarios or a YAML path")
+    parser.add_argument("--theta-x", type=float, help="desired rotation about the camera x axis [deg] (paper-exp: 10, -10, 15, -15, -20)")
+    parser.add_argument("--gain", type=float, help="task_function.gain lambda [1/s] (default 1.5), or screw.lambda (default 0.5)")
+    parser.add_argument("--interaction", choices=laws.INTERACTION_AT, default="desired", help="signal L is taken at")
+    parser.add_argument("--interaction-model", choices=laws.INTERACTION_MODELS, default="paper", help="the paper's L or the exact one")
+    parser.add_argument("--max-linear-speed", type=float, default=laws.DEFAULT_MAX_LINEAR_SPEED, help="[m/s]")
+    parser.add_argument("--max-angular-speed", type=float, default=laws.DEFAULT_MAX_ANGULAR_SPEED, help="[rad/s]")
+
+
+def law_config(args: argparse.Namespace, law: str) -> laws.LawConfig:
+    defaults = laws.LawConfig()
+    gain = args.gain if args.gain is not None else None
+    return laws.LawConfig(
+        law=law,
+        gain=gain if gain is not None and law == "task_function" else defaults.gain,
+        interaction=args.interaction,
+        interaction_model=args.interaction_model,
+        screw_lambda=gain if gain is not None and law == "screw" else defaults.screw_lambda,
+        limits=laws.SpeedLimits(args.max_linear_speed, args.max_angular_speed),
+    )
+
+
+def load_scenario(args: argparse.Namespace) -> scenario.Scenario:
+    case = scenario.load(args.scenario)
+    return case.with_theta_x(args.theta_x) if args.theta_x is not None else case
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--law", choices=laws.LAWS, default="task_function")
+    add_law_arguments(parser)
+    parser.add_argument("--noise", type=float, default=0.0, help="sensor noise, fraction of each signal component (paper: 0.3)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--iterations", type=int, help="at most this many periods (default: the scenario's)")
+    parser.add_argument("--translation-tolerance", type=float, default=1e-4, help="converged within [m]")
+    parser.add_argument("--rotation-tolerance", type=float, default=1e-4, help="converged within [rad]")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        case = load_scenario(args)
+        config = law_config(args, args.law)
+        config.validate()
+    except ValueError as error:
+        raise SystemExit(f"pbvs kinematic: {error}")
+    result = run_loop(
+        case.c_M_o,
+        case.cd_M_o,
+        config,
+        case.dt,
+        args.iterations if args.iterations is not None else case.max_iterations,
+        noise=args.noise,
+        seed=args.seed,
+        translation_tolerance=args.translation_tolerance,
+        rotation_tolerance=args.rotation_tolerance,
+        scenario=case.name,
+    )
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:<28} {value}")
+    return 0

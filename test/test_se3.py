@@ -1,0 +1,107 @@
+"""SE(3) core against SciPy's independent rotation and matrix-exponential code."""
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.linalg import expm
+from scipy.spatial.transform import Rotation
+
+from pbvs_ros import se3
+
+finite = st.floats(-1.0, 1.0, allow_nan=False)
+vectors = st.tuples(finite, finite, finite).map(np.array)
+
+
+def rotvec(direction: np.ndarray, angle: float) -> np.ndarray:
+    norm = np.linalg.norm(direction)
+    return np.zeros(3) if norm < 1e-6 else direction / norm * angle
+
+
+# angles in [0, pi], with weight at 0 and at pi where closed forms lose digits
+angles = st.one_of(
+    st.floats(0.0, np.pi),
+    st.floats(0.0, 1e-5),
+    st.floats(np.pi - 1e-5, np.pi),
+    st.sampled_from([0.0, 1e-12, 1e-8, np.pi - 1e-12, np.pi]),
+)
+
+
+@given(vectors, angles)
+def test_so3_exp_matches_scipy(direction, angle):
+    theta = rotvec(direction, angle)
+    np.testing.assert_allclose(se3.so3_exp(theta), Rotation.from_rotvec(theta).as_matrix(), atol=1e-12)
+
+
+@given(vectors, angles)
+def test_so3_log_inverts_exp_near_zero_and_pi(direction, angle):
+    theta = rotvec(direction, angle)
+    R = Rotation.from_rotvec(theta).as_matrix()
+    recovered = se3.so3_log(R)
+    assert np.linalg.norm(recovered) <= np.pi + 1e-12
+    np.testing.assert_allclose(Rotation.from_rotvec(recovered).as_matrix(), R, atol=1e-12)
+    if angle < np.pi - 1e-3:  # away from pi the rotation vector itself is unique
+        np.testing.assert_allclose(recovered, theta, atol=1e-12)
+
+
+@given(vectors, angles)
+def test_quaternion_round_trips_match_scipy_xyzw(direction, angle):
+    theta = rotvec(direction, angle)
+    expected = Rotation.from_rotvec(theta).as_quat()  # (x, y, z, w)
+    expected = -expected if expected[3] < 0 else expected
+    q = se3.matrix_to_quaternion(se3.so3_exp(theta))
+    if angle < np.pi - 1e-6:
+        np.testing.assert_allclose(q, expected, atol=1e-12)
+    np.testing.assert_allclose(se3.quaternion_to_matrix(q), Rotation.from_quat(expected).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        se3.quaternion_to_matrix(se3.rotvec_to_quaternion(theta)), se3.so3_exp(theta), atol=1e-12
+    )
+
+
+@given(vectors, vectors, angles)
+def test_se3_exp_matches_matrix_exponential(v, direction, angle):
+    w = rotvec(direction, angle)
+    twist_matrix = np.zeros((4, 4))
+    twist_matrix[:3, :3] = se3.skew(w)
+    twist_matrix[:3, 3] = v
+    np.testing.assert_allclose(se3.se3_exp(np.concatenate([v, w])), expm(twist_matrix), atol=1e-11)
+
+
+@given(vectors, vectors, angles)
+def test_se3_log_inverts_exp(v, direction, angle):
+    xi = np.concatenate([v, rotvec(direction, angle)])
+    M = se3.se3_exp(xi)
+    np.testing.assert_allclose(se3.se3_exp(se3.se3_log(M)), M, atol=1e-10)
+    if angle < np.pi - 1e-3:
+        np.testing.assert_allclose(se3.se3_log(M), xi, atol=1e-10)
+
+
+@given(vectors, vectors, angles)
+def test_inverse_composes_to_identity(t, direction, angle):
+    M = se3.transform(se3.so3_exp(rotvec(direction, angle)), t)
+    np.testing.assert_allclose(M @ se3.inverse(M), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(se3.inverse(M), np.linalg.inv(M), atol=1e-12)
+
+
+@given(vectors, st.floats(0.0, 3.0))
+def test_left_jacobian_is_the_derivative_of_exp(direction, angle):
+    # exp(AS(theta + h d)) ~ exp(AS(h J d)) exp(AS(theta)): J by central differences
+    theta = rotvec(direction, angle)
+    R = se3.so3_exp(theta)
+    h = 1e-6
+    J_numeric = np.empty((3, 3))
+    for i in range(3):
+        d = np.eye(3)[i] * h
+        J_numeric[:, i] = (se3.so3_log(se3.so3_exp(theta + d) @ R.T) - se3.so3_log(se3.so3_exp(theta - d) @ R.T)) / (2 * h)
+    np.testing.assert_allclose(se3.so3_left_jacobian(theta), J_numeric, atol=1e-7)
+    np.testing.assert_allclose(se3.so3_left_jacobian_inverse(theta) @ se3.so3_left_jacobian(theta), np.eye(3), atol=1e-10)
+
+
+def test_signal_and_pose_are_inverse():
+    S = np.array([-0.253, -0.101, 1.5, 0.3, -0.2, 0.1])
+    np.testing.assert_allclose(se3.signal_from_pose(se3.pose_from_signal(S)), S, atol=1e-14)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 0.5, np.pi - 1e-9, np.pi])
+def test_rotation_angle_is_accurate_at_both_ends(angle):
+    R = Rotation.from_rotvec([0.0, angle, 0.0]).as_matrix()
+    assert se3.rotation_angle(R) == pytest.approx(angle, abs=1e-12)
