@@ -1,0 +1,228 @@
+"""`controller`: /target/pose -> /cmd_twist or /joint_velocity_controller/commands.
+
+The law (task_function | screw), its gains and the output can be changed at run time with
+`ros2 param set /controller ...`; a refused value keeps the old one and says why. Safety: no pose
+for `pose_timeout` -> zero command; a non-finite pose or one behind the camera -> zero command and
+a warning; nothing non-finite is ever published.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from pbvs_ros import laws, se3
+from pbvs_ros.kinematics import RobotModel
+from pbvs_ros.nodes._ros import Param, array_to_twist, declare, main_for, pose_to_matrix
+
+OUTPUTS = ("twist", "joint_velocity")
+CAMERA_FRAME = "camera_optical_frame"
+
+PARAMS = [
+    Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS),
+    Param("task_function.gain", 1.5, "task-function gain lambda [1/s]: e decays as exp(-lambda t)", 1e-6, 100.0),
+    Param("task_function.interaction", "desired", "signal the interaction matrix L is taken at", choices=laws.INTERACTION_AT),
+    Param("task_function.interaction_model", "paper", "paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian", choices=laws.INTERACTION_MODELS),
+    Param("screw.lambda", 0.5, "fraction of the screw motion commanded per sample, in ]0, 2[ (]0, 1[: monotone)", 0.0, 2.0),
+    Param("sample_period", 0.04, "sampling period dt [s]: the screw twist is log(C)/dt", 1e-4, 10.0),
+    Param("output", "twist", "twist: /cmd_twist; joint_velocity: /joint_velocity_controller/commands", choices=OUTPUTS),
+    Param("robot", "cartesian6", "robot kinematic model for the camera Jacobian (joint_velocity output)"),
+    Param("hand_eye.translation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link [m]; empty = the robot's default"),
+    Param("hand_eye.rotation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link, rotation vector [rad]"),
+    Param("hand_eye.use_default", True, "use the robot model's default hand-eye transform (ignore hand_eye.*)"),
+    Param("desired.translation", [0.0, 0.0, 0.75], "desired target position in the camera frame, c*_t_o [m]"),
+    Param("desired.rotation", [0.2617993877991494, 0.0, 0.0], "desired target orientation in the camera frame, rotation vector [rad]"),
+    Param("max_linear_speed", laws.DEFAULT_MAX_LINEAR_SPEED, "camera linear speed limit [m/s]", 1e-6, 100.0),
+    Param("max_angular_speed", laws.DEFAULT_MAX_ANGULAR_SPEED, "camera angular speed limit [rad/s] (1.99 = 114 deg/s)", 1e-6, 100.0),
+    Param("pose_timeout", 0.2, "no pose for this long [s] -> zero command", 1e-3, 60.0),
+    Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
+    Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
+    Param("watchdog_rate", 25.0, "rate of the pose-timeout check [Hz]", 0.1, 1000.0),
+]
+
+
+def _vector3(value: object, name: str) -> np.ndarray:
+    vector = np.asarray(value, dtype=float)
+    if vector.shape != (3,) or not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    return vector
+
+
+class Controller(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.values = declare(self, PARAMS)
+        self.config, self.cd_M_o, self.robot = self._build(self.values)
+        self.q: np.ndarray | None = None
+        self.last_pose_time = None
+        self.stale = True
+        self.iteration = 0
+
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.twist_pub = self.create_publisher(TwistStamped, "/cmd_twist", reliable)
+        self.joint_pub = self.create_publisher(Float64MultiArray, "/joint_velocity_controller/commands", reliable)
+        self.status_pub = self.create_publisher(DiagnosticStatus, "/controller/status", 10)
+        self.error_pub = self.create_publisher(Float64MultiArray, "/controller/task_error", 10)
+        # best effort accepts both reliable and best-effort pose publishers
+        self.create_subscription(PoseStamped, "/target/pose", self.on_pose, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.create_subscription(JointState, "/joint_states", self.on_joint_state, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.create_service(Trigger, "~/learn_reference", self.on_learn_reference)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
+        self.add_post_set_parameters_callback(self.after_set_parameters)
+        self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
+        self.last_c_M_o: np.ndarray | None = None
+        self.get_logger().info(f"law {self.config.law}, output {self.values['output']}")
+
+    # --- parameters ---------------------------------------------------------------------------
+
+    def _build(self, values: dict) -> tuple[laws.LawConfig, np.ndarray, RobotModel | None]:
+        """(law config, cd_M_o, robot model) from parameter values; ValueError with the reason."""
+        config = laws.LawConfig(
+            law=values["law"],
+            gain=float(values["task_function.gain"]),
+            interaction=values["task_function.interaction"],
+            interaction_model=values["task_function.interaction_model"],
+            screw_lambda=float(values["screw.lambda"]),
+            limits=laws.SpeedLimits(float(values["max_linear_speed"]), float(values["max_angular_speed"])),
+        )
+        config.validate()
+        if values["output"] not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, got {values['output']!r}")
+        cd_M_o = se3.transform(
+            se3.so3_exp(_vector3(values["desired.rotation"], "desired.rotation")),
+            _vector3(values["desired.translation"], "desired.translation"),
+        )
+        if cd_M_o[2, 3] <= 0.0:
+            raise ValueError("desired.translation must put the target in front of the camera (z > 0)")
+        robot = None
+        if values["output"] == "joint_velocity":
+            f_M_c = None
+            if not values["hand_eye.use_default"]:
+                f_M_c = se3.transform(
+                    se3.so3_exp(_vector3(values["hand_eye.rotation"], "hand_eye.rotation")),
+                    _vector3(values["hand_eye.translation"], "hand_eye.translation"),
+                )
+            robot = RobotModel(values["robot"], f_M_c)
+        return config, cd_M_o, robot
+
+    def on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self.values)
+        candidate.update({p.name: p.value for p in parameters})
+        try:
+            self._build(candidate)
+        except (ValueError, KeyError, FileNotFoundError) as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def after_set_parameters(self, parameters: list[Parameter]) -> None:
+        self.values.update({p.name: p.value for p in parameters})
+        self.config, self.cd_M_o, self.robot = self._build(self.values)
+        self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
+
+    def on_learn_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """The current pose becomes S* (the paper learns the reference by teaching)."""
+        if self.last_c_M_o is None or self.stale:
+            response.success, response.message = False, "no fresh pose to learn"
+            return response
+        S = se3.signal_from_pose(self.last_c_M_o)
+        result = self.set_parameters(
+            [Parameter("desired.translation", value=S[:3].tolist()), Parameter("desired.rotation", value=S[3:].tolist())]
+        )[0]
+        response.success, response.message = result.successful, result.reason or f"S* = {np.round(S, 6).tolist()}"
+        return response
+
+    # --- the loop -----------------------------------------------------------------------------
+
+    def on_joint_state(self, msg: JointState) -> None:
+        if self.robot is None:
+            return
+        order = {name: i for i, name in enumerate(msg.name)}
+        if all(name in order for name in self.robot.joint_names):
+            self.q = np.array([msg.position[order[name]] for name in self.robot.joint_names])
+
+    def on_pose(self, msg: PoseStamped) -> None:
+        c_M_o = pose_to_matrix(msg.pose)
+        if not np.all(np.isfinite(c_M_o)):
+            self.get_logger().warn("non-finite pose: commanding zero", throttle_duration_sec=1.0)
+            self.publish_command(np.zeros(6), msg.header.stamp)
+            return
+        if c_M_o[2, 3] <= 0.0:
+            self.get_logger().warn(f"pose behind the camera (z = {c_M_o[2, 3]:.3f} m): commanding zero", throttle_duration_sec=1.0)
+            self.publish_command(np.zeros(6), msg.header.stamp)
+            return
+        self.last_pose_time = self.get_clock().now()
+        self.last_c_M_o = c_M_o
+        self.stale = False
+        self.iteration += 1
+        c_T = laws.camera_twist(c_M_o, self.cd_M_o, self.config, float(self.values["sample_period"]))
+        self.publish_command(c_T, msg.header.stamp)
+        self.publish_status(c_M_o, msg.header.stamp)
+
+    def on_watchdog(self) -> None:
+        if self.last_pose_time is None:
+            return
+        age = (self.get_clock().now() - self.last_pose_time).nanoseconds * 1e-9
+        if age > self.values["pose_timeout"]:
+            if not self.stale:
+                self.get_logger().warn(f"no pose for {age:.2f} s: commanding zero")
+            self.stale = True
+            self.publish_command(np.zeros(6), self.get_clock().now().to_msg())
+
+    def publish_command(self, c_T: np.ndarray, stamp) -> None:
+        if not np.all(np.isfinite(c_T)):
+            self.get_logger().error("law produced a non-finite twist: commanding zero")
+            c_T = np.zeros(6)
+        if self.values["output"] == "twist":
+            msg = TwistStamped()
+            msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
+            msg.twist = array_to_twist(c_T)
+            self.twist_pub.publish(msg)
+            return
+        if self.q is None:
+            self.get_logger().warn("no /joint_states yet: cannot resolve joint velocities", throttle_duration_sec=1.0)
+            qdot = np.zeros(self.robot.dof)
+        else:
+            qdot = self.robot.joint_velocities(self.q, c_T)
+        if not np.all(np.isfinite(qdot)):
+            qdot = np.zeros(self.robot.dof)
+        self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
+
+    def publish_status(self, c_M_o: np.ndarray, stamp) -> None:
+        S, S_desired = se3.signal_from_pose(c_M_o), se3.signal_from_pose(self.cd_M_o)
+        e = laws.task_error(S, S_desired)
+        translation, rotation = se3.pose_error(c_M_o, self.cd_M_o)
+        converged = translation <= self.values["converged.translation"] and rotation <= self.values["converged.rotation"]
+        self.error_pub.publish(Float64MultiArray(data=[float(v) for v in e]))
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK,
+            name="pbvs controller",
+            message=f"{self.config.law}: {'converged' if converged else 'servoing'}",
+            hardware_id=self.get_fully_qualified_name(),
+        )
+        fields = {
+            "law": self.config.law,
+            "output": self.values["output"],
+            "converged": str(converged).lower(),
+            "iteration": str(self.iteration),
+            "stamp": f"{stamp.sec}.{stamp.nanosec:09d}",
+            "translation_error_m": repr(translation),
+            "rotation_error_rad": repr(rotation),
+        }
+        fields.update({f"e{i}": repr(float(v)) for i, v in enumerate(e)})
+        status.values = [KeyValue(key=k, value=v) for k, v in fields.items()]
+        self.status_pub.publish(status)
+
+
+main = main_for(Controller)
+
+if __name__ == "__main__":
+    sys.exit(main())

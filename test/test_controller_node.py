@@ -1,0 +1,170 @@
+"""The controller node in its own process, over DDS: laws, run-time changes, safety."""
+import math
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+
+from pbvs_ros import laws, se3
+from pbvs_ros.kinematics import RobotModel
+from pbvs_ros.nodes._ros import matrix_to_pose, twist_to_array
+
+from rosproc import listening, running_node, ROOT
+
+pytestmark = pytest.mark.dds
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+C_M_O = se3.transform(se3.so3_exp([0.05, -0.1, 0.02]), [-0.253, -0.101, 1.5])
+CD_M_O = se3.transform(se3.so3_exp([np.deg2rad(15), 0.0, 0.0]), [0.0, 0.0, 0.75])
+
+
+@pytest.fixture(scope="module")
+def graph():
+    with running_node("controller", params={"pose_timeout": 0.3}), listening() as listener:
+        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        listener.subscribe("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
+        listener.subscribe("/controller/status", DiagnosticStatus, RELIABLE)
+        listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
+        listener.joints = listener.publisher("/joint_states", JointState, RELIABLE)
+        listener.params = AsyncParameterClient(listener.node, "/controller")
+        assert listener.params.wait_for_services(timeout_sec=20.0)
+        assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+        yield listener
+
+
+def pose_msg(c_M_o: np.ndarray, sec: int) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp.sec, msg.header.frame_id = sec, "camera_optical_frame"
+    msg.pose = matrix_to_pose(c_M_o)
+    return msg
+
+
+def command_for(graph, msg: PoseStamped) -> TwistStamped:
+    graph.messages["/cmd_twist"].clear()
+    graph.poses.publish(msg)
+    stamp = msg.header.stamp.sec
+    assert graph.wait_for(lambda: any(m.header.stamp.sec == stamp for m in graph.received("/cmd_twist")), 5.0)
+    return next(m for m in graph.received("/cmd_twist") if m.header.stamp.sec == stamp)
+
+
+def set_params(graph, **values) -> list:
+    future = graph.params.set_parameters([Parameter(k.replace("__", "."), value=v) for k, v in values.items()])
+    assert graph.wait_for(future.done, 5.0)
+    return future.result().results
+
+
+def test_twist_answers_pose_with_its_stamp_and_the_law(graph):
+    reply = command_for(graph, pose_msg(C_M_O, 100))
+    assert reply.header.frame_id == "camera_optical_frame"
+    expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04)
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected, atol=1e-6)
+
+
+def test_law_swap_at_run_time_takes_effect_on_next_pose(graph):
+    assert set_params(graph, law="screw")[0].successful
+    reply = command_for(graph, pose_msg(C_M_O, 101))
+    expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(law="screw"), 0.04)
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected, atol=1e-6)
+    # through the pbvs command, as a user without ros2cli would
+    out = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "param", "set", "/controller", "law", "task_function"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    reply = command_for(graph, pose_msg(C_M_O, 102))
+    np.testing.assert_allclose(twist_to_array(reply.twist), laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04), atol=1e-6)
+
+
+@pytest.mark.parametrize("name,value,reason", [
+    ("law", "ibvs", "law must be one of"),
+    ("screw.lambda", 2.0, "]0, 2["),
+    ("max_linear_speed", -1.0, ""),
+    ("output", "torque", "output must be one of"),
+])
+def test_refused_parameter_keeps_old_value_and_says_why(graph, name, value, reason):
+    before = graph.params.get_parameters([name])
+    assert graph.wait_for(before.done, 5.0)
+    result = set_params(graph, **{name.replace(".", "__"): value})[0]
+    assert not result.successful and reason in result.reason and result.reason
+    after = graph.params.get_parameters([name])
+    assert graph.wait_for(after.done, 5.0)
+    assert after.result().values[0] == before.result().values[0]
+    # and the loop still answers with the old configuration
+    reply = command_for(graph, pose_msg(C_M_O, 110))
+    np.testing.assert_allclose(twist_to_array(reply.twist), laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04), atol=1e-6)
+
+
+def test_refusal_is_reported_by_pbvs_param_set(graph):
+    out = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "param", "set", "/controller", "screw.lambda", "2.5"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "failed" in out.stderr
+
+
+@pytest.mark.parametrize("bad", ["nan", "behind"])
+def test_bad_pose_commands_zero(graph, bad):
+    M = C_M_O.copy()
+    if bad == "nan":
+        msg = pose_msg(M, 120)
+        msg.pose.position.x = math.nan
+    else:
+        M[2, 3] = -5.0
+        msg = pose_msg(M, 121)
+    reply = command_for(graph, msg)
+    assert np.all(twist_to_array(reply.twist) == 0.0)
+
+
+def test_no_pose_for_timeout_commands_zero(graph):
+    command_for(graph, pose_msg(C_M_O, 130))
+    start = time.monotonic()
+    assert graph.wait_for(
+        lambda: any(m.header.stamp.sec != 130 and not np.any(twist_to_array(m.twist)) for m in graph.received("/cmd_twist")), 3.0
+    )
+    assert time.monotonic() - start < 0.3 + 0.5  # pose_timeout plus one watchdog period and DDS latency
+
+
+def test_commands_are_never_above_the_limits(graph):
+    far = se3.transform(se3.so3_exp([1.0, -1.5, 0.7]), [2.0, -3.0, 8.0])
+    for law in laws.LAWS:
+        assert set_params(graph, law=law)[0].successful
+        c_T = twist_to_array(command_for(graph, pose_msg(far, 140 + len(law))).twist)
+        assert np.all(np.isfinite(c_T))
+        assert np.linalg.norm(c_T[:3]) <= 1.0 + 1e-9 and np.linalg.norm(c_T[3:]) <= 1.99 + 1e-9
+    assert set_params(graph, law="task_function")[0].successful
+
+
+def test_learn_reference_makes_the_current_pose_the_goal(graph):
+    command_for(graph, pose_msg(C_M_O, 150))
+    client = graph.node.create_client(Trigger, "/controller/learn_reference")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert graph.wait_for(future.done, 5.0) and future.result().success
+    reply = command_for(graph, pose_msg(C_M_O, 151))
+    np.testing.assert_allclose(twist_to_array(reply.twist), 0.0, atol=1e-9)
+    restore = se3.signal_from_pose(CD_M_O)
+    assert set_params(graph, desired__translation=restore[:3].tolist(), desired__rotation=restore[3:].tolist())[0].successful
+
+
+def test_joint_velocity_output_moves_the_camera_with_the_law_twist(graph):
+    robot = RobotModel("cartesian6")
+    q = robot.home.copy()
+    state = JointState(name=robot.joint_names, position=q.tolist())
+    assert set_params(graph, output="joint_velocity")[0].successful
+    try:
+        for _ in range(20):
+            graph.joints.publish(state)
+            time.sleep(0.02)
+        graph.messages["/joint_velocity_controller/commands"].clear()
+        graph.poses.publish(pose_msg(C_M_O, 160))
+        commands = graph.wait_for_count("/joint_velocity_controller/commands", 1, 5.0)
+        qdot = np.array(commands[0].data)
+        expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04)
+        np.testing.assert_allclose(robot.jacobian(q) @ qdot, expected, atol=1e-6)
+    finally:
+        assert set_params(graph, output="twist")[0].successful
