@@ -1,0 +1,294 @@
+"""The robot kinematic model: camera pose, camera Jacobian, twist -> joint velocities, limits, IK.
+
+This is "the robot model" that a controller holds: it knows the URDF and the hand-eye transform,
+and computes from joint positions alone (the `/joint_states` it receives), never from a simulator's
+private state. Forward kinematics is the URDF's joint chain, computed in numpy (no simulator).
+
+Frames (STYLE.md): `w_M_c` is camera_optical_frame in the world (= the robot base frame),
+`f_M_c` the hand-eye transform (camera in the flange link), and `c_T` a camera twist in
+camera_optical_frame: linear = velocity of the camera origin, angular = angular velocity, both
+expressed in the camera frame, so that a twist held for dt moves the camera to
+`w_M_c @ se3.se3_exp(c_T * dt)`. The camera Jacobian `c_J`, shape (6, N), maps joint velocities to
+that twist: `c_T = c_J @ qdot`.
+"""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+
+from pbvs_ros import se3
+
+# Below this smallest singular value of c_J, damped least squares takes over (Nakamura & Hanafusa:
+# the damping grows from 0 to DLS_MAX_DAMPING as sigma_min goes from DLS_THRESHOLD to 0), so the
+# inverse is exact away from singularities and bounded near them.
+DLS_THRESHOLD = 0.02
+DLS_MAX_DAMPING = 0.02
+
+
+def urdf_dir() -> Path:
+    """`urdf/` of the source checkout when run from one, else of the installed package."""
+    checkout = Path(__file__).resolve().parents[1] / "urdf"
+    if checkout.is_dir():
+        return checkout
+    from ament_index_python.packages import get_package_share_directory
+
+    return Path(get_package_share_directory("pbvs_ros")) / "urdf"
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """A robot of the catalogue: URDF, controlled joints (in /joint_states order), flange link, defaults.
+
+    `hand_eye` is the default camera_optical_frame pose in the flange link, (translation [m],
+    rotation vector [rad]); `home` the joint positions the robot starts from, (N,).
+    """
+
+    name: str
+    urdf: str
+    joint_names: tuple[str, ...]
+    flange_link: str
+    hand_eye: tuple[tuple[float, float, float], tuple[float, float, float]]
+    home: tuple[float, ...]
+
+    def urdf_path(self) -> str:
+        local = urdf_dir() / self.urdf
+        return str(local) if local.is_file() else str(Path(pybullet_data.getDataPath()) / self.urdf)
+
+    @property
+    def f_M_c(self) -> np.ndarray:
+        translation, rotation = self.hand_eye
+        return se3.transform(se3.so3_exp(np.array(rotation, float)), np.array(translation, float))
+
+
+# optical z = tool x, optical x = tool -y, optical y = tool -z (urdf/cartesian6.urdf, camera_joint)
+_CARTESIAN6_HAND_EYE_ROTATION = tuple(
+    float(v) for v in se3.so3_log(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+)
+
+ROBOTS: dict[str, RobotSpec] = {
+    "cartesian6": RobotSpec(
+        name="cartesian6",
+        urdf="cartesian6.urdf",
+        joint_names=("joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"),
+        flange_link="tool0",
+        hand_eye=((0.05, 0.0, 0.0), _CARTESIAN6_HAND_EYE_ROTATION),
+        # gantry 0.5 m behind the origin at 1 m height, wrist straight: the camera looks along +x
+        home=(-0.5, 0.0, 1.0, 0.0, 0.0, 0.0),
+    ),
+    "panda": RobotSpec(
+        name="panda",
+        urdf="franka_panda/panda.urdf",
+        joint_names=tuple(f"panda_joint{i}" for i in range(1, 8)),
+        flange_link="panda_hand",
+        # camera 0.1 m out along the hand's approach axis z, looking along it
+        hand_eye=((0.0, 0.0, 0.1), (0.0, 0.0, 0.0)),
+        # the Franka "ready" pose, well conditioned: the hand (and camera) looks straight down.
+        # The paper's 0.75 m approach exceeds the panda's reach from there: use smaller scenarios.
+        home=(0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.785398),
+    ),
+}
+
+
+def robot_spec(name: str) -> RobotSpec:
+    """The catalogue entry `name`; ValueError with the choices otherwise."""
+    if name not in ROBOTS:
+        raise ValueError(f"unknown robot {name!r}: choose one of {sorted(ROBOTS)}")
+    return ROBOTS[name]
+
+
+@dataclass(frozen=True)
+class _Joint:
+    """One URDF joint on the chain from the base to the flange: origin (4, 4), unit axis (3,)."""
+
+    name: str
+    kind: str
+    origin: np.ndarray
+    axis: np.ndarray
+    lower: float
+    upper: float
+    velocity: float
+
+
+def _origin(element: ET.Element | None) -> np.ndarray:
+    """URDF <origin xyz rpy>: R = Rz(yaw) Ry(pitch) Rx(roll), (4, 4)."""
+    if element is None:
+        return np.eye(4)
+    xyz = [float(v) for v in element.get("xyz", "0 0 0").split()]
+    roll, pitch, yaw = (float(v) for v in element.get("rpy", "0 0 0").split())
+    R = se3.so3_exp([0.0, 0.0, yaw]) @ se3.so3_exp([0.0, pitch, 0.0]) @ se3.so3_exp([roll, 0.0, 0.0])
+    return se3.transform(R, xyz)
+
+
+def _chain(urdf: str, flange_link: str) -> list[_Joint]:
+    """The joints from the root link to `flange_link`, root first, parsed from the URDF file."""
+    root = ET.parse(urdf).getroot()
+    by_child = {}
+    for element in root.iter("joint"):
+        limit = element.find("limit")
+        axis = element.find("axis")
+        a = np.array([float(v) for v in (axis.get("xyz") if axis is not None else "1 0 0").split()])
+        by_child[element.find("child").get("link")] = (element.find("parent").get("link"), _Joint(
+            name=element.get("name"),
+            kind=element.get("type"),
+            origin=_origin(element.find("origin")),
+            axis=a / np.linalg.norm(a) if np.linalg.norm(a) > 0 else a,
+            lower=float(limit.get("lower", "-inf")) if limit is not None else -np.inf,
+            upper=float(limit.get("upper", "inf")) if limit is not None else np.inf,
+            velocity=float(limit.get("velocity", "inf")) if limit is not None else np.inf,
+        ))
+    if flange_link not in by_child:
+        raise ValueError(f"{urdf}: no joint leads to link {flange_link!r}")
+    chain, link = [], flange_link
+    while link in by_child:
+        link, joint = by_child[link]
+        chain.append(joint)
+    return chain[::-1]
+
+
+class RobotModel:
+    """Kinematics of one robot of the catalogue with a given hand-eye transform f_M_c (4, 4).
+
+    Forward kinematics is the URDF joint chain in double precision numpy (PyBullet's link states
+    are single precision, ~1e-7 m, too coarse for an exact IK and a Jacobian check).
+    """
+
+    def __init__(self, robot: str | RobotSpec = "cartesian6", f_M_c: np.ndarray | None = None) -> None:
+        self.spec = robot if isinstance(robot, RobotSpec) else robot_spec(robot)
+        self.f_M_c = self.spec.f_M_c if f_M_c is None else np.asarray(f_M_c, float)
+        self._chain = _chain(self.spec.urdf_path(), self.spec.flange_link)
+        movable = {j.name: j for j in self._chain if j.kind in ("revolute", "prismatic", "continuous")}
+        missing = [name for name in self.spec.joint_names if name not in movable]
+        if missing or len(movable) != len(self.spec.joint_names):
+            raise ValueError(f"{self.spec.urdf}: chain joints {sorted(movable)} != {self.spec.joint_names}")
+        # position in q of each chain joint (None: fixed)
+        self._q_index = [self.spec.joint_names.index(j.name) if j.name in movable else None for j in self._chain]
+        joints = [movable[name] for name in self.spec.joint_names]
+        self.lower = np.array([j.lower for j in joints])
+        self.upper = np.array([j.upper for j in joints])
+        self.velocity_limits = np.array([j.velocity for j in joints])
+        self.home = np.array(self.spec.home, float)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.spec.joint_names)
+
+    @property
+    def dof(self) -> int:
+        return len(self.spec.joint_names)
+
+    def _check(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, float)
+        if q.shape != (self.dof,):
+            raise ValueError(f"{self.spec.name} has {self.dof} joints, got q of shape {q.shape}")
+        return q
+
+    def forward_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(w_M_c (4, 4), c_J (6, N)): c_J @ qdot is the camera twist in camera_optical_frame.
+
+        Column i, in the world: a revolute joint of axis a through p gives (a x (p_c - p), a),
+        a prismatic one (a, 0); both rotated into the camera frame by c_R_w.
+        """
+        q = self._check(q)
+        w_M_l = np.eye(4)
+        axes, points = np.zeros((self.dof, 3)), np.zeros((self.dof, 3))
+        for joint, i in zip(self._chain, self._q_index):
+            w_M_l = w_M_l @ joint.origin
+            if i is None:
+                continue
+            axes[i], points[i] = w_M_l[:3, :3] @ joint.axis, w_M_l[:3, 3]
+            if joint.kind == "prismatic":
+                w_M_l = w_M_l @ se3.transform(np.eye(3), joint.axis * q[i])
+            else:
+                w_M_l = w_M_l @ se3.transform(se3.so3_exp(joint.axis * q[i]), np.zeros(3))
+        w_M_c = w_M_l @ self.f_M_c
+        w_J = np.zeros((6, self.dof))
+        for i in range(self.dof):
+            if self._chain[self._q_index.index(i)].kind == "prismatic":
+                w_J[:3, i] = axes[i]
+            else:
+                w_J[:3, i] = np.cross(axes[i], w_M_c[:3, 3] - points[i])
+                w_J[3:, i] = axes[i]
+        c_R_w = w_M_c[:3, :3].T
+        return w_M_c, np.vstack([c_R_w @ w_J[:3], c_R_w @ w_J[3:]])
+
+    def forward(self, q: np.ndarray) -> np.ndarray:
+        """w_M_c, camera_optical_frame in the world at joint positions q (N,), (4, 4)."""
+        return self.forward_and_jacobian(q)[0]
+
+    def flange_pose(self, q: np.ndarray) -> np.ndarray:
+        """w_M_f, the flange link frame in the world, (4, 4)."""
+        return self.forward(q) @ se3.inverse(self.f_M_c)
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """c_J (6, N), the camera Jacobian in camera_optical_frame."""
+        return self.forward_and_jacobian(q)[1]
+
+    def joint_velocities(self, q: np.ndarray, c_T: np.ndarray) -> np.ndarray:
+        """Joint velocities (N,) that move the camera with twist c_T (6,): DLS, then velocity limits."""
+        return scale_to_limits(damped_least_squares(self.jacobian(q), c_T), self.velocity_limits)
+
+    def clamp_positions(self, q: np.ndarray) -> np.ndarray:
+        """q (N,) clipped to the URDF position limits."""
+        return np.clip(q, self.lower, self.upper)
+
+
+def damped_least_squares(J: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """qdot = J^T (J J^T + d^2 I)^-1 xi, with d = 0 unless J's smallest singular value is small.
+
+    J (6, N), xi (6,) -> (N,). Exactly the pseudo-inverse solution away from singularities.
+    """
+    U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
+    sigma_min = sigma[-1] if len(sigma) == J.shape[0] else 0.0
+    damping2 = 0.0
+    if sigma_min < DLS_THRESHOLD:
+        damping2 = DLS_MAX_DAMPING**2 * (1.0 - (sigma_min / DLS_THRESHOLD) ** 2)
+    gains = sigma / (sigma**2 + damping2)
+    gains[sigma < 1e-12] = 0.0
+    return Vt.T @ (gains * (U.T @ xi))
+
+
+def scale_to_limits(qdot: np.ndarray, velocity_limits: np.ndarray) -> np.ndarray:
+    """qdot scaled down uniformly (direction kept) so that every |qdot_i| <= its limit."""
+    ratio = float(np.max(np.abs(qdot) / velocity_limits)) if len(qdot) else 0.0
+    return qdot / ratio if ratio > 1.0 else qdot
+
+
+def inverse_kinematics(
+    model: RobotModel, w_M_c: np.ndarray, q0: np.ndarray | None = None, tolerance: float = 1e-10,
+    max_iterations: int = 200,
+) -> np.ndarray:
+    """Joint positions (N,) within limits whose camera pose is w_M_c (4, 4); Newton on the camera Jacobian.
+
+    Each step solves c_J dq = log(c_M_goal) (the twist that reaches the goal in unit time), clamps to
+    the position limits, and halves the step when the error grows. ValueError if not reached.
+    """
+    q = model.clamp_positions(np.array(model.home if q0 is None else q0, float))
+
+    def error(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        current, J = model.forward_and_jacobian(q)
+        return se3.se3_log(se3.inverse(current) @ w_M_c), J
+
+    xi, J = error(q)
+    for _ in range(max_iterations):
+        if np.linalg.norm(xi) < tolerance:
+            return q
+        dq = damped_least_squares(J, xi)
+        step = 1.0
+        while step > 1e-4:
+            candidate = model.clamp_positions(q + step * dq)
+            xi_new, J_new = error(candidate)
+            if np.linalg.norm(xi_new) < np.linalg.norm(xi):
+                q, xi, J = candidate, xi_new, J_new
+                break
+            step *= 0.5
+        else:
+            break
+    if np.linalg.norm(xi) < max(tolerance, 1e-9):
+        return q
+    raise ValueError(
+        f"{model.spec.name}: camera pose not reachable within the joint limits (residual twist {np.linalg.norm(xi):.3g})"
+    )

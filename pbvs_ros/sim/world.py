@@ -1,0 +1,133 @@
+"""The simulated world: a robot with an end-effector camera, the LED target, and sim time.
+
+Time advances only in `step_frame`: one camera period of `substeps` physics substeps (10 at
+25 Hz = 250 Hz). Frame k is exposed at t_k = k / rate_hz; its image and ground truth are those of
+the state at t_k. The command in force at each substep is the latest one, unless it is older than
+`command_timeout` (sim time), in which case the robot stops.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet
+
+from pbvs_ros import se3
+from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.kinematics import RobotModel, inverse_kinematics
+from pbvs_ros.scenario import Scenario
+from pbvs_ros.sim.render import LedScene, expose
+from pbvs_ros.sim.robot import Command, SimulatedRobot
+from pbvs_ros.target import TargetModel
+
+# how far the robot's start may be from the scenario's initial pose (FK check of the IK) [m, rad]
+PLACEMENT_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything the world is built from (the sim node's parameters)."""
+
+    robot: str = "cartesian6"
+    f_M_c: np.ndarray | None = None  # hand-eye transform; None: the robot's default
+    intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
+    target: TargetModel = field(default_factory=TargetModel.default)
+    w_M_o: np.ndarray | None = None  # target pose in the world; None: seen from the robot's home
+    rate_hz: float = 25.0
+    substeps: int = 10
+    command_timeout: float = 0.2
+    noise_stddev: float = 0.0
+    seed: int = 0
+    supersampling: int = 4
+
+
+def initial_placement(model: RobotModel, c_M_o: np.ndarray, w_M_o: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(w_M_o, q0): the target pose in the world and joint positions that see it at c_M_o (4, 4).
+
+    With no w_M_o the target is put where the camera at the robot's home sees it at c_M_o;
+    otherwise inverse kinematics finds q0 with forward(q0) = w_M_o c_M_o^-1.
+    """
+    if w_M_o is None:
+        return model.forward(model.home) @ c_M_o, model.home.copy()
+    w_M_c = w_M_o @ se3.inverse(c_M_o)
+    q0 = inverse_kinematics(model, w_M_c, model.home, tolerance=1e-12)
+    translation, rotation = se3.pose_error(model.forward(q0), w_M_c)
+    if translation > PLACEMENT_TOLERANCE or rotation > PLACEMENT_TOLERANCE:
+        raise ValueError(f"IK placement off by {translation:.3g} m, {rotation:.3g} rad")
+    return np.array(w_M_o, float), q0
+
+
+class World:
+    """The robot, its camera and the target, advanced frame by frame in sim time."""
+
+    def __init__(self, config: WorldConfig, scenario: Scenario) -> None:
+        if config.rate_hz * config.substeps < 240.0:
+            raise ValueError(f"physics at {config.rate_hz * config.substeps:g} Hz: need rate_hz * substeps >= 240")
+        self.config = config
+        self.model = RobotModel(config.robot, config.f_M_c)
+        self.w_M_o, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
+        self._client = pybullet.connect(pybullet.DIRECT)
+        self.robot = SimulatedRobot(self.model, q0, self._client)
+        self.scene = LedScene(config.target, config.intrinsics, config.supersampling)
+        self.scene.set_target_pose(self.w_M_o)
+        self.period = 1.0 / config.rate_hz
+        self.frame = 0
+        self.command: Command | None = None
+        self._rng = np.random.default_rng(config.seed)
+
+    def close(self) -> None:
+        self.scene.close()
+        if pybullet.isConnected(self._client):
+            pybullet.disconnect(self._client)
+
+    @property
+    def time(self) -> float:
+        """Sim time [s] of the current frame, t_k = k / rate_hz."""
+        return self.frame * self.period
+
+    @property
+    def joint_names(self) -> list[str]:
+        return self.robot.joint_names
+
+    def w_M_c(self) -> np.ndarray:
+        return self.robot.w_M_c()
+
+    def c_M_o(self) -> np.ndarray:
+        """The true target pose in camera_optical_frame now, (4, 4)."""
+        return se3.inverse(self.robot.w_M_c()) @ self.w_M_o
+
+    def render(self) -> np.ndarray:
+        """The mono8 image (H, W) of the current frame (noise drawn from the seeded generator)."""
+        radiance = self.scene.render(self.robot.w_M_c())
+        return expose(radiance, self.config.noise_stddev, self._rng)
+
+    def command_joint_velocities(self, qdot: np.ndarray) -> None:
+        """Joint velocities (N,) in joint_names order from now on; ValueError (robot stops) if invalid."""
+        try:
+            values = self.robot.validate_joint_command(qdot)
+        except ValueError:
+            self.command = None
+            raise
+        self.command = Command("joint", values, self.time)
+
+    def command_twist(self, c_T: np.ndarray) -> None:
+        """Camera twist (6,) in camera_optical_frame from now on; ValueError (robot stops) if non-finite."""
+        c_T = np.asarray(c_T, float).reshape(-1)
+        if c_T.shape != (6,) or not np.all(np.isfinite(c_T)):
+            self.command = None
+            raise ValueError("a camera twist must be 6 finite numbers")
+        self.command = Command("twist", c_T, self.time)
+
+    def stop(self) -> None:
+        self.command = None
+
+    def step_frame(self) -> None:
+        """Advance sim time by one camera period, executing the command in force at each substep."""
+        h = self.period / self.config.substeps
+        for i in range(self.config.substeps):
+            t = self.time + i * h
+            command = self.command
+            if command is not None and t - command.received >= self.config.command_timeout - 1e-12:
+                command = self.command = None
+            self.robot.step(command, h)
+        self.frame += 1
