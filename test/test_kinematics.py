@@ -1,0 +1,148 @@
+"""kinematics.py against independent truths: PyBullet's own FK, finite differences, se3_exp."""
+import numpy as np
+import pybullet
+import pytest
+
+from pbvs_ros import se3
+from pbvs_ros.kinematics import (
+    ROBOTS,
+    RobotModel,
+    damped_least_squares,
+    inverse_kinematics,
+    robot_spec,
+    scale_to_limits,
+)
+
+ROBOT_NAMES = sorted(ROBOTS)
+
+
+@pytest.fixture(scope="module", params=ROBOT_NAMES)
+def model(request) -> RobotModel:
+    return RobotModel(request.param)
+
+
+def random_q(model: RobotModel, rng: np.random.Generator, spread: float = 0.3) -> np.ndarray:
+    return model.clamp_positions(model.home + rng.uniform(-spread, spread, model.dof))
+
+
+def pybullet_link_pose(model: RobotModel, q: np.ndarray, link: str) -> np.ndarray:
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        body = pybullet.loadURDF(model.spec.urdf_path(), useFixedBase=True, physicsClientId=client)
+        infos = [pybullet.getJointInfo(body, j, physicsClientId=client) for j in range(pybullet.getNumJoints(body, physicsClientId=client))]
+        joints = {info[1].decode(): info[0] for info in infos}
+        links = {info[12].decode(): info[0] for info in infos}
+        for name, value in zip(model.joint_names, q):
+            pybullet.resetJointState(body, joints[name], float(value), physicsClientId=client)
+        state = pybullet.getLinkState(body, links[link], computeForwardKinematics=1, physicsClientId=client)
+        return se3.transform(se3.quaternion_to_matrix(state[5]), state[4])
+    finally:
+        pybullet.disconnect(client)
+
+
+def test_forward_kinematics_matches_pybullet_flange_pose(model):
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        q = random_q(model, rng)
+        # PyBullet's link states are single precision
+        assert np.abs(model.flange_pose(q) - pybullet_link_pose(model, q, model.spec.flange_link)).max() < 1e-6
+
+
+def test_cartesian6_default_hand_eye_is_the_urdf_camera_link():
+    model = RobotModel("cartesian6")
+    q = np.array([0.2, -0.3, 0.8, 0.4, -0.5, 0.6])
+    assert np.abs(model.forward(q) - pybullet_link_pose(model, q, "camera_optical_frame")).max() < 1e-6
+
+
+def test_cartesian6_camera_looks_along_world_x_at_home():
+    w_M_c = RobotModel("cartesian6").forward(ROBOTS["cartesian6"].home)
+    assert np.allclose(w_M_c[:3, 2], [1.0, 0.0, 0.0])  # optical z forward
+    assert np.allclose(w_M_c[:3, 1], [0.0, 0.0, -1.0])  # optical y down
+
+
+def test_cartesian6_limits_allow_the_paper_speeds():
+    model = RobotModel("cartesian6")
+    assert np.all(model.velocity_limits[:3] >= 1.0)
+    assert np.all(model.velocity_limits[3:] >= 1.99)
+    assert model.joint_names == ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
+
+
+def test_jacobian_matches_finite_differences_of_forward_kinematics(model):
+    rng = np.random.default_rng(2)
+    q = random_q(model, rng)
+    J = model.jacobian(q)
+    h = 1e-6
+    numeric = np.zeros_like(J)
+    for i in range(model.dof):
+        dq = np.zeros(model.dof)
+        dq[i] = h
+        numeric[:, i] = se3.se3_log(se3.inverse(model.forward(q - dq)) @ model.forward(q + dq)) / (2 * h)
+    assert np.abs(J - numeric).max() < 1e-7
+
+
+def test_twist_through_jacobian_moves_camera_by_se3_exp_to_first_order(model):
+    rng = np.random.default_rng(3)
+    q = random_q(model, rng)
+    c_T = np.array([0.1, -0.2, 0.15, 0.3, -0.1, 0.2])
+    dt = 1e-4
+    moved = model.forward(q + dt * model.joint_velocities(q, c_T))
+    expected = model.forward(q) @ se3.se3_exp(c_T * dt)
+    translation, rotation = se3.pose_error(moved, expected)
+    assert translation < 1e-8 and rotation < 1e-8
+
+
+def test_damped_least_squares_is_exact_away_from_singularities():
+    rng = np.random.default_rng(4)
+    J = rng.normal(size=(6, 6)) + 3 * np.eye(6)
+    xi = rng.normal(size=6)
+    assert np.allclose(J @ damped_least_squares(J, xi), xi, atol=1e-12)
+
+
+def test_damped_least_squares_stays_bounded_at_a_singularity():
+    J = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, 0.0])
+    qdot = damped_least_squares(J, np.ones(6))
+    assert np.all(np.isfinite(qdot)) and np.allclose(qdot, [1, 1, 1, 1, 1, 0], atol=1e-3)
+    J[5, 5] = 1e-6  # nearly singular: damping keeps the velocity small instead of 1e6
+    assert abs(damped_least_squares(J, np.ones(6))[5]) < 1e-2
+
+
+def test_scale_to_limits_keeps_direction_and_respects_every_limit():
+    limits = np.array([1.0, 2.0, 0.5])
+    qdot = np.array([3.0, -1.0, 0.2])
+    scaled = scale_to_limits(qdot, limits)
+    assert np.all(np.abs(scaled) <= limits + 1e-15)
+    assert np.allclose(np.cross(scaled, qdot), 0.0)
+    assert np.array_equal(scale_to_limits(0.1 * limits, limits), 0.1 * limits)
+
+
+def test_inverse_kinematics_reaches_pose_within_1e_minus_9(model):
+    rng = np.random.default_rng(5)
+    goal = model.forward(random_q(model, rng, spread=0.4))
+    q = inverse_kinematics(model, goal, model.home, tolerance=1e-12)
+    translation, rotation = se3.pose_error(model.forward(q), goal)
+    assert translation < 1e-9 and rotation < 1e-9
+    assert np.all(q >= model.lower) and np.all(q <= model.upper)
+
+
+def test_inverse_kinematics_refuses_an_unreachable_pose():
+    model = RobotModel("cartesian6")
+    looking_up = se3.transform(np.eye(3), [0.0, 0.0, 1.0])  # optical z = world z: pitch beyond +-1.4 rad
+    with pytest.raises(ValueError, match="not reachable"):
+        inverse_kinematics(model, looking_up)
+
+
+def test_unknown_robot_is_refused_with_the_choices():
+    with pytest.raises(ValueError, match="cartesian6"):
+        robot_spec("puma560")
+
+
+def test_wrong_length_joint_vector_is_refused():
+    with pytest.raises(ValueError, match="6 joints"):
+        RobotModel("cartesian6").forward(np.zeros(5))
+
+
+def test_hand_eye_transform_is_applied_on_the_flange_side():
+    f_M_c = se3.transform(se3.so3_exp([0.1, -0.2, 0.3]), [0.01, 0.02, 0.03])
+    model = RobotModel("cartesian6", f_M_c)
+    q = model.home
+    assert np.allclose(model.forward(q), model.flange_pose(q) @ f_M_c, atol=1e-15)

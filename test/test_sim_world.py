@@ -1,0 +1,214 @@
+"""The PyBullet world against independent truths: pinhole projection with K, se3_exp, FK."""
+import numpy as np
+import pytest
+
+from pbvs_ros import scenario, se3
+from pbvs_ros.camera import CameraIntrinsics, project
+from pbvs_ros.kinematics import RobotModel
+from pbvs_ros.sim.render import LedScene, expose, opengl_projection
+from pbvs_ros.sim.world import World, WorldConfig, initial_placement
+from pbvs_ros.target import TargetModel
+
+PAPER = scenario.load("paper-exp")
+FAR_AWAY = [[50.0, 50.0, 50.0], [51.0, 50.0, 50.0], [50.0, 51.0, 50.0]]  # out of view
+
+
+def barycenter(image: np.ndarray) -> np.ndarray:
+    """Intensity-weighted barycenter (u, v) of a whole image, OpenCV pixel convention."""
+    grey = image.astype(float)
+    v, u = np.mgrid[: grey.shape[0], : grey.shape[1]]
+    return np.array([(u * grey).sum(), (v * grey).sum()]) / grey.sum()
+
+
+def single_led_image(c_point, radius: float, intrinsics: CameraIntrinsics = CameraIntrinsics()) -> np.ndarray:
+    """The image of one LED at c_point (camera frame; the camera sits at the world origin)."""
+    model = TargetModel(np.array([c_point, *FAR_AWAY], float), np.array([radius, 0.001, 0.001, 0.001]))
+    scene = LedScene(model, intrinsics)
+    try:
+        return expose(scene.render(np.eye(4)))
+    finally:
+        scene.close()
+
+
+@pytest.mark.parametrize(
+    "c_point",
+    [
+        (0.0, 0.0, 1.0),  # image centre
+        (0.0013, -0.0007, 1.5),  # just off the centre: sub-pixel offsets
+        (0.36, 0.26, 1.0),  # near the bottom-right corner (u ~ 607, v ~ 448)
+        (-0.37, -0.27, 1.0),  # near the top-left corner
+        (0.55, -0.40, 1.4),  # near the top-right corner
+        (-0.52, 0.38, 1.4),  # near the bottom-left corner
+    ],
+)
+def test_led_barycenter_is_its_pinhole_projection_within_0_1_px(c_point):
+    image = single_led_image(c_point, 0.006)
+    expected = project(CameraIntrinsics(), np.array(c_point))[0]
+    assert np.abs(barycenter(image) - expected).max() < 0.1
+
+
+def test_led_barycenter_follows_an_off_centre_principal_point():
+    K = CameraIntrinsics(fx=700.0, fy=720.0, cx=300.25, cy=250.75, width=640, height=480)
+    c_point = (0.2, -0.15, 1.2)
+    expected = project(K, np.array(c_point))[0]
+    assert np.abs(barycenter(single_led_image(c_point, 0.006, K)) - expected).max() < 0.1
+
+
+def test_projection_matrix_maps_pinhole_points_to_tinyrenderer_sample_positions():
+    K = CameraIntrinsics(fx=810.0, fy=790.0, cx=322.0, cy=236.0)
+    c_point = np.array([0.1, -0.2, 2.0])
+    clip = opengl_projection(K) @ np.array([c_point[0], -c_point[1], -c_point[2], 1.0])  # eye = optical, y, z flipped
+    x_ndc, y_ndc = clip[:2] / clip[3]
+    u, v = project(K, c_point)[0]
+    assert np.isclose((x_ndc + 1) * K.width / 2, u)  # sampled at integer window x = u
+    assert np.isclose((y_ndc + 1) * K.height / 2, K.height - 1 - v)  # rows counted from the top
+
+
+def test_image_is_mono8_with_dark_background_and_white_leds():
+    world = World(WorldConfig(), PAPER)
+    image = world.render()
+    world.close()
+    assert image.dtype == np.uint8 and image.shape == (480, 640)
+    assert image.max() == 255
+    assert np.mean(image == 0) > 0.99
+
+
+def test_largest_led_has_the_largest_blob():
+    world = World(WorldConfig(), PAPER)
+    image = world.render()
+    c_M_o = world.c_M_o()
+    world.close()
+    pixels = project(world.config.intrinsics, world.config.target.points @ c_M_o[:3, :3].T + c_M_o[:3, 3])
+    areas = [image[int(v) - 8 : int(v) + 9, int(u) - 8 : int(u) + 9].sum() for u, v in pixels]
+    assert areas[0] > areas[1] > max(areas[2], areas[3])
+
+
+def test_noise_is_seeded_and_reproducible():
+    images = []
+    for seed in (7, 7, 8):
+        world = World(WorldConfig(noise_stddev=3.0, seed=seed), PAPER)
+        images.append(world.render())
+        world.close()
+    assert np.array_equal(images[0], images[1])
+    assert not np.array_equal(images[0], images[2])
+    assert 1.0 < images[0][:100, :100].std() < 3.0  # clipped at 0: half the noise survives
+
+
+@pytest.mark.parametrize("robot", ["cartesian6", "panda"])
+def test_initial_placement_sees_target_at_scenario_pose(robot):
+    world = World(WorldConfig(robot=robot), PAPER)
+    translation, rotation = se3.pose_error(world.c_M_o(), PAPER.c_M_o)
+    world.close()
+    assert translation < 1e-6 and rotation < 1e-6
+
+
+def test_initial_placement_by_ik_for_a_given_target_world_pose():
+    model = RobotModel("cartesian6")
+    home = model.forward(model.home)
+    w_M_o = se3.transform(home[:3, :3] @ se3.so3_exp([0.1, -0.2, 0.05]), [1.2, 0.4, 1.3])
+    w_M_o_out, q0 = initial_placement(model, PAPER.c_M_o, w_M_o)
+    translation, rotation = se3.pose_error(se3.inverse(model.forward(q0)) @ w_M_o_out, PAPER.c_M_o)
+    assert translation < 1e-6 and rotation < 1e-6
+    assert not np.allclose(q0, model.home)
+
+
+@pytest.mark.parametrize("robot", ["cartesian6", "panda"])
+def test_constant_camera_twist_for_one_second_moves_camera_by_se3_exp(robot):
+    world = World(WorldConfig(robot=robot), PAPER)
+    c_T = np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25])
+    w_M_c0 = world.w_M_c()
+    for _ in range(25):  # the controller re-sends every frame, as in lockstep
+        world.command_twist(c_T)
+        world.step_frame()
+    translation, rotation = se3.pose_error(world.w_M_c(), w_M_c0 @ se3.se3_exp(c_T * 1.0))
+    world.close()
+    assert world.time == pytest.approx(1.0)
+    assert translation < 1e-3 and np.rad2deg(rotation) < 0.1
+
+
+def test_constant_joint_velocities_move_robot_as_forward_kinematics_says():
+    world = World(WorldConfig(), PAPER)
+    q0 = world.robot.q.copy()
+    qdot = np.array([0.1, -0.2, 0.05, 0.3, -0.2, 0.4])
+    for _ in range(25):
+        world.command_joint_velocities(qdot)
+        world.step_frame()
+    expected = world.model.forward(q0 + qdot * 1.0)
+    translation, rotation = se3.pose_error(world.w_M_c(), expected)
+    world.close()
+    assert translation < 1e-3 and np.rad2deg(rotation) < 0.1
+    assert np.allclose(world.robot.qdot, qdot)
+
+
+def test_joint_velocity_limits_clamp_each_axis():
+    world = World(WorldConfig(), PAPER)
+    limits = world.model.velocity_limits
+    world.command_joint_velocities(np.array([10.0, 0.0, 0.0, -10.0, 0.0, 0.0]))
+    world.step_frame()
+    world.close()
+    assert np.allclose(world.robot.qdot, [limits[0], 0, 0, -limits[3], 0, 0])
+
+
+def test_joint_position_limits_stop_the_axis():
+    world = World(WorldConfig(), PAPER)
+    for _ in range(25):  # joint_1 from -0.5 at 1.5 m/s for 1 s would reach 1.0; limit 1.5 holds
+        world.command_joint_velocities(np.array([0.0, 0.0, 0.0, 0.0, 2.5, 0.0]))
+        world.step_frame()
+    q, qdot, upper = world.robot.q, world.robot.qdot, world.model.upper
+    world.close()
+    assert q[4] == upper[4] and qdot[4] == 0.0
+
+
+def test_camera_twist_beyond_joint_limits_is_scaled_keeping_direction():
+    world = World(WorldConfig(), PAPER)
+    c_T = np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])  # 5 m/s along the optical axis: joint_1 saturates
+    w_M_c0 = world.w_M_c()
+    world.command_twist(c_T)
+    world.step_frame()
+    moved = se3.inverse(w_M_c0) @ world.w_M_c()
+    world.close()
+    assert np.allclose(moved[:3, 3], [0.0, 0.0, 1.5 * world.period], atol=1e-9)
+
+
+def test_bad_joint_commands_are_refused_and_robot_holds_still():
+    world = World(WorldConfig(), PAPER)
+    world.command_joint_velocities(np.full(6, 0.1))
+    for bad in (np.zeros(5), np.array([0.1, np.nan, 0, 0, 0, 0]), np.array([np.inf, 0, 0, 0, 0, 0])):
+        with pytest.raises(ValueError):
+            world.command_joint_velocities(bad)
+    q0 = world.robot.q.copy()
+    world.step_frame()
+    world.close()
+    assert np.array_equal(world.robot.q, q0)
+
+
+def test_command_times_out_after_command_timeout_of_sim_time():
+    world = World(WorldConfig(command_timeout=0.2), PAPER)
+    world.command_joint_velocities(np.array([0.1, 0, 0, 0, 0, 0]))
+    q0 = world.robot.q[0]
+    for _ in range(10):  # 0.4 s of sim time, the command was sent once
+        world.step_frame()
+    travelled = world.robot.q[0] - q0
+    world.close()
+    assert travelled == pytest.approx(0.1 * 0.2, abs=1e-12)
+    assert world.command is None
+
+
+def test_physics_rate_below_240_hz_is_refused():
+    with pytest.raises(ValueError, match="240"):
+        World(WorldConfig(rate_hz=25.0, substeps=5), PAPER)
+
+
+def test_two_worlds_with_same_seed_and_commands_are_identical():
+    runs = []
+    for _ in range(2):
+        world = World(WorldConfig(noise_stddev=2.0, seed=3), PAPER)
+        frames = []
+        for k in range(3):
+            frames.append((world.render(), world.c_M_o()))
+            world.command_twist(np.array([0.05, 0.0, 0.1, 0.0, 0.1, 0.0]) * (k + 1))
+            world.step_frame()
+        world.close()
+        runs.append(frames)
+    for (image_a, pose_a), (image_b, pose_b) in zip(*runs):
+        assert np.array_equal(image_a, image_b) and np.array_equal(pose_a, pose_b)
