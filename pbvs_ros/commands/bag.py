@@ -1,0 +1,188 @@
+"""`pbvs bag record|play|info|reindex`: rosbag2-compatible MCAP bags, the way `ros2 bag` works.
+
+record and play run the `recorder` / `player` node in this process, with the flags turned into
+node parameters (`--ros-args -p`), so `pbvs bag ...` and `ros2 run pbvs_ros recorder|player`
+behave the same.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from datetime import datetime
+from typing import Any
+
+HELP = "record, play, inspect and reindex rosbag2-compatible MCAP bags (like ros2 bag)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bag_command", metavar="VERB", required=True)
+
+    record = sub.add_parser("record", help="record topics to a bag", description="record topics to a bag (Ctrl-C stops and finalizes it)")
+    record.add_argument("topics", nargs="*", help="topics to record")
+    record.add_argument("-a", "--all", action="store_true", help="record every topic")
+    record.add_argument("-e", "--regex", default="", help="also record topics matching this regular expression")
+    record.add_argument("-x", "--exclude-regex", default="", help="do not record topics matching this regular expression")
+    record.add_argument("--include-hidden-topics", action="store_true", help="with --all/--regex, include hidden topics")
+    record.add_argument("-o", "--output", default="", help="bag directory (default bags/rosbag2_<date>)")
+    record.add_argument("--overwrite", action="store_true", help="replace an existing bag at --output")
+    record.add_argument("-b", "--max-bag-size", type=int, default=0, help="split files beyond this size [bytes] (0: never)")
+    record.add_argument("-d", "--max-bag-duration", type=float, default=0.0, help="split files beyond this duration [s] (0: never)")
+    record.add_argument("--compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression")
+    record.add_argument("--chunk-size", type=int, default=1024 * 1024, help="MCAP chunk size [bytes]")
+    record.add_argument("--use-sim-time", action="store_true", help="log_time from /clock")
+    record.set_defaults(bag_run=_record)
+
+    play = sub.add_parser("play", help="replay a bag", description="replay a bag directory or .mcap file with its timing")
+    play.add_argument("bag", help="bag directory or .mcap file")
+    play.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor")
+    play.add_argument("-l", "--loop", action="store_true", help="play again and again")
+    play.add_argument("--topics", nargs="+", default=[], help="play only these topics")
+    play.add_argument("--start-offset", type=float, default=0.0, help="skip this much of the beginning [s]")
+    play.add_argument("--clock", type=float, nargs="?", const=40.0, default=0.0, metavar="HZ", help="publish /clock (default 40 Hz)")
+    play.add_argument("-d", "--delay", type=float, default=0.0, help="wait before playing [s]")
+    play.add_argument("-m", "--remap", nargs="+", default=[], metavar="OLD:=NEW", help="remap topics")
+    play.add_argument("-p", "--start-paused", action="store_true", help="start paused (~/resume service)")
+    play.add_argument("--qos-reliability", choices=("reliable", "best_effort"), default="", help="override every topic's reliability")
+    play.add_argument("--qos-durability", choices=("volatile", "transient_local"), default="", help="override every topic's durability")
+    play.add_argument("--qos-depth", type=int, default=10, help="publisher history depth")
+    play.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N", help="wait for N subscribers per topic before playing")
+    play.set_defaults(bag_run=_play)
+
+    info = sub.add_parser("info", help="print a bag's files, times and topics", description="like ros2 bag info")
+    info.add_argument("bag", help="bag directory or .mcap file")
+    info.set_defaults(bag_run=_info)
+
+    reindex = sub.add_parser(
+        "reindex", help="rebuild metadata.yaml; recover killed recordings",
+        description="rebuild metadata.yaml from the .mcap files; a truncated file is rewritten from its complete chunks",
+    )
+    reindex.add_argument("bag", help="bag directory")
+    reindex.add_argument("--no-recover", action="store_true", help="fail on a truncated file instead of recovering it")
+    reindex.set_defaults(bag_run=_reindex)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pbvs_ros import bag
+
+    try:
+        return args.bag_run(args)
+    except bag.BagError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+
+
+def ros_args(params: dict[str, Any], remaps: list[str] = ()) -> list[str]:
+    """--ros-args for a node: each value as JSON, which the ROS parameter parser reads as YAML."""
+    argv = ["--ros-args"]
+    for name, value in params.items():
+        argv += ["-p", f"{name}:={json.dumps(value)}"]
+    for rule in remaps:
+        if ":=" not in rule:
+            raise SystemExit(f"error: remap {rule!r} is not OLD:=NEW")
+        argv += ["-r", rule]
+    return argv
+
+
+def _record(args: argparse.Namespace) -> int:
+    from pbvs_ros.nodes import recorder
+
+    params: dict[str, Any] = {
+        "all_topics": args.all,
+        "regex": args.regex,
+        "exclude_regex": args.exclude_regex,
+        "include_hidden_topics": args.include_hidden_topics,
+        "output": args.output,
+        "overwrite": args.overwrite,
+        "max_bag_size": args.max_bag_size,
+        "max_bag_duration": float(args.max_bag_duration),
+        "compression": args.compression,
+        "chunk_size": args.chunk_size,
+        "use_sim_time": args.use_sim_time,
+    }
+    if args.topics:
+        params["topics"] = list(args.topics)
+    return recorder.main(ros_args(params))
+
+
+def _play(args: argparse.Namespace) -> int:
+    from pbvs_ros.nodes import player
+
+    params: dict[str, Any] = {
+        "bag": args.bag,
+        "rate": float(args.rate),
+        "loop": args.loop,
+        "start_offset": float(args.start_offset),
+        "clock": float(args.clock),
+        "delay": float(args.delay),
+        "start_paused": args.start_paused,
+        "qos_reliability": args.qos_reliability,
+        "qos_durability": args.qos_durability,
+        "qos_depth": args.qos_depth,
+        "wait_for_subscribers": args.wait_for_subscribers,
+    }
+    if args.topics:
+        params["topics"] = list(args.topics)
+    return player.main(ros_args(params, args.remap))
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
+def _stamp(ns: int) -> str:
+    seconds, rest = divmod(ns, 1_000_000_000)
+    return f"{datetime.fromtimestamp(seconds).strftime('%b %d %Y %H:%M:%S')}.{rest:09d} ({seconds}.{rest:09d})"
+
+
+def format_info(bag_: Any) -> str:
+    """The text of `ros2 bag info` for an open bag.Bag."""
+    label = 19
+    lines = [""]
+    names = [str(p.relative_to(bag_.directory)) for p in bag_.files]
+    lines.append(f"{'Files:':<{label}}{names[0]}")
+    lines += [" " * label + name for name in names[1:]]
+    duration = bag_.duration
+    lines += [
+        f"{'Bag size:':<{label}}{_size(bag_.size)}",
+        f"{'Storage id:':<{label}}mcap",
+        f"{'ROS Distro:':<{label}}{bag_.ros_distro}",
+        f"{'Duration:':<{label}}{duration // 1_000_000_000}.{duration % 1_000_000_000:09d}s",
+        f"{'Start:':<{label}}{_stamp(bag_.start_time)}",
+        f"{'End:':<{label}}{_stamp(bag_.end_time)}",
+        f"{'Messages:':<{label}}{bag_.message_count}",
+    ]
+    topics = [
+        f"Topic: {t.name} | Type: {t.type} | Count: {t.message_count} | Serialization Format: {t.serialization_format}"
+        for t in bag_.topics
+    ]
+    lines.append(f"{'Topic information:':<{label}}{topics[0] if topics else ''}")
+    lines += [" " * label + t for t in topics[1:]]
+    lines.append(f"{'Service:':<{label}}0")
+    lines.append(f"{'Service information:':<{label}}")
+    return "\n".join(lines)
+
+
+def _info(args: argparse.Namespace) -> int:
+    from pbvs_ros import bag
+
+    with bag.Bag(args.bag) as opened:
+        print(format_info(opened))
+    return 0
+
+
+def _reindex(args: argparse.Namespace) -> int:
+    from pbvs_ros import bag
+
+    metadata, recoveries = bag.reindex(args.bag, recover=not args.no_recover)
+    for r in recoveries:
+        print(
+            f"recovered {r.path}: {r.messages_kept} messages in {r.chunks_kept} complete chunks, "
+            f"{r.bytes_dropped} bytes of an unfinished chunk dropped (original kept as {r.backup})"
+        )
+    print(f"wrote {args.bag}/{bag.METADATA_FILE}: {metadata['message_count']} messages in {len(metadata['files'])} files")
+    return 0

@@ -1,0 +1,78 @@
+"""What the recorder and player nodes share: a main() that finishes the bag on SIGINT and SIGTERM,
+string-array parameters, and message classes from type names.
+
+rclpy's own signal handling shuts the context down from inside the handler; here the handlers only
+set a flag, the executor spins in short slices, and the node is destroyed (bag finalized) in the
+main thread once the flag is seen, so no write is ever interrupted half-way.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import threading
+from typing import Any, Callable, Sequence
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+from pbvs_ros import bag, msgdefs
+
+
+def declare_string_array(node: Node, name: str, description: str) -> list[str]:
+    """Declare a string-array parameter whose default is empty (rclpy cannot infer [] 's type)."""
+    descriptor = ParameterDescriptor(description=description, type=ParameterType.PARAMETER_STRING_ARRAY)
+    node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
+    try:
+        return [str(v) for v in (node.get_parameter(name).value or [])]
+    except ParameterUninitializedException:
+        return []
+
+
+def message_class(type_name: str) -> type:
+    """The Python class of `pkg/msg/Type` (ImportError / AttributeError when not installed)."""
+    package, namespace, name = msgdefs.split_type_name(type_name)
+    return getattr(importlib.import_module(f"{package}.{namespace}"), name)
+
+
+def run(
+    node_factory: Callable[[], Node],
+    args: Sequence[str] | None = None,
+    finished: Callable[[Node], bool] | None = None,
+) -> int:
+    """init, create the node, spin until SIGINT/SIGTERM (or `finished(node)`), destroy, shutdown.
+
+    A node whose construction fails with a BagError/ValueError/OSError (bad parameter, existing bag)
+    prints the reason and returns 1, without a traceback.
+    """
+    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous: dict[int, Any] = {}
+    if in_main_thread:
+        for number in (signal.SIGINT, signal.SIGTERM):
+            previous[number] = signal.signal(number, lambda *_: stop.set())
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok() and not (finished is not None and finished(node)):
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(node)
+    except (bag.BagError, ValueError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,198 @@
+"""`recorder` node: records topics to a rosbag2-compatible MCAP bag, the serialized bytes as received.
+
+Topics: `topics` (explicit names), or `all_topics`, or `regex`; minus `exclude_regex`. The graph is
+polled every `discovery_period`; a selected topic is subscribed (raw, no deserialization) as soon as
+it has a publisher, with the QoS rosbag2 requests for the publishers' offers: reliable if every
+publisher is reliable, else best effort; transient local if every publisher is, else volatile.
+The channel stores the publishers' offered profiles and their type hash.
+
+log_time = receive time on the node clock (sim time with use_sim_time), publish_time = the DDS
+source timestamp. SIGINT / SIGTERM finish the bag (summary, metadata.yaml); after a SIGKILL,
+`pbvs bag reindex BAG` keeps every complete chunk.
+
+Services (std_srvs/Trigger): `~/counts` answers JSON {topic: messages recorded} of the subscribed
+topics (a launcher polls it to know every topic is subscribed), `~/split` starts the next file.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+import sys
+import time
+from datetime import datetime
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+from std_srvs.srv import Trigger
+
+from pbvs_ros import bag
+from pbvs_ros.nodes._bagnode import declare_string_array, message_class, run
+from pbvs_ros.nodes._ros import Param, declare
+
+PARAMS = [
+    Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>"),
+    Param("all_topics", False, "record every topic (hidden ones only with include_hidden_topics)"),
+    Param("regex", "", "also record the topics whose full name matches this regular expression"),
+    Param("exclude_regex", "", "do not record the topics whose full name matches this regular expression"),
+    Param("include_hidden_topics", False, "with all_topics or regex, also record hidden topics (a name part starting with _)"),
+    Param("compression", "none", "MCAP chunk compression", choices=bag.COMPRESSIONS),
+    Param("chunk_size", bag.DEFAULT_CHUNK_SIZE, "MCAP chunk size [bytes]; a SIGKILL loses at most the chunk being built", 1, 2**31),
+    Param("max_bag_size", 0, "start the next .mcap file beyond this size [bytes]; 0: never split by size", 0, 2**62),
+    Param("max_bag_duration", 0.0, "start the next .mcap file beyond this span of log time [s]; 0: never", 0.0, 1e9),
+    Param("overwrite", False, "replace an existing bag at output instead of refusing"),
+    Param("qos_depth", 100, "history depth of the recording subscriptions [messages]", 1, 100000),
+    Param("discovery_period", 0.1, "period of the graph polling for new topics and publishers [s]", 0.01, 60.0),
+]
+
+
+def default_output() -> str:
+    """bags/rosbag2_<date>, rosbag2's default bag name, under the project's bags/ folder."""
+    return os.path.join("bags", datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+
+
+def offered_profile(qos: QoSProfile) -> dict[str, Any]:
+    """A publisher's QoS as rclpy reports it -> rosbag2 version-9 profile dict."""
+    return bag.qos_profile(
+        history=int(qos.history),
+        depth=int(qos.depth),
+        reliability=int(qos.reliability),
+        durability=int(qos.durability),
+        deadline_ns=qos.deadline.nanoseconds,
+        lifespan_ns=qos.lifespan.nanoseconds,
+        liveliness=int(qos.liveliness),
+        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions,
+    )
+
+
+def request_for_offers(offers: list[QoSProfile], depth: int) -> QoSProfile:
+    """rosbag2's Rosbag2QoS::adapt_request_to_offers: a request compatible with every publisher."""
+    reliable = bool(offers) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+    latched = bool(offers) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+class Recorder(Node):
+    """Subscribes raw to the selected topics and writes every message to a BagWriter."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("recorder", **node_kwargs)
+        self.writer: bag.BagWriter | None = None
+        self.p = declare(self, PARAMS)
+        topics = declare_string_array(self, "topics", "topics to record (full names); empty: see all_topics and regex")
+        self.topics = {self.resolve_topic_name(t, only_expand=True) for t in topics}
+        self.regex = re.compile(self.p["regex"]) if self.p["regex"] else None
+        self.exclude = re.compile(self.p["exclude_regex"]) if self.p["exclude_regex"] else None
+        if not (self.topics or self.p["all_topics"] or self.regex):
+            raise ValueError("nothing to record: give topics, all_topics:=true or a regex")
+        self.writer = bag.BagWriter(
+            self.p["output"] or default_output(),
+            compression=self.p["compression"],
+            chunk_size=self.p["chunk_size"],
+            max_bag_size=self.p["max_bag_size"],
+            max_bag_duration=int(self.p["max_bag_duration"] * 1e9),
+            overwrite=self.p["overwrite"],
+        )
+        self.subscribed: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._progress = sys.stderr.isatty()
+        self._started = time.monotonic()
+        self.create_service(Trigger, "~/counts", self._on_counts)
+        self.create_service(Trigger, "~/split", self._on_split)
+        self.create_timer(self.p["discovery_period"], self._discover)
+        if self._progress:
+            self.create_timer(0.5, self._print_progress)
+        self.get_logger().info(f"recording to {self.writer.path}")
+        self._discover()
+
+    def selected(self, topic: str) -> bool:
+        """Whether a topic of the graph is to be recorded."""
+        if self.exclude is not None and self.exclude.fullmatch(topic):
+            return False
+        if topic in self.topics:
+            return True
+        if topic_or_service_is_hidden(topic) and not self.p["include_hidden_topics"]:
+            return False
+        return self.p["all_topics"] or (self.regex is not None and self.regex.fullmatch(topic) is not None)
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subscribed or topic in self._skipped or not self.selected(topic):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # the offers decide the QoS: wait for a publisher
+            if len(types) > 1:
+                self.get_logger().warning(f"{topic} has several types {types}; recording it as {types[0]}")
+            self._subscribe(topic, types[0], publishers)
+
+    def _subscribe(self, topic: str, type_name: str, publishers: list[Any]) -> None:
+        try:
+            msg_type = message_class(type_name)
+        except (ImportError, AttributeError, ValueError) as error:
+            self.get_logger().error(f"not recording {topic}: type {type_name} is not installed ({error})")
+            self._skipped.add(topic)
+            return
+        offers = [info.qos_profile for info in publishers]
+        hashes = {str(info.topic_type_hash) for info in publishers} - {"INVALID"}
+        self.writer.add_topic(
+            topic, type_name, [offered_profile(q) for q in offers], sorted(hashes)[0] if hashes else ""
+        )
+        callback = functools.partial(self._on_message, topic)
+        self.subscribed[topic] = self.create_subscription(
+            msg_type, topic, callback, request_for_offers(offers, self.p["qos_depth"]), raw=True
+        )
+        self.get_logger().info(f"subscribed to {topic} [{type_name}]")
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        now = self.get_clock().now().nanoseconds
+        try:
+            self.writer.write(
+                topic, data, now, info.get("source_timestamp") or now, info.get("publication_sequence_number") or 0
+            )
+        except (bag.BagError, OSError) as error:
+            self.get_logger().error(f"lost a message on {topic}: {error}")
+
+    def _on_counts(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        counts = self.writer.counts()
+        response.success = True
+        response.message = json.dumps({topic: counts.get(topic, 0) for topic in self.subscribed})
+        return response
+
+    def _on_split(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.writer.split()
+        response.success = True
+        response.message = str(self.writer.path / self.writer.files[-1].path)
+        return response
+
+    def _print_progress(self) -> None:
+        elapsed = time.monotonic() - self._started
+        size = self.writer.size() / 2**20
+        line = f"[RECORDING] {elapsed:7.1f} s  {self.writer.message_count} messages  {size:.1f} MiB  {len(self.subscribed)} topics"
+        print(f"\r{line}", end="", file=sys.stderr, flush=True)
+
+    def destroy_node(self) -> None:
+        if self.writer is not None and not self.writer.closed:
+            metadata = self.writer.close()
+            if self._progress:
+                print(file=sys.stderr)
+            counts = ", ".join(f"{t['topic_metadata']['name']}: {t['message_count']}" for t in metadata["topics_with_message_count"])
+            self.get_logger().info(f"wrote {metadata['message_count']} messages to {self.writer.path} ({counts})")
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(Recorder, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
