@@ -1,0 +1,292 @@
+"""`sim`: the PyBullet robot + camera simulator on DDS (DESIGN.md topics), owning sim time.
+
+Publishes, per frame k (stamp t_k = k / rate_hz of sim time, starting at 0), in this order:
+/clock, /joint_states, /camera/camera_info, /camera/image_raw (mono8, camera_optical_frame),
+/sim/target_pose_true (the true c_M_o, camera_optical_frame). All publishers are RELIABLE,
+KEEP_LAST 10, VOLATILE: a recorder loses nothing in lockstep, and best-effort subscribers
+(sensor-data QoS) still match. The command subscriptions are RELIABLE, depth 10: publish commands
+with the default (reliable) QoS.
+
+Executes /cmd_twist (camera twist in camera_optical_frame) and /joint_velocity_controller/commands
+(joint velocities in /joint_states order); a bad command is refused with a warning and the robot
+holds still; no command for `command_timeout` of sim time stops the robot.
+
+`lockstep: true`: after publishing frame k, wait (wall time, at most `lockstep_timeout`) for its
+answer - a /cmd_twist whose header stamp equals t_k, or any joint command received after frame k
+was published - then execute the command for one period and render frame k + 1. Twists stamped
+otherwise do not answer and are ignored in lockstep (so runs are reproducible). `lockstep: false`:
+frames at `rate_hz` of wall time, every command applied as it arrives.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, Sequence
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray
+
+from pbvs_ros import scenario as scenarios
+from pbvs_ros import se3
+from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.kinematics import ROBOTS
+from pbvs_ros.nodes._ros import Param, declare, matrix_to_pose, twist_to_array
+from pbvs_ros.sim.world import World, WorldConfig
+from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
+
+CAMERA_FRAME = "camera_optical_frame"
+PLACEMENTS = ("home", "world_pose")
+# after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
+DRAIN_SECONDS = 0.5
+STARTUP_SETTLE_SECONDS = 0.2
+
+PARAMS = [
+    Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True),
+    Param("scenario", "paper-exp", "scenario name (config/scenarios) or YAML path: the initial c_M_o", read_only=True),
+    Param("rate_hz", 25.0, "camera frame rate [Hz]; one frame = one command period", 0.1, 1000.0, read_only=True),
+    Param("physics_substeps", 10, "physics substeps per frame; rate_hz * physics_substeps >= 240 Hz", 1, 1000, read_only=True),
+    Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True),
+    Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
+    Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
+    Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
+    Param("max_frames", 0, "stop after this many frames (0 = unlimited)", 0, 2**31 - 1, read_only=True),
+    Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
+    Param("camera.fy", 800.0, "focal length fy [px]", 1.0, 1e5, read_only=True),
+    Param("camera.cx", 319.5, "principal point cx [px] (centre of column 0 at u = 0)", -1e5, 1e5, read_only=True),
+    Param("camera.cy", 239.5, "principal point cy [px] (centre of row 0 at v = 0)", -1e5, 1e5, read_only=True),
+    Param("camera.width", 640, "image width [px]", 1, 10000, read_only=True),
+    Param("camera.height", 480, "image height [px]", 1, 10000, read_only=True),
+    Param("camera.supersampling", 4, "anti-aliasing: sub-pixels per pixel side", 1, 16, read_only=True),
+    Param("noise_stddev", 0.0, "Gaussian pixel noise standard deviation [grey levels]", 0.0, 255.0, read_only=True),
+    Param("seed", 0, "seed of the pixel noise", 0, 2**31 - 1, read_only=True),
+    Param("target.points", [float(v) for v in regular_tetrahedron().reshape(-1)], "LED centres in the target frame, x y z per LED [m]", read_only=True),
+    Param("target.led_radii", [float(v) for v in DEFAULT_LED_RADII], "LED sphere radii [m], one per point", read_only=True),
+    Param("target.placement", "home", "home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot)", choices=PLACEMENTS, read_only=True),
+    Param("target.world_pose", [1.2, 0.3, 1.2, -1.2091995761561452, 1.2091995761561452, -1.2091995761561452], "target pose in the world: x y z [m], rotation vector [rad] (target.placement world_pose)", read_only=True),
+    Param("hand_eye.use_default", True, "use the robot's default hand-eye transform (ignore hand_eye.translation/rotation)", read_only=True),
+    Param("hand_eye.translation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link [m]", read_only=True),
+    Param("hand_eye.rotation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link, rotation vector [rad]", read_only=True),
+]
+
+
+def _vector(value: Any, size: int, name: str) -> np.ndarray:
+    vector = np.asarray(value, float)
+    if vector.shape != (size,) or not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name} must be {size} finite numbers, got {value!r}")
+    return vector
+
+
+def world_config(values: dict[str, Any]) -> WorldConfig:
+    """The WorldConfig of the node's parameter values; ValueError with the reason."""
+    intrinsics = CameraIntrinsics(
+        fx=values["camera.fx"], fy=values["camera.fy"], cx=values["camera.cx"], cy=values["camera.cy"],
+        width=values["camera.width"], height=values["camera.height"],
+    )
+    f_M_c = None
+    if not values["hand_eye.use_default"]:
+        f_M_c = se3.transform(
+            se3.so3_exp(_vector(values["hand_eye.rotation"], 3, "hand_eye.rotation")),
+            _vector(values["hand_eye.translation"], 3, "hand_eye.translation"),
+        )
+    w_M_o = None
+    if values["target.placement"] == "world_pose":
+        pose = _vector(values["target.world_pose"], 6, "target.world_pose")
+        w_M_o = se3.transform(se3.so3_exp(pose[3:]), pose[:3])
+    elif values["target.placement"] != "home":
+        raise ValueError(f"target.placement must be one of {PLACEMENTS}")
+    return WorldConfig(
+        robot=values["robot"],
+        f_M_c=f_M_c,
+        intrinsics=intrinsics,
+        target=TargetModel.from_parameters(values["target.points"], values["target.led_radii"]),
+        w_M_o=w_M_o,
+        rate_hz=float(values["rate_hz"]),
+        substeps=int(values["physics_substeps"]),
+        command_timeout=float(values["command_timeout"]),
+        noise_stddev=float(values["noise_stddev"]),
+        seed=int(values["seed"]),
+        supersampling=int(values["camera.supersampling"]),
+    )
+
+
+def stamp_of(nanoseconds: int) -> Time:
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def camera_info(intrinsics: CameraIntrinsics, stamp: Time) -> CameraInfo:
+    """plumb_bob, zero distortion, k = p[:3, :3], r = I."""
+    msg = CameraInfo()
+    msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
+    msg.height, msg.width = intrinsics.height, intrinsics.width
+    msg.distortion_model = "plumb_bob"
+    msg.d = [0.0] * 5
+    K = intrinsics.K
+    msg.k = [float(v) for v in K.reshape(-1)]
+    msg.r = [float(v) for v in np.eye(3).reshape(-1)]
+    msg.p = [float(v) for v in np.hstack([K, np.zeros((3, 1))]).reshape(-1)]
+    return msg
+
+
+class SimNode(Node):
+    """Parameters, publishers and command subscriptions around a pbvs_ros.sim.world.World."""
+
+    def __init__(self) -> None:
+        super().__init__("sim")
+        self.values = declare(self, PARAMS)
+        self.scenario = scenarios.load(self.values["scenario"])
+        self.world = World(world_config(self.values), self.scenario)
+        self.period_ns = round(1e9 / self.values["rate_hz"])
+        self.lockstep = bool(self.values["lockstep"])
+        self.awaiting: Time | None = None  # stamp of the frame whose answer lockstep waits for
+        self.answered = False
+
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=10,
+            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+        )
+        self.clock_pub = self.create_publisher(Clock, "/clock", qos)
+        self.joint_pub = self.create_publisher(JointState, "/joint_states", qos)
+        self.info_pub = self.create_publisher(CameraInfo, "/camera/camera_info", qos)
+        self.image_pub = self.create_publisher(Image, "/camera/image_raw", qos)
+        self.truth_pub = self.create_publisher(PoseStamped, "/sim/target_pose_true", qos)
+        self.command_subs = [
+            self.create_subscription(TwistStamped, "/cmd_twist", self.on_twist, qos),
+            self.create_subscription(Float64MultiArray, "/joint_velocity_controller/commands", self.on_joint_command, qos),
+        ]
+        self.get_logger().info(
+            f"{self.values['robot']} joints {self.world.joint_names}, scenario {self.scenario.name}, "
+            f"{'lockstep' if self.lockstep else 'free-run'} at {self.values['rate_hz']:g} Hz"
+        )
+
+    # --- commands ----------------------------------------------------------------------------
+
+    def on_twist(self, msg: TwistStamped) -> None:
+        answers = self.awaiting is not None and msg.header.stamp == self.awaiting
+        if self.lockstep and not answers:
+            self.get_logger().warn(
+                f"lockstep: /cmd_twist stamped {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} answers no "
+                "pending frame: ignored", throttle_duration_sec=1.0,
+            )
+            return
+        if msg.header.frame_id not in ("", CAMERA_FRAME):
+            self.get_logger().warn(f"/cmd_twist in frame {msg.header.frame_id!r}, not {CAMERA_FRAME}: refused, robot stops")
+            self.world.stop()
+        else:
+            try:
+                self.world.command_twist(twist_to_array(msg.twist))
+            except ValueError as error:
+                self.get_logger().warn(f"/cmd_twist refused ({error}): robot holds still")
+        self.answered = self.answered or answers
+
+    def on_joint_command(self, msg: Float64MultiArray) -> None:
+        try:
+            self.world.command_joint_velocities(np.asarray(msg.data, float))
+        except ValueError as error:
+            self.get_logger().warn(f"joint command refused ({error}): robot holds still")
+        self.answered = self.answered or self.awaiting is not None
+
+    # --- frames ------------------------------------------------------------------------------
+
+    def publish_frame(self) -> None:
+        """Render the current frame and publish it, its camera info, joint states, truth and clock."""
+        stamp = stamp_of(self.world.frame * self.period_ns)
+        self.clock_pub.publish(Clock(clock=stamp))
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = self.world.joint_names
+        joints.position = [float(v) for v in self.world.robot.q]
+        joints.velocity = [float(v) for v in self.world.robot.qdot]
+        self.joint_pub.publish(joints)
+        intrinsics = self.world.config.intrinsics
+        self.info_pub.publish(camera_info(intrinsics, stamp))
+        pixels = self.world.render()
+        image = Image()
+        image.header.stamp, image.header.frame_id = stamp, CAMERA_FRAME
+        image.height, image.width = pixels.shape
+        image.encoding, image.is_bigendian, image.step = "mono8", 0, pixels.shape[1]
+        image.data = pixels.tobytes()
+        truth = PoseStamped()
+        truth.header.stamp, truth.header.frame_id = stamp, CAMERA_FRAME
+        truth.pose = matrix_to_pose(self.world.c_M_o())
+        self.awaiting, self.answered = stamp, False
+        self.image_pub.publish(image)
+        self.truth_pub.publish(truth)
+
+    def connected(self) -> bool:
+        """An image subscriber is matched, and in lockstep a command publisher too."""
+        if self.image_pub.get_subscription_count() == 0:
+            return False
+        return not self.lockstep or any(sub.get_publisher_count() > 0 for sub in self.command_subs)
+
+    def run(self, executor: SingleThreadedExecutor) -> None:
+        """Frame loop: publish, wait (lockstep: the answer; free-run: the next wall deadline), step."""
+        max_frames = int(self.values["max_frames"])
+        # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
+        deadline = time.monotonic() + float(self.values["startup_timeout"])
+        while rclpy.ok() and not self.connected() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+        if self.connected():  # the same participants' other endpoints match within moments
+            settle = time.monotonic() + STARTUP_SETTLE_SECONDS
+            while rclpy.ok() and time.monotonic() < settle:
+                executor.spin_once(timeout_sec=0.02)
+        start = time.monotonic()
+        while rclpy.ok() and (max_frames == 0 or self.world.frame < max_frames):
+            self.publish_frame()
+            if self.lockstep:
+                deadline = time.monotonic() + float(self.get_parameter("lockstep_timeout").value)
+                while rclpy.ok() and not self.answered and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
+                if not self.answered:
+                    self.get_logger().warn(
+                        f"lockstep: no command answered frame {self.world.frame} within the timeout",
+                        throttle_duration_sec=5.0,
+                    )
+            else:
+                deadline = start + (self.world.frame + 1) / self.values["rate_hz"]
+                while rclpy.ok() and time.monotonic() < deadline:
+                    executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+            self.awaiting = None
+            self.world.step_frame()
+        drain = time.monotonic() + DRAIN_SECONDS
+        while rclpy.ok() and time.monotonic() < drain:
+            executor.spin_once(timeout_sec=0.05)
+
+    def destroy_node(self) -> None:
+        self.world.close()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """init, run the frame loop, clean shutdown on SIGINT/SIGTERM or after max_frames."""
+    rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into a shutdown
+    node = None
+    try:
+        node = SimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.run(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        if node is None:
+            print(f"sim: {error}", file=sys.stderr)
+            rclpy.try_shutdown()
+            return 2
+        raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,167 @@
+"""The `sim` node in its own process, seen over DDS: topics, frames, stamps, lockstep, refusals."""
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray
+
+from pbvs_ros import se3
+from pbvs_ros.camera import CameraIntrinsics, project
+from pbvs_ros.nodes._ros import array_to_twist, pose_to_matrix
+from pbvs_ros.target import TargetModel
+from rosproc import Listener, listening, running_node
+
+TOPICS = [
+    ("/camera/image_raw", Image),
+    ("/camera/camera_info", CameraInfo),
+    ("/joint_states", JointState),
+    ("/sim/target_pose_true", PoseStamped),
+    ("/clock", Clock),
+]
+RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+CARTESIAN6_JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def as_array(image: Image) -> np.ndarray:
+    return np.frombuffer(bytes(image.data), np.uint8).reshape(image.height, image.width)
+
+
+def blob_barycenters(image: np.ndarray, around: np.ndarray, half: int = 10) -> np.ndarray:
+    """Intensity-weighted barycenter (u, v) of the pixels within `half` of each expected point (N, 2)."""
+    out = []
+    for u, v in around:
+        u0, v0 = int(round(u)) - half, int(round(v)) - half
+        window = image[v0 : v0 + 2 * half + 1, u0 : u0 + 2 * half + 1].astype(float)
+        vv, uu = np.mgrid[v0 : v0 + window.shape[0], u0 : u0 + window.shape[1]]
+        out.append([(uu * window).sum() / window.sum(), (vv * window).sum() / window.sum()])
+    return np.array(out)
+
+
+def listen(listener: Listener) -> None:
+    for topic, msg_type in TOPICS:
+        listener.subscribe(topic, msg_type, RELIABLE)
+
+
+@pytest.fixture(scope="module")
+def free_run(tmp_path_factory):
+    """Messages of a free-running sim (its first ~1.5 s), collected once for the topic tests."""
+    log = str(tmp_path_factory.mktemp("sim") / "sim.log")
+    with listening(name="free_run_listener") as listener:
+        listen(listener)
+        with running_node("sim", params={"lockstep": False, "max_frames": 30}, log_path=log) as process:
+            listener.wait_for_count("/sim/target_pose_true", 30, timeout=30.0)
+            process.wait(30.0)
+        yield {topic: listener.received(topic) for topic, _ in TOPICS}
+
+
+def test_sim_publishes_every_topic_with_frames_and_one_stamp_per_frame(free_run):
+    images, infos, truths = free_run["/camera/image_raw"], free_run["/camera/camera_info"], free_run["/sim/target_pose_true"]
+    assert len(images) == len(infos) == len(truths) == 30
+    for image, info, truth in zip(images, infos, truths):
+        assert image.header.frame_id == info.header.frame_id == truth.header.frame_id == "camera_optical_frame"
+        assert image.header.stamp == info.header.stamp == truth.header.stamp
+        assert image.encoding == "mono8" and (image.width, image.height, image.step) == (640, 480, 640)
+    stamps = [stamp_ns(image.header.stamp) for image in images]
+    assert stamps == [k * 40_000_000 for k in range(30)]  # sim time from 0, 25 Hz
+    assert [stamp_ns(c.clock) for c in free_run["/clock"]] == stamps
+    joints = free_run["/joint_states"]
+    assert [stamp_ns(j.header.stamp) for j in joints] == stamps
+    assert list(joints[0].name) == CARTESIAN6_JOINTS and len(joints[0].position) == 6
+
+
+def test_camera_info_is_plumb_bob_with_k_equal_to_p_left_block(free_run):
+    info = free_run["/camera/camera_info"][0]
+    K, P = np.reshape(info.k, (3, 3)), np.reshape(info.p, (3, 4))
+    assert info.distortion_model == "plumb_bob" and list(info.d) == [0.0] * 5
+    assert np.array_equal(K, P[:, :3]) and np.array_equal(P[:, 3], np.zeros(3))
+    assert np.array_equal(K, CameraIntrinsics().K)
+
+
+def test_leds_appear_where_camera_info_and_true_pose_project_them(free_run):
+    model = TargetModel.default()
+    for image, info, truth in list(zip(*(free_run[t] for t in ("/camera/image_raw", "/camera/camera_info", "/sim/target_pose_true"))))[::10]:
+        K = CameraIntrinsics.from_K(np.reshape(info.k, (3, 3)), info.width, info.height)
+        c_M_o = pose_to_matrix(truth.pose)
+        expected = project(K, model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3])
+        measured = blob_barycenters(as_array(image), expected)
+        assert np.abs(measured - expected).max() < 0.2
+
+
+def test_free_run_true_pose_is_the_scenario_initial_pose_when_no_command(free_run):
+    c_M_o = pose_to_matrix(free_run["/sim/target_pose_true"][-1].pose)
+    translation, rotation = se3.pose_error(c_M_o, se3.transform(np.eye(3), [-0.253, -0.101, 1.5]))
+    assert translation < 1e-6 and rotation < 1e-6
+
+
+def run_lockstep_controller(c_T: np.ndarray, frames: int, log: str, seed: int = 5) -> tuple[list, list]:
+    """Act as the controller: answer each frame with c_T stamped with its stamp; (images, truths)."""
+    params = {"lockstep": True, "lockstep_timeout": 5.0, "max_frames": frames, "noise_stddev": 2.0, "seed": seed}
+    with listening(name="lockstep_controller") as listener:
+        listen(listener)
+        publisher = listener.publisher("/cmd_twist", TwistStamped, RELIABLE)
+        answered = 0
+        with running_node("sim", params=params, log_path=log) as process:
+            deadline = time.monotonic() + 60.0
+            while answered < frames and time.monotonic() < deadline:
+                images = listener.received("/camera/image_raw")
+                if len(images) > answered:
+                    msg = TwistStamped()
+                    msg.header.stamp, msg.header.frame_id = images[answered].header.stamp, "camera_optical_frame"
+                    msg.twist = array_to_twist(c_T)
+                    publisher.publish(msg)
+                    answered += 1
+                time.sleep(0.002)
+            listener.wait_for_count("/sim/target_pose_true", frames, timeout=10.0)
+            process.wait(30.0)
+        return listener.received("/camera/image_raw"), listener.received("/sim/target_pose_true")
+
+
+def test_lockstep_frames_advance_by_the_answered_twist_and_repeat_exactly(tmp_path):
+    c_T = np.array([0.05, -0.02, 0.25, 0.0, 0.1, 0.05])
+    runs = [run_lockstep_controller(c_T, 8, str(tmp_path / f"sim{i}.log")) for i in range(2)]
+    for images, truths in runs:
+        assert len(images) == len(truths) == 8
+    # frame k sees the target after k periods of the twist: c_M_o(k) = exp(-k dt c_T) c_M_o(0)
+    truths = [pose_to_matrix(t.pose) for t in runs[0][1]]
+    for k, c_M_o in enumerate(truths):
+        expected = se3.inverse(se3.se3_exp(c_T * 0.04 * k)) @ truths[0]
+        translation, rotation = se3.pose_error(c_M_o, expected)
+        assert translation < 1e-6 and rotation < 1e-6
+    (images_a, truths_a), (images_b, truths_b) = runs
+    for a, b in zip(images_a, images_b):
+        assert a.header.stamp == b.header.stamp and bytes(a.data) == bytes(b.data)
+    for a, b in zip(truths_a, truths_b):
+        assert pose_to_matrix(a.pose).tolist() == pose_to_matrix(b.pose).tolist()
+
+
+def test_joint_commands_of_bad_length_or_nan_are_refused_and_robot_holds_still(tmp_path):
+    log = tmp_path / "sim.log"
+    with listening(name="joint_commander") as listener:
+        listener.subscribe("/joint_states", JointState, RELIABLE)
+        publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
+        with running_node("sim", params={"lockstep": False}, log_path=str(log)):
+            first = listener.wait_for_count("/joint_states", 3, timeout=30.0)[-1]
+            listener.wait_for(lambda: publisher.get_subscription_count() > 0, timeout=10.0)
+            for bad in ([0.1] * 5, [0.1, float("nan"), 0.0, 0.0, 0.0, 0.0]):
+                for _ in range(5):
+                    publisher.publish(Float64MultiArray(data=bad))
+                    time.sleep(0.04)
+            later = listener.received("/joint_states")[-1]
+            assert stamp_ns(later.header.stamp) > stamp_ns(first.header.stamp)
+            assert list(later.position) == list(first.position)
+            # a good command does move it
+            for _ in range(5):
+                publisher.publish(Float64MultiArray(data=[0.2, 0.0, 0.0, 0.0, 0.0, 0.0]))
+                time.sleep(0.04)
+            moved = listener.received("/joint_states")[-1]
+    assert moved.position[0] > first.position[0]
+    text = log.read_text()
+    assert "expected 6 joint velocities" in text and "must be finite" in text
