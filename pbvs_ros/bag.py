@@ -39,6 +39,10 @@ from mcap.writer import CompressionType, Writer
 
 from pbvs_ros import msgdefs
 
+# libyaml's emitter when PyYAML has it: metadata grows with the number of split files
+_Dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+_Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 METADATA_FILE = "metadata.yaml"
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
@@ -141,14 +145,14 @@ def dump_qos_profiles(profiles: Sequence[dict[str, Any]]) -> str:
     """The channel metadata string `offered_qos_profiles`: a YAML sequence ("" when empty)."""
     if not profiles:
         return ""
-    return yaml.safe_dump([normalize_qos(p) for p in profiles], sort_keys=False, default_flow_style=False).rstrip("\n")
+    return yaml.dump([normalize_qos(p) for p in profiles], Dumper=_Dumper, sort_keys=False, default_flow_style=False).rstrip("\n")
 
 
 def load_qos_profiles(value: str | Sequence[dict[str, Any]] | None) -> list[dict[str, Any]]:
     """Profiles from a YAML string (channel metadata, metadata.yaml <= v8) or a list (v9)."""
     if not value:
         return []
-    items = yaml.safe_load(value) if isinstance(value, str) else value
+    items = yaml.load(value, Loader=_Loader) if isinstance(value, str) else value
     if not isinstance(items, list):
         raise ValueError(f"offered_qos_profiles is not a sequence: {value!r}")
     return [normalize_qos(item) for item in items]
@@ -235,14 +239,14 @@ def bag_metadata(topics: Iterable[TopicInfo], files: Sequence[FileInfo], custom_
 
 def dump_metadata(metadata: dict[str, Any]) -> str:
     """YAML text of BagMetadata (the `serialized_metadata` of the MCAP `rosbag2` record)."""
-    return yaml.safe_dump(metadata, sort_keys=False, default_flow_style=False)
+    return yaml.dump(metadata, Dumper=_Dumper, sort_keys=False, default_flow_style=False)
 
 
 def write_metadata_file(bag_dir: str | os.PathLike, metadata: dict[str, Any]) -> Path:
     """Write `<bag_dir>/metadata.yaml` atomically (top key rosbag2_bagfile_information)."""
     path = Path(bag_dir) / METADATA_FILE
     temporary = path.with_suffix(".yaml.tmp")
-    temporary.write_text(yaml.safe_dump({"rosbag2_bagfile_information": metadata}, sort_keys=False, default_flow_style=False))
+    temporary.write_text(yaml.dump({"rosbag2_bagfile_information": metadata}, Dumper=_Dumper, sort_keys=False, default_flow_style=False))
     temporary.replace(path)
     return path
 
@@ -251,7 +255,7 @@ def read_metadata_file(bag_dir: str | os.PathLike) -> dict[str, Any]:
     """The `rosbag2_bagfile_information` mapping of `<bag_dir>/metadata.yaml`."""
     path = Path(bag_dir) / METADATA_FILE
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml.load(path.read_text(), Loader=_Loader)
         return dict(document["rosbag2_bagfile_information"])
     except (OSError, yaml.YAMLError, KeyError, TypeError) as error:
         raise BagError(f"{path}: not a rosbag2 metadata file ({error})") from error
@@ -316,8 +320,6 @@ class _McapFile:
     def close(self, metadata: dict[str, Any]) -> None:
         self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(metadata)})
         self._writer.finish()
-        self._stream.flush()
-        os.fsync(self._stream.fileno())
         self._stream.close()
 
 

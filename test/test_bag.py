@@ -1,0 +1,343 @@
+"""bag.py against independent readers (rosbags, mcap + mcap_ros2), BAGS.md item by item, and recovery."""
+from __future__ import annotations
+
+import io
+import contextlib
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from mcap.reader import make_reader
+from mcap_ros2.reader import read_ros2_messages
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as RosbagsWriter
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import String
+
+from pbvs_ros import bag, cli, msgdefs
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+T0 = 1_700_000_000_000_000_000  # ns
+V9_FIELDS = {
+    "version", "storage_identifier", "duration", "starting_time", "message_count", "topics_with_message_count",
+    "compression_format", "compression_mode", "relative_file_paths", "files", "custom_data", "ros_distro",
+}
+QOS_KEYS = [
+    "history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
+    "liveliness_lease_duration", "avoid_ros_namespace_conventions",
+]
+
+
+def image(k: int) -> Image:
+    msg = Image(height=4, width=6, encoding="mono8", step=6)
+    msg.header.frame_id = "camera_optical_frame"
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + k, 40_000_000 * k
+    msg.data = bytes((k + i) % 256 for i in range(24))
+    return msg
+
+
+def camera_info(k: int) -> CameraInfo:
+    msg = CameraInfo(height=4, width=6, distortion_model="plumb_bob")
+    msg.header.stamp.sec = 100 + k
+    msg.d = [0.0] * 5
+    msg.k = [500.0 + k, 0.0, 3.0, 0.0, 500.0, 2.0, 0.0, 0.0, 1.0]
+    return msg
+
+
+def pose(k: int) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.frame_id = "camera_optical_frame"
+    msg.pose.position.x, msg.pose.position.z = 0.01 * k, 0.75
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+TOPICS = {
+    "/camera/image_raw": ("sensor_msgs/msg/Image", image, bag.qos_profile(reliability="best_effort", depth=5)),
+    "/camera/camera_info": ("sensor_msgs/msg/CameraInfo", camera_info, bag.qos_profile(reliability="best_effort")),
+    "/target/pose": ("geometry_msgs/msg/PoseStamped", pose, bag.qos_profile()),
+    "/latched": ("std_msgs/msg/String", lambda k: String(data=f"latched {k}"), bag.qos_profile(durability="transient_local", depth=1)),
+}
+
+
+def write_demo_bag(path, n=20, **writer_kwargs):
+    """A bag of the DESIGN.md types at 25 Hz; returns {topic: [(log_time, bytes), ...]}."""
+    written = {topic: [] for topic in TOPICS}
+    with bag.BagWriter(path, **writer_kwargs) as writer:
+        for topic, (type_name, _, qos) in TOPICS.items():
+            writer.add_topic(topic, type_name, [qos], msgdefs.type_hash(type_name))
+        for k in range(n):
+            for j, (topic, (_, make, _)) in enumerate(TOPICS.items()):
+                if topic == "/latched" and k > 0:
+                    continue
+                data = serialize_message(make(k))
+                log_time = T0 + 40_000_000 * k + 1000 * j
+                writer.write(topic, data, log_time, log_time - 500)
+                written[topic].append((log_time, data))
+    return written
+
+
+@pytest.fixture
+def demo(tmp_path):
+    path = tmp_path / "demo"
+    return path, write_demo_bag(path)
+
+
+def test_rosbags_reader_lists_topics_and_deserializes_every_message(demo):
+    path, written = demo
+    with RosbagsReader(path) as reader:
+        assert {c.topic: c.msgtype for c in reader.connections} == {t: v[0] for t, v in TOPICS.items()}
+        got = {topic: [] for topic in TOPICS}
+        for connection, timestamp, raw in reader.messages():
+            got[connection.topic].append((timestamp, JAZZY.deserialize_cdr(raw, connection.msgtype)))
+    for topic, messages in written.items():
+        assert [t for t, _ in got[topic]] == [t for t, _ in messages]
+    images = [m for _, m in got["/camera/image_raw"]]
+    assert [bytes(m.data) for m in images] == [bytes(image(k).data) for k in range(20)]
+    assert [m.header.stamp.sec for m in images] == [100 + k for k in range(20)]
+    assert [m.k[0] for _, m in got["/camera/camera_info"]] == [500.0 + k for k in range(20)]
+    assert [m.pose.position.x for _, m in got["/target/pose"]] == pytest.approx([0.01 * k for k in range(20)])
+    assert got["/latched"][0][1].data == "latched 0"
+
+
+def test_mcap_ros2_decodes_every_message_from_the_schema_text_alone(demo):
+    path, written = demo
+    decoded = list(read_ros2_messages(str(path / "demo_0.mcap")))
+    assert len(decoded) == sum(len(v) for v in written.values())
+    poses = [m.ros_msg for m in decoded if m.channel.topic == "/target/pose"]
+    assert [p.pose.position.x for p in poses] == pytest.approx([0.01 * k for k in range(20)])
+    infos = [m.ros_msg for m in decoded if m.channel.topic == "/camera/camera_info"]
+    np.testing.assert_array_equal(infos[3].k, camera_info(3).k)
+
+
+def test_payloads_deserialize_with_rclpy_to_the_messages_written(demo):
+    path, written = demo
+    with bag.Bag(path) as opened:
+        stored = [m.data for m in opened.messages(["/target/pose", "/camera/image_raw"])]
+    assert stored == [data for pair in zip(written["/camera/image_raw"], written["/target/pose"]) for _, data in pair]
+    assert [deserialize_message(d, PoseStamped) for d in stored[1::2]] == [pose(k) for k in range(20)]
+    assert [deserialize_message(d, Image) for d in stored[0::2]] == [image(k) for k in range(20)]
+
+
+def test_mcap_file_follows_bags_md_items_1_to_7(demo):
+    path, _ = demo
+    with open(path / "demo_0.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        header, summary = reader.get_header(), reader.get_summary()
+        metadata_records = list(reader.iter_metadata())
+    assert header.profile == "ros2" and header.library  # item 1
+    for schema in summary.schemas.values():  # item 2
+        assert schema.encoding == "ros2msg"
+        assert schema.data.decode() == msgdefs.definition(schema.name)[1]
+    assert sorted(s.name for s in summary.schemas.values()) == sorted(v[0] for v in TOPICS.values())
+    for channel in summary.channels.values():  # item 3
+        type_name, _, qos = TOPICS[channel.topic]
+        assert channel.message_encoding == "cdr"
+        assert set(channel.metadata) == {"offered_qos_profiles", "topic_type_hash"}
+        profiles = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+        assert [list(p) for p in profiles] == [QOS_KEYS]
+        assert profiles[0] == qos
+        assert channel.metadata["topic_type_hash"] == JAZZY.hash_rihs01(type_name)
+    assert summary.statistics.message_count == 61 and summary.chunk_indexes  # item 6
+    assert all(index.message_index_offsets for index in summary.chunk_indexes)
+    (record,) = metadata_records  # item 7: complete and equal to metadata.yaml
+    assert record.name == "rosbag2" and set(record.metadata) == {"serialized_metadata"}
+    on_disk = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert yaml.safe_load(record.metadata["serialized_metadata"]) == on_disk
+
+
+def test_log_time_is_receive_time_and_publish_time_the_source_time(demo):
+    path, written = demo
+    with open(path / "demo_0.mcap", "rb") as stream:
+        messages = [(c.topic, m) for _, c, m in make_reader(stream).iter_messages()]
+    for topic, message in messages:
+        assert message.publish_time == message.log_time - 500
+    assert [m.log_time for t, m in messages if t == "/target/pose"] == [t for t, _ in written["/target/pose"]]
+
+
+def test_metadata_yaml_has_every_v9_field_and_matches_the_mcap(demo):
+    path, _ = demo
+    document = yaml.safe_load((path / "metadata.yaml").read_text())
+    assert list(document) == ["rosbag2_bagfile_information"]
+    info = document["rosbag2_bagfile_information"]
+    assert set(info) == V9_FIELDS
+    assert (info["version"], info["storage_identifier"], info["ros_distro"]) == (9, "mcap", "jazzy")
+    assert (info["compression_format"], info["compression_mode"]) == ("", "")
+    assert info["relative_file_paths"] == ["demo_0.mcap"]
+    with open(path / "demo_0.mcap", "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    stats = summary.statistics
+    assert info["message_count"] == stats.message_count
+    assert info["starting_time"] == {"nanoseconds_since_epoch": stats.message_start_time}
+    assert info["duration"] == {"nanoseconds": stats.message_end_time - stats.message_start_time}
+    assert info["files"] == [
+        {
+            "path": "demo_0.mcap",
+            "starting_time": {"nanoseconds_since_epoch": stats.message_start_time},
+            "duration": {"nanoseconds": stats.message_end_time - stats.message_start_time},
+            "message_count": stats.message_count,
+        }
+    ]
+    by_topic = {c.topic: stats.channel_message_counts[i] for i, c in summary.channels.items()}
+    for entry in info["topics_with_message_count"]:
+        meta = entry["topic_metadata"]
+        assert set(meta) == {"name", "type", "serialization_format", "offered_qos_profiles", "type_description_hash"}
+        assert isinstance(meta["offered_qos_profiles"], list)  # version 9: a sequence, not a string
+        assert meta["offered_qos_profiles"] == [TOPICS[meta["name"]][2]]
+        assert entry["message_count"] == by_topic[meta["name"]]
+        assert meta["type_description_hash"] == JAZZY.hash_rihs01(meta["type"])
+
+
+def test_zstd_chunks_are_read_by_rosbags(tmp_path):
+    written = write_demo_bag(tmp_path / "z", compression="zstd", chunk_size=4096)
+    with open(tmp_path / "z" / "z_0.mcap", "rb") as stream:
+        indexes = make_reader(stream).get_summary().chunk_indexes
+    assert len(indexes) > 1 and {i.compression for i in indexes} == {"zstd"}
+    with RosbagsReader(tmp_path / "z") as reader:
+        count = sum(1 for _ in reader.messages())
+    assert count == sum(len(v) for v in written.values())
+
+
+def test_split_by_size_lists_every_numbered_file_and_loses_nothing(tmp_path):
+    written = write_demo_bag(tmp_path / "s", n=60, chunk_size=4096, max_bag_size=16384)
+    info = bag.read_metadata_file(tmp_path / "s")
+    names = info["relative_file_paths"]
+    assert len(names) > 2 and names == [f"s_{i}.mcap" for i in range(len(names))]
+    assert sorted(p.name for p in (tmp_path / "s").glob("*.mcap")) == sorted(names)
+    assert sum(f["message_count"] for f in info["files"]) == info["message_count"] == sum(len(v) for v in written.values())
+    with RosbagsReader(tmp_path / "s") as reader:
+        order = [(c.topic, t) for c, t, _ in reader.messages()]
+    assert len(order) == info["message_count"]
+    with bag.Bag(tmp_path / "s") as opened:
+        ours = [(m.topic, m.log_time) for m in opened.messages()]
+    assert ours == sorted(ours, key=lambda item: item[1]) and sorted(ours) == sorted(order)
+
+
+def test_split_by_duration_starts_a_file_per_span(tmp_path):
+    write_demo_bag(tmp_path / "d", n=50, max_bag_duration=500_000_000)  # 2 s of log time, 0.5 s per file
+    info = bag.read_metadata_file(tmp_path / "d")
+    assert len(info["files"]) == 4
+    assert all(f["duration"]["nanoseconds"] <= 500_000_000 for f in info["files"])
+
+
+def test_existing_bag_is_refused_unless_overwrite(tmp_path, demo):
+    path, _ = demo
+    with pytest.raises(bag.BagExistsError, match=str(path)):
+        bag.BagWriter(path)
+    with bag.BagWriter(path, overwrite=True) as writer:
+        writer.add_topic("/a", "std_msgs/msg/String")
+        writer.write("/a", serialize_message(String(data="x")), T0)
+    with bag.Bag(path) as opened:
+        assert [t.name for t in opened.topics] == ["/a"]
+
+
+def test_bag_written_by_rosbags_is_read_with_its_qos(tmp_path):
+    qos = Qos(
+        QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+        QosTime(0, 0), QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False,
+    )
+    writer = RosbagsWriter(tmp_path / "rb", version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    connection = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=JAZZY, offered_qos_profiles=[qos])
+    String_ = JAZZY.types["std_msgs/msg/String"]
+    for k in range(5):
+        writer.write(connection, T0 + k * 10_000_000, JAZZY.serialize_cdr(String_(data=f"hello {k}"), "std_msgs/msg/String"))
+    writer.close()
+    with bag.Bag(tmp_path / "rb") as opened:
+        (topic,) = opened.topics
+        assert (topic.name, topic.type, topic.message_count) == ("/chatter", "std_msgs/msg/String", 5)
+        assert topic.offered_qos_profiles[0]["durability"] == "transient_local"
+        assert topic.offered_qos_profiles[0]["depth"] == 1
+        data = [deserialize_message(m.data, String).data for m in opened.messages()]
+    assert data == [f"hello {k}" for k in range(5)]
+
+
+def test_bare_mcap_file_is_a_bag_of_one_file(demo):
+    path, written = demo
+    with bag.Bag(path / "demo_0.mcap") as opened:
+        assert opened.message_count == sum(len(v) for v in written.values())
+        assert {t.name for t in opened.topics} == set(TOPICS)
+
+
+def test_qos_of_older_metadata_versions_reads_as_version_9_names():
+    v8 = "- history: 1\n  depth: 10\n  reliability: 2\n  durability: 1\n  deadline: {sec: 0, nsec: 0}\n" \
+         "  lifespan: {sec: 0, nsec: 0}\n  liveliness: 1\n  liveliness_lease_duration: {sec: 0, nsec: 0}\n" \
+         "  avoid_ros_namespace_conventions: false"
+    (profile,) = bag.load_qos_profiles(v8)
+    assert (profile["history"], profile["reliability"], profile["durability"], profile["liveliness"]) == (
+        "keep_last", "best_effort", "transient_local", "automatic",
+    )
+    assert bag.load_qos_profiles(bag.dump_qos_profiles([profile])) == [profile]
+
+
+def truncate_in_a_chunk(path, keep_chunks):
+    """Cut `path` in the middle of chunk number `keep_chunks`; the messages of the chunks before it."""
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        indexes = sorted(reader.get_summary().chunk_indexes, key=lambda i: i.chunk_start_offset)
+        kept = [m.data for _, _, m in reader.iter_messages(end_time=indexes[keep_chunks].message_start_time, log_time_order=False)]
+    cut = indexes[keep_chunks].chunk_start_offset + indexes[keep_chunks].chunk_length // 2
+    with open(path, "r+b") as stream:
+        stream.truncate(cut)
+    return kept
+
+
+def test_truncated_file_gives_an_error_naming_it(demo, tmp_path):
+    path, _ = demo
+    write_demo_bag(tmp_path / "cut", chunk_size=2048)
+    truncate_in_a_chunk(tmp_path / "cut" / "cut_0.mcap", 2)
+    with pytest.raises(bag.TruncatedBagError, match=str(tmp_path / "cut" / "cut_0.mcap")):
+        bag.Bag(tmp_path / "cut")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert cli.main(["bag", "info", str(tmp_path / "cut")]) == 1
+    assert "cut_0.mcap" in err.getvalue() and "truncated" in err.getvalue()
+
+
+def test_reindex_of_a_cut_file_keeps_every_complete_chunk(tmp_path):
+    written = write_demo_bag(tmp_path / "cut", chunk_size=2048)
+    path = tmp_path / "cut" / "cut_0.mcap"
+    kept = truncate_in_a_chunk(path, 3)
+    metadata, (recovery,) = bag.reindex(tmp_path / "cut")
+    assert recovery.chunks_kept == 3 and recovery.messages_kept == len(kept) > 0
+    assert recovery.backup.name == "cut_0.mcap.truncated" and recovery.backup.exists()
+    with RosbagsReader(tmp_path / "cut") as reader:  # an independent reader accepts the result
+        recovered = [raw for _, _, raw in reader.messages()]
+    assert sorted(recovered) == sorted(kept)
+    assert metadata["message_count"] == len(kept)
+    assert metadata == bag.read_metadata_file(tmp_path / "cut")
+    assert sum(len(v) for v in written.values()) > len(kept)
+
+
+def test_reindex_rebuilds_the_metadata_the_writer_wrote(demo):
+    path, _ = demo
+    original = bag.read_metadata_file(path)
+    (path / "metadata.yaml").unlink()
+    metadata, recoveries = bag.reindex(path)
+    assert recoveries == [] and metadata == original == bag.read_metadata_file(path)
+
+
+def test_messages_come_in_log_time_order_across_split_files(tmp_path):
+    write_demo_bag(tmp_path / "o", n=30, chunk_size=4096, max_bag_size=8192)
+    with bag.Bag(tmp_path / "o") as opened:
+        assert len(opened.files) > 1
+        times = [m.log_time for m in opened.messages()]
+        later = [m.log_time for m in opened.messages(start_time=T0 + 400_000_000)]
+    assert times == sorted(times) and len(times) == 91
+    assert later == [t for t in times if t >= T0 + 400_000_000]
+
+
+def test_info_prints_files_times_and_per_topic_type_count_format(demo, capsys):
+    path, written = demo
+    assert cli.main(["bag", "info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "Files:             demo_0.mcap" in out
+    assert "Duration:          0.760002000s"  # last: /target/pose of frame 19 in out
+    assert f"Messages:          {sum(len(v) for v in written.values())}" in out
+    assert "Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 20 | Serialization Format: cdr" in out
+    assert "Topic: /latched | Type: std_msgs/msg/String | Count: 1 | Serialization Format: cdr" in out
