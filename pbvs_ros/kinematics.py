@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -112,6 +113,14 @@ class _Joint:
     upper: float
     velocity: float
 
+    @cached_property
+    def skew(self) -> np.ndarray:
+        return se3.skew(self.axis)
+
+    @cached_property
+    def outer(self) -> np.ndarray:
+        return np.outer(self.axis, self.axis)
+
 
 def _origin(element: ET.Element | None) -> np.ndarray:
     """URDF <origin xyz rpy>: R = Rz(yaw) Ry(pitch) Rx(roll), (4, 4)."""
@@ -167,6 +176,7 @@ class RobotModel:
         # position in q of each chain joint (None: fixed)
         self._q_index = [self.spec.joint_names.index(j.name) if j.name in movable else None for j in self._chain]
         joints = [movable[name] for name in self.spec.joint_names]
+        self._is_prismatic = np.array([j.kind == "prismatic" for j in joints])
         self.lower = np.array([j.lower for j in joints])
         self.upper = np.array([j.upper for j in joints])
         self.velocity_limits = np.array([j.velocity for j in joints])
@@ -193,25 +203,25 @@ class RobotModel:
         a prismatic one (a, 0); both rotated into the camera frame by c_R_w.
         """
         q = self._check(q)
-        w_M_l = np.eye(4)
+        # the chain as (R, p) pairs, not 4x4 products: this runs 40 times per frame in the sim
+        R, p = np.eye(3), np.zeros(3)
         axes, points = np.zeros((self.dof, 3)), np.zeros((self.dof, 3))
         for joint, i in zip(self._chain, self._q_index):
-            w_M_l = w_M_l @ joint.origin
+            p = p + R @ joint.origin[:3, 3]
+            R = R @ joint.origin[:3, :3]
             if i is None:
                 continue
-            axes[i], points[i] = w_M_l[:3, :3] @ joint.axis, w_M_l[:3, 3]
+            axes[i], points[i] = R @ joint.axis, p
             if joint.kind == "prismatic":
-                w_M_l = w_M_l @ se3.transform(np.eye(3), joint.axis * q[i])
-            else:
-                w_M_l = w_M_l @ se3.transform(se3.so3_exp(joint.axis * q[i]), np.zeros(3))
-        w_M_c = w_M_l @ self.f_M_c
+                p = p + axes[i] * q[i]
+            else:  # Rodrigues about the unit axis: cos I + sin AS(a) + (1 - cos) a a^T
+                c, s = np.cos(q[i]), np.sin(q[i])
+                R = R @ (c * np.eye(3) + s * joint.skew + (1.0 - c) * joint.outer)
+        w_M_c = se3.transform(R, p) @ self.f_M_c
         w_J = np.zeros((6, self.dof))
-        for i in range(self.dof):
-            if self._chain[self._q_index.index(i)].kind == "prismatic":
-                w_J[:3, i] = axes[i]
-            else:
-                w_J[:3, i] = np.cross(axes[i], w_M_c[:3, 3] - points[i])
-                w_J[3:, i] = axes[i]
+        arm = w_M_c[:3, 3] - points
+        w_J[:3] = np.where(self._is_prismatic[:, None], axes, np.cross(axes, arm)).T
+        w_J[3:] = np.where(self._is_prismatic[:, None], 0.0, axes).T
         c_R_w = w_M_c[:3, :3].T
         return w_M_c, np.vstack([c_R_w @ w_J[:3], c_R_w @ w_J[3:]])
 

@@ -178,7 +178,9 @@ class LedScene:
 
 def expose(radiance: np.ndarray, noise_stddev: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
     """The mono8 image (H, W) uint8 of a radiance in [0, 1]: 255 * radiance + Gaussian noise [grey levels]."""
-    grey = radiance.astype(np.float64) * 255.0
+    grey = np.asarray(radiance, np.float32) * np.float32(255.0)
     if noise_stddev > 0.0:
-        grey = grey + (rng or np.random.default_rng()).normal(0.0, noise_stddev, grey.shape)
-    return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+        noise = (rng or np.random.default_rng()).standard_normal(grey.shape, dtype=np.float32)
+        grey += np.float32(noise_stddev) * noise
+    np.clip(grey, 0.0, 255.0, out=grey)
+    return np.rint(grey, out=grey).astype(np.uint8)
