@@ -13,7 +13,12 @@ The paper's low-level processing is "a simple barycenter computation for each of
 4. `barycenter`: in a window around each blob, the weights are the intensity above the background,
    over the blob and a `margin`-pixel ring around it (the dim anti-aliased rim carries sub-pixel
    information that the threshold alone would cut), excluding other blobs' pixels.
-5. Flags: `touches_border` (the barycenter of a cut LED is biased), `saturated` (a plateau at the
+5. Size: `area` is the equivalent area, the weights' sum over (peak - background), i.e. the blob's
+   area in pixels as if it were uniformly at its peak. For a flat-shaded LED imaged with
+   anti-aliasing it is the disc area to about 1 %, with no pixel-count quantisation (a blob of
+   radius 2 px has a pixel count uncertain by ~10 %): the LED size cue of the labelling needs it.
+   `pixels` is the count above threshold, which the area limits use.
+6. Flags: `touches_border` (the barycenter of a cut LED is biased), `saturated` (a plateau at the
    maximum value), `merged` (the blob's second moments are elongated beyond a disc's, so probably
    two LEDs touching). A consumer should not use flagged blobs as LED centres.
 """
@@ -55,11 +60,12 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class Blob:
-    """One bright blob: barycenter (u, v) [px], area [px] above threshold, peak grey level, flags."""
+    """One bright blob: barycenter (u, v) [px], equivalent area and pixel count [px], peak, flags."""
 
     u: float
     v: float
-    area: int
+    area: float
+    pixels: int
     peak: int
     touches_border: bool = False
     saturated: bool = False
@@ -115,15 +121,15 @@ def blob_contours(binary: np.ndarray, config: DetectorConfig) -> list[tuple[np.n
     return kept
 
 
-def barycenter(weights: np.ndarray) -> tuple[float, float, tuple[float, float, float]]:
-    """Weighted centre (u, v) of a (h, w) float32 weight window and its central second moments.
+def barycenter(weights: np.ndarray) -> tuple[float, float, tuple[float, float, float], float]:
+    """Weighted centre (u, v) of a (h, w) float32 weight window, central second moments, weight sum.
 
     Pixel (row r, column c) has its centre at (u, v) = (c, r) (OpenCV's convention, as the
     intrinsics' cx = 319.5 for 640 px). Moments (mu20, mu11, mu02) / m00 in px^2.
     """
     m = cv2.moments(weights)
     total = m["m00"]
-    return m["m10"] / total, m["m01"] / total, (m["mu20"] / total, m["mu11"] / total, m["mu02"] / total)
+    return m["m10"] / total, m["m01"] / total, (m["mu20"] / total, m["mu11"] / total, m["mu02"] / total), total
 
 
 def elongation(mu20: float, mu11: float, mu02: float) -> float:
@@ -143,8 +149,8 @@ def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box:
     own = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(own, [contour], 0, 1, thickness=cv2.FILLED, offset=(-x0, -y0))
     own &= binary[y0:y1, x0:x1] > 0  # a filled contour also fills the blob's holes
-    area = int(np.count_nonzero(own))
-    if not config.min_area <= area <= config.max_area:
+    pixels = int(np.count_nonzero(own))
+    if not config.min_area <= pixels <= config.max_area:
         return None
     window = gray[y0:y1, x0:x1]
     ring = cv2.dilate(own, np.ones((2 * m + 1, 2 * m + 1), np.uint8)) if m else own
@@ -153,16 +159,17 @@ def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box:
     weights = weights.astype(np.float32)
     if not weights.sum() > 0.0:
         return None
-    u, v, moments = barycenter(weights)
+    u, v, moments, total = barycenter(weights)
     peak = int(window[own > 0].max())
+    area = total / max(peak - background, 1.0)
     saturated = peak >= 255 and int(np.count_nonzero(window[own > 0] >= 255)) > 1
-    merged = area >= config.min_area_for_shape and elongation(*moments) > config.max_elongation
+    merged = pixels >= config.min_area_for_shape and elongation(*moments) > config.max_elongation
     touches = x <= 0 or y <= 0 or x + w >= width or y + h >= height
-    return Blob(u + x0, v + y0, area, peak, touches, saturated, merged)
+    return Blob(u + x0, v + y0, area, pixels, peak, touches, saturated, merged)
 
 
 def detect(gray: np.ndarray, config: DetectorConfig = DetectorConfig()) -> list[Blob]:
-    """The LED blobs of a (H, W) uint8 image: largest area first (ties: peak, then v, then u).
+    """The LED blobs of a (H, W) uint8 image: largest area first (ties: pixels, then v, then u).
 
     Deterministic: the same image gives the same list. An image without contrast gives [].
     """
@@ -177,7 +184,7 @@ def detect(gray: np.ndarray, config: DetectorConfig = DetectorConfig()) -> list[
         blob = measure_blob(gray, binary, contour, box, background, config)
         if blob is not None:
             blobs.append(blob)
-    blobs.sort(key=lambda b: (-b.area, -b.peak, b.v, b.u))
+    blobs.sort(key=lambda b: (-b.area, -b.pixels, b.v, b.u))
     return blobs[: config.max_blobs]
 
 

@@ -91,7 +91,15 @@ def test_disc_barycenter_is_within_0_1_px_anywhere(u, v, radius):
     blobs = detect(render_discs([(u, v)], [radius]))
     assert len(blobs) == 1
     assert np.hypot(blobs[0].u - u, blobs[0].v - v) < 0.1
-    assert abs(blobs[0].area - np.pi * radius**2) < 2 * np.pi * radius + 2
+    assert abs(blobs[0].pixels - np.pi * radius**2) < 2 * np.pi * radius + 2
+
+
+@pytest.mark.parametrize("radius", [1.6, 2.0, 3.0, 5.0, 10.0])
+def test_equivalent_area_is_the_disc_area_within_1_percent(radius):
+    rng = np.random.default_rng(int(radius * 10))
+    for centre in _centres(rng, 20):
+        blob = detect(render_discs([centre], [radius]))[0]
+        assert blob.area == pytest.approx(np.pi * radius**2, rel=0.01)
 
 
 def test_four_leds_are_found_largest_first_with_areas():
