@@ -24,6 +24,7 @@ import time
 from datetime import datetime
 from typing import Any
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -108,9 +109,11 @@ class Recorder(Node):
         self._started = time.monotonic()
         self.create_service(Trigger, "~/counts", self._on_counts)
         self.create_service(Trigger, "~/split", self._on_split)
-        self.create_timer(self.p["discovery_period"], self._discover)
+        # graph polling and progress run on wall time: with use_sim_time, /clock may not tick yet
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(self.p["discovery_period"], self._discover, clock=steady)
         if self._progress:
-            self.create_timer(0.5, self._print_progress)
+            self.create_timer(0.5, self._print_progress, clock=steady)
         self.get_logger().info(f"recording to {self.writer.path}")
         self._discover()
 
