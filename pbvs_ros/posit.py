@@ -23,7 +23,7 @@ cv2.solvePnP(SOLVEPNP_SQPNP), the baseline. All return a `PoseEstimate` with c_M
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -44,9 +44,11 @@ class PoseError(ValueError):
     """The input cannot give a pose (too few points, coplanar model, degenerate image, behind camera)."""
 
 
-@dataclass(frozen=True)
-class PoseEstimate:
-    """c_M_o (4, 4) with det R = +1; `iterations` of the method; `reprojection_rms_px` over all points."""
+class PoseEstimate(NamedTuple):
+    """c_M_o (4, 4) with det R = +1; `iterations` of the method; `reprojection_rms_px` over all points.
+
+    A NamedTuple rather than a dataclass: built once per pose, and a frozen dataclass costs ~1 us.
+    """
 
     c_M_o: np.ndarray
     iterations: int
@@ -102,16 +104,19 @@ def _orthonormal_rows(I: tuple, J: tuple, nI: float, nJ: float) -> list[list[flo
     With unit i, j, m = i + j and n = i - j are orthogonal; rotating them back by 45 degrees gives
     an exactly orthonormal pair that moves i and j by the same amount; k = i x j, so det = +1.
     """
-    i = [v / nI for v in I]
-    j = [v / nJ for v in J]
-    m = [a + b for a, b in zip(i, j)]
-    n = [a - b for a, b in zip(i, j)]
-    sm = math.sqrt(0.5) / math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
-    sn = math.sqrt(0.5) / math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-    i = [a * sm + b * sn for a, b in zip(m, n)]
-    j = [a * sm - b * sn for a, b in zip(m, n)]
-    k = [i[1] * j[2] - i[2] * j[1], i[2] * j[0] - i[0] * j[2], i[0] * j[1] - i[1] * j[0]]
-    return [i, j, k]
+    i0, i1, i2 = I[0] / nI, I[1] / nI, I[2] / nI
+    j0, j1, j2 = J[0] / nJ, J[1] / nJ, J[2] / nJ
+    m0, m1, m2 = i0 + j0, i1 + j1, i2 + j2
+    n0, n1, n2 = i0 - j0, i1 - j1, i2 - j2
+    sm = _SQRT_HALF / math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+    sn = _SQRT_HALF / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    m0, m1, m2, n0, n1, n2 = m0 * sm, m1 * sm, m2 * sm, n0 * sn, n1 * sn, n2 * sn
+    i0, i1, i2 = m0 + n0, m1 + n1, m2 + n2
+    j0, j1, j2 = m0 - n0, m1 - n1, m2 - n2
+    return [[i0, i1, i2], [j0, j1, j2], [i1 * j2 - i2 * j1, i2 * j0 - i0 * j2, i0 * j1 - i1 * j0]]
+
+
+_SQRT_HALF = math.sqrt(0.5)
 
 
 def reprojection(c_M_o: np.ndarray, object_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -132,16 +137,18 @@ def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points:
 
 
 def _reprojection_rms_floats(R: list, t: list, model: list, uv: list, intrinsics: CameraIntrinsics) -> float:
-    """reprojection_rms on plain lists (a few points: no numpy call overhead)."""
+    """reprojection_rms on plain lists (a few points: no numpy call overhead); `uv` relative to (cx, cy)."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
-    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    t0, t1, t2 = t
+    fx, fy = intrinsics.fx, intrinsics.fy
+    # u - cx and v - cy once per point, not per coordinate
     total = 0.0
     for (X, Y, Z), (u, v) in zip(model, uv):
-        z = r20 * X + r21 * Y + r22 * Z + t[2]
+        z = r20 * X + r21 * Y + r22 * Z + t2
         if not z > 0.0:
             raise PoseError("pose puts model points behind the camera (z <= 0)")
-        du = fx * (r00 * X + r01 * Y + r02 * Z + t[0]) / z + cx - u
-        dv = fy * (r10 * X + r11 * Y + r12 * Z + t[1]) / z + cy - v
+        du = fx * (r00 * X + r01 * Y + r02 * Z + t0) / z - u
+        dv = fy * (r10 * X + r11 * Y + r12 * Z + t1) / z - v
         total += du * du + dv * dv
     return math.sqrt(total / len(model))
 
@@ -184,13 +191,23 @@ class Posit:
         self._radius = float(np.linalg.norm(self.A, axis=1).max())
         self._M0 = self.object_points[0].tolist()
         self._model = self.object_points.tolist()
+        self._intrinsics: CameraIntrinsics | None = None
+
+    def _normalisation(self, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """(cx, cy) and (1/fx, 1/fy) as arrays, kept for the last intrinsics (numpy from tuples costs)."""
+        if intrinsics is not self._intrinsics:
+            self._intrinsics = intrinsics
+            self._centre = np.array([intrinsics.cx, intrinsics.cy])
+            self._inverse_focal = np.array([1.0 / intrinsics.fx, 1.0 / intrinsics.fy])
+        return self._centre, self._inverse_focal
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> PoseEstimate:
         """POSIT pose from image points (N, 2) [px], in the model's point order."""
         uv = np.asarray(image_points, dtype=float)
         if uv.shape != (len(self._model), 2):
             validate_image_points(uv, len(self._model))
-        xy = (uv - (intrinsics.cx, intrinsics.cy)) * (1.0 / intrinsics.fx, 1.0 / intrinsics.fy)
+        centre, inverse_focal = self._normalisation(intrinsics)
+        xy = (uv - centre) * inverse_focal
         x0, y0 = xy[0].tolist()
         G = (xy[1:].T @ self.W).tolist()
         a, C = self._linear_terms(G, x0, y0)
@@ -198,7 +215,7 @@ class Posit:
             raise PoseError("image points must be finite")
         I, J, nI, nJ, iterations, converged = self._iterate(a, C)
         R, t = self._pose(I, J, nI, nJ, x0, y0)
-        rms = _reprojection_rms_floats(R, t, self._model, uv.tolist(), intrinsics)
+        rms = _reprojection_rms_floats(R, t, self._model, (uv - centre).tolist(), intrinsics)
         c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
         return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
 
@@ -219,17 +236,20 @@ class Posit:
         """
         ax, ay, az, bx, by, bz = a
         c00, c01, c02, c10, c11, c12, c20, c21, c22, d00, d01, d02, d10, d11, d12, d20, d21, d22 = C
-        q0 = q1 = q2 = 0.0  # eps = 0: the first POS is plain scaled orthography
+        # eps = 0 first: plain scaled orthography, I = a_x and J = a_y
+        q0 = q1 = q2 = 0.0
+        I0, I1, I2, J0, J1, J2 = ax, ay, az, bx, by, bz
         limit = (self.tolerance / self._radius) ** 2
         sqrt = math.sqrt
         for iteration in range(1, self.max_iterations + 1):
-            # POS: I = a_x + C_x q, J = a_y + C_y q (the least-squares I, J of the corrected points)
-            I0 = ax + c00 * q0 + c01 * q1 + c02 * q2
-            I1 = ay + c10 * q0 + c11 * q1 + c12 * q2
-            I2 = az + c20 * q0 + c21 * q1 + c22 * q2
-            J0 = bx + d00 * q0 + d01 * q1 + d02 * q2
-            J1 = by + d10 * q0 + d11 * q1 + d12 * q2
-            J2 = bz + d20 * q0 + d21 * q1 + d22 * q2
+            if iteration > 1:
+                # POS: I = a_x + C_x q, J = a_y + C_y q (the least-squares I, J of the corrected points)
+                I0 = ax + c00 * q0 + c01 * q1 + c02 * q2
+                I1 = ay + c10 * q0 + c11 * q1 + c12 * q2
+                I2 = az + c20 * q0 + c21 * q1 + c22 * q2
+                J0 = bx + d00 * q0 + d01 * q1 + d02 * q2
+                J1 = by + d10 * q0 + d11 * q1 + d12 * q2
+                J2 = bz + d20 * q0 + d21 * q1 + d22 * q2
             nI = sqrt(I0 * I0 + I1 * I1 + I2 * I2)
             nJ = sqrt(J0 * J0 + J1 * J1 + J2 * J2)
             if nI < 1e-12 or nJ < 1e-12:
@@ -243,9 +263,9 @@ class Posit:
                 raise PoseError("degenerate image points: i and j are parallel")
             scale = 0.5 * (nI + nJ) / nk
             p0, p1, p2 = k0 * scale, k1 * scale, k2 * scale
-            change = (p0 - q0) ** 2 + (p1 - q1) ** 2 + (p2 - q2) ** 2
+            e0, e1, e2 = p0 - q0, p1 - q1, p2 - q2
             q0, q1, q2 = p0, p1, p2
-            if change < limit:
+            if e0 * e0 + e1 * e1 + e2 * e2 < limit:
                 return (I0, I1, I2), (J0, J1, J2), nI, nJ, iteration, True
         return (I0, I1, I2), (J0, J1, J2), nI, nJ, self.max_iterations, False
 

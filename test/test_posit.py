@@ -77,11 +77,16 @@ def test_sqpnp_baseline_noise_free_accurate_on_98_percent():
 
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), method=st.sampled_from(["posit", "posit_lm", "sqpnp"]))
-def test_every_method_returns_a_proper_rotation(seed, method):
+def test_every_method_returns_a_proper_rotation_and_only_sqpnp_may_refuse(seed, method):
     rng = np.random.default_rng(seed)
     _, uv = random_visible_pose(rng)
     noisy = uv + rng.normal(0.0, 1.0, uv.shape)
-    R = ESTIMATOR.estimate(noisy, CAMERA, method).c_M_o[:3, :3]
+    try:
+        R = ESTIMATOR.estimate(noisy, CAMERA, method).c_M_o[:3, :3]
+    except PoseError:
+        # OpenCV's SQPnP sometimes returns a pose behind the camera: refused, never passed on
+        assert method == "sqpnp"
+        return
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
     assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-9)
 

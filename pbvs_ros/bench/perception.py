@@ -1,0 +1,156 @@
+"""`pbvs bench perception`: LED detection per frame, POSIT vs posit_lm vs OpenCV SQPnP per pose.
+
+All figures are medians of single calls timed with perf_counter, measured in the same run on the
+same inputs, interleaved so that machine load affects every method alike:
+- detection: `leds.detect_image` on 640x480 mono8 frames of the default target, anti-aliased
+  discs of the LEDs' projected radii at random poses (0.5-2 m), with sensor noise;
+- pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
+  cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`); POSIT's time split
+  into its parts (numpy set-up per image, the float iteration, pose + reprojection RMS), to show
+  where the time goes on four points (per-call overhead, not arithmetic);
+- labelling: one tracked frame, and one acquisition (24 assignments fitted) from the size cue.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from pbvs_ros import se3
+from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.labelling import LedLabeller
+from pbvs_ros.leds import detect_image
+from pbvs_ros.posit import PoseError, PoseEstimator, reprojection, sqpnp
+from pbvs_ros.target import TargetModel
+
+HELP = "LED detection, POSIT, posit_lm and OpenCV SQPnP timings (medians)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--poses", type=int, default=200, help="random poses (default 200)")
+    parser.add_argument("--repeats", type=int, default=20, help="timed calls per pose (default 20)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def random_visible_pose(rng: np.random.Generator, model: TargetModel, camera: CameraIntrinsics) -> np.ndarray:
+    """c_M_o at 0.5-2 m, uniform random rotation, every LED at least 20 px inside the image."""
+    while True:
+        c_R_o = se3.quaternion_to_matrix(rng.normal(size=4))
+        pixel = rng.uniform([0, 0], [camera.width, camera.height])
+        ray = np.array([(pixel[0] - camera.cx) / camera.fx, (pixel[1] - camera.cy) / camera.fy, 1.0])
+        c_M_o = se3.transform(c_R_o, ray / np.linalg.norm(ray) * rng.uniform(0.5, 2.0))
+        uv, z = reprojection(c_M_o, model.points, camera)
+        if np.all(z > 0) and np.all((uv > 20) & (uv < [camera.width - 20, camera.height - 20])):
+            return c_M_o
+
+
+def led_frame(c_M_o: np.ndarray, model: TargetModel, camera: CameraIntrinsics, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) uint8: the LEDs as anti-aliased discs (1/16 px positions), dark noisy background."""
+    uv, z = reprojection(c_M_o, model.points, camera)
+    radii = camera.fx * model.led_radii / z
+    frame = np.zeros((camera.height, camera.width), np.uint8)
+    for (u, v), r in zip(uv, radii):
+        centre = (int(round(u * 16)), int(round(v * 16)))
+        cv2.circle(frame, centre, int(round(r * 16)), 230, -1, cv2.LINE_AA, shift=4)
+    noise = rng.normal(8.0, 2.0, frame.shape)
+    return np.clip(frame + noise, 0, 255).astype(np.uint8)
+
+
+def time_call(call: Callable[[], object], repeats: int) -> list[float]:
+    """Durations [s] of `repeats` calls."""
+    durations = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        call()
+        durations.append(time.perf_counter() - start)
+    return durations
+
+
+def run(args: argparse.Namespace) -> dict:
+    rng = np.random.default_rng(args.seed)
+    camera = CameraIntrinsics()
+    model = TargetModel.default()
+    estimator = PoseEstimator(model.points)
+    posit = estimator.posit
+    poses = [random_visible_pose(rng, model, camera) for _ in range(args.poses)]
+
+    detect_s = []
+    for c_M_o in poses[: max(args.poses // 4, 1)]:
+        frame = led_frame(c_M_o, model, camera, rng)
+        detect_s += time_call(lambda: detect_image(frame, "mono8"), max(args.repeats // 4, 1))
+
+    times: dict[str, list[float]] = {k: [] for k in ("posit", "posit_lm", "sqpnp", "setup", "iterate", "finish")}
+    iterations = []
+    sqpnp_failures = 0
+    K = camera.K
+    for c_M_o in poses:
+        uv, _ = reprojection(c_M_o, model.points, camera)
+        times["posit"] += time_call(lambda: posit.estimate(uv, camera), args.repeats)
+        times["posit_lm"] += time_call(lambda: estimator.estimate(uv, camera, "posit_lm"), args.repeats)
+        # the bare OpenCV call (no reprojection RMS, which POSIT's time includes)
+        times["sqpnp"] += time_call(lambda: cv2.solvePnP(model.points, uv, K, None, flags=cv2.SOLVEPNP_SQPNP), args.repeats)
+        try:
+            sqpnp(model.points, uv, camera)
+        except PoseError:
+            sqpnp_failures += 1
+        iterations.append(posit.estimate(uv, camera).iterations)
+        parts = _posit_parts(posit, uv, camera, args.repeats)
+        for key, values in parts.items():
+            times[key] += values
+
+    labeller = LedLabeller(model)
+    c_M_o = se3.transform(np.eye(3), [-0.253, -0.101, 1.5])
+    uv, z = reprojection(c_M_o, model.points, camera)
+    areas = np.pi * (camera.fx * model.led_radii / z) ** 2
+
+    def acquire() -> None:
+        labeller.reset()
+        labeller.update(uv, areas, 0.0, camera)
+
+    acquire_s = time_call(acquire, max(args.repeats // 4, 1))
+    labeller.update(uv, areas, 0.0, camera)
+    track_s = time_call(lambda: labeller.update(uv, areas, 0.04, camera), args.repeats * 5)
+
+    us = {key: 1e6 * float(np.median(values)) for key, values in times.items()}
+    return {
+        "detect_ms_median": 1e3 * float(np.median(detect_s)),
+        "posit_us_median": us["posit"],
+        "posit_iterations_median": float(np.median(iterations)),
+        "posit_setup_us_median": us["setup"],
+        "posit_iterate_us_median": us["iterate"],
+        "posit_finish_us_median": us["finish"],
+        "posit_lm_us_median": us["posit_lm"],
+        "sqpnp_us_median": us["sqpnp"],
+        "posit_over_sqpnp": us["posit"] / us["sqpnp"],
+        "label_track_us_median": 1e6 * float(np.median(track_s)),
+        "label_acquire_ms_median": 1e3 * float(np.median(acquire_s)),
+        "sqpnp_failures": sqpnp_failures,
+        "poses": args.poses,
+    }
+
+
+def _posit_parts(posit, uv: np.ndarray, camera: CameraIntrinsics, repeats: int) -> dict[str, list[float]]:
+    """POSIT's own steps timed apart: set-up (normalise, the a and C terms), iteration, finish."""
+    def setup():
+        xy = (uv - (camera.cx, camera.cy)) * (1.0 / camera.fx, 1.0 / camera.fy)
+        x0, y0 = xy[0].tolist()
+        return posit._linear_terms((xy[1:].T @ posit.W).tolist(), x0, y0), x0, y0
+
+    (a, C), x0, y0 = setup()
+    I, J, nI, nJ, _, _ = posit._iterate(a, C)
+
+    def finish():
+        from pbvs_ros.posit import _reprojection_rms_floats
+
+        R, t = posit._pose(I, J, nI, nJ, x0, y0)
+        _reprojection_rms_floats(R, t, posit._model, (uv - (camera.cx, camera.cy)).tolist(), camera)
+        return np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
+
+    return {
+        "setup": time_call(setup, repeats),
+        "iterate": time_call(lambda: posit._iterate(a, C), repeats),
+        "finish": time_call(finish, repeats),
+    }
