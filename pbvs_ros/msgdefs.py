@@ -19,6 +19,7 @@ import functools
 import json
 import os
 import re
+import sys
 from pathlib import Path
 
 SEPARATOR = "=" * 80
@@ -45,8 +46,10 @@ def split_type_name(type_name: str) -> tuple[str, str, str]:
 
 
 def prefixes() -> list[Path]:
-    """The install prefixes of AMENT_PREFIX_PATH, in order."""
-    return [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    """The install prefixes of AMENT_PREFIX_PATH, in order; the running Python's prefix when it is
+    unset (the pip venv, where the message packages install their share/ into the venv)."""
+    paths = [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    return paths or [Path(sys.prefix)]
 
 
 @functools.lru_cache(maxsize=None)

@@ -1,0 +1,226 @@
+"""`pbvs bench bag`: recorder throughput for 640x480 mono8 images against the raw mcap writer, and
+the player's timing error.
+
+Recording: this process publishes `frames` images (reliable, as fast as DDS takes them) to a
+`recorder` node in its own process; throughput is the recorded bytes over the recorded log-time
+span, CPU share is the recorder process's user+system time over the same wall window (1.0 = one
+core). The baseline writes the same serialized bytes with the mcap library in this process.
+
+Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
+|received interval - recorded interval| per consecutive pair, received in this process.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback timing error"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=300, help="images published to the recorder")
+    parser.add_argument("--play-frames", type=int, default=75, help="images at 25 Hz in the playback bag")
+    parser.add_argument("--compression", choices=("none", "zstd"), default="none", help="chunk compression of both writers")
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _node_process(name: str, params: dict) -> subprocess.Popen:
+    import json
+
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args"]
+    for key, value in params.items():
+        argv += ["-p", f"{key}:={json.dumps(value)}"]
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _stop(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.send_signal(2)
+        try:
+            process.wait(20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def _image(k: int):
+    from sensor_msgs.msg import Image
+
+    msg = Image(height=480, width=640, encoding="mono8", step=640)
+    msg.header.frame_id = "camera_optical_frame"
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 40_000_000, 1_000_000_000)
+    msg.data = np.full(640 * 480, k % 256, np.uint8).tobytes()
+    return msg
+
+
+def _raw_mcap_mb_per_s(payloads: list[bytes], compression: str, directory: str) -> float:
+    from mcap.writer import CompressionType, Writer
+
+    from pbvs_ros import msgdefs
+
+    path = os.path.join(directory, "raw.mcap")
+    start = time.perf_counter()
+    with open(path, "wb") as stream:
+        writer = Writer(stream, compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE)
+        writer.start(profile="ros2", library="bench")
+        encoding, text = msgdefs.definition("sensor_msgs/msg/Image")
+        channel = writer.register_channel("/bench/image_raw", "cdr", writer.register_schema("sensor_msgs/msg/Image", encoding, text.encode()))
+        for k, data in enumerate(payloads):
+            writer.add_message(channel, k * 40_000_000, data, k * 40_000_000)
+        writer.finish()
+    elapsed = time.perf_counter() - start
+    return sum(len(p) for p in payloads) / elapsed / 1e6
+
+
+class _Probe:
+    """An in-process node spun in a thread: a publisher, a subscription, a service client."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        rclpy.init()
+        self.node = Node("bench_bag")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.arrivals: list[float] = []
+        self._running = True
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.01)
+        return predicate()
+
+    def recorded(self, topic: str) -> int:
+        import json
+
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, "/recorder/counts")
+        try:
+            if not client.wait_for_service(timeout_sec=10.0):
+                return 0
+            future = client.call_async(Trigger.Request())
+            self.wait(future.done, 10.0)
+            return json.loads(future.result().message).get(topic, 0) if future.done() else 0
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        import rclpy
+
+        self._running = False
+        self._thread.join(2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dict:
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from pbvs_ros import bag
+
+    topic = "/bench/image_raw"
+    images = [_image(k) for k in range(frames)]
+    payloads = [serialize_message(m) for m in images]
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=frames, reliability=ReliabilityPolicy.RELIABLE)
+    publisher = probe.node.create_publisher(Image, topic, qos)
+    out = os.path.join(directory, "recorded")
+    recorder = _node_process("recorder", {"output": out, "topics": [topic], "compression": compression, "qos_depth": 1000})
+    try:
+        if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
+            raise RuntimeError("the recorder did not subscribe within 20 s")
+        cpu_start, wall_start = _cpu_seconds(recorder.pid), time.monotonic()
+        for data in payloads:
+            publisher.publish(data)
+        probe.wait(lambda: probe.recorded(topic) >= frames, 30.0)
+        cpu, wall = _cpu_seconds(recorder.pid) - cpu_start, time.monotonic() - wall_start
+    finally:
+        _stop(recorder)
+    with bag.Bag(out) as recorded:
+        times = [m.log_time for m in recorded.messages()]
+        size = sum(len(m.data) for m in recorded.messages())
+    span = (times[-1] - times[0]) / 1e9 if len(times) > 1 else float("nan")
+    raw = _raw_mcap_mb_per_s(payloads, compression, directory)
+    rate = size / span / 1e6
+    return {
+        "image_bytes": len(payloads[0]),
+        "frames_published": frames,
+        "frames_recorded": len(times),
+        "recorder_msgs_per_s": (len(times) - 1) / span,
+        "recorder_MB_per_s": rate,
+        "recorder_cpu_share_of_one_core": cpu / wall,
+        "raw_mcap_writer_MB_per_s": raw,
+        "recorder_to_raw_mcap_ratio": rate / raw,
+    }
+
+
+def _playback(probe: _Probe, frames: int, directory: str) -> dict:
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    from pbvs_ros import bag
+
+    topic = "/bench/playback"
+    path = os.path.join(directory, "playback")
+    start = time.time_ns()
+    with bag.BagWriter(path) as writer:
+        writer.add_topic(topic, "sensor_msgs/msg/Image", [bag.qos_profile()])
+        for k in range(frames):
+            writer.write(topic, serialize_message(_image(k)), start + k * 40_000_000)
+    arrivals: list[float] = []
+    probe.node.create_subscription(
+        Image, topic, lambda _: arrivals.append(time.monotonic()), QoSProfile(depth=frames, reliability=ReliabilityPolicy.RELIABLE), raw=True
+    )
+    player = _node_process("player", {"bag": path, "wait_for_subscribers": 1})
+    try:
+        probe.wait(lambda: len(arrivals) >= frames, 30.0 + frames * 0.04)
+    finally:
+        _stop(player)
+    error = np.abs(np.diff(arrivals) - 0.040) * 1e3 if len(arrivals) > 1 else np.array([np.nan])
+    return {
+        "playback_frames_sent": frames,
+        "playback_frames_received": len(arrivals),
+        "playback_interval_error_median_ms": float(np.median(error)),
+        "playback_interval_error_p95_ms": float(np.percentile(error, 95)),
+        "playback_interval_error_max_ms": float(np.max(error)),
+    }
+
+
+def run(args: argparse.Namespace) -> dict:
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    probe = _Probe()
+    try:
+        with tempfile.TemporaryDirectory(prefix="pbvs_bench_bag_") as directory:
+            figures = {"compression": args.compression}
+            figures.update(_record(probe, args.frames, args.compression, directory))
+            figures.update(_playback(probe, args.play_frames, directory))
+    finally:
+        probe.close()
+    return figures
