@@ -165,3 +165,56 @@ def test_joint_commands_of_bad_length_or_nan_are_refused_and_robot_holds_still(t
     assert moved.position[0] > first.position[0]
     text = log.read_text()
     assert "expected 6 joint velocities" in text and "must be finite" in text
+
+
+def test_lockstep_joint_commands_answer_frames_and_integrate_exactly(tmp_path):
+    qdot = np.array([0.1, -0.05, 0.02, 0.1, -0.1, 0.2])
+    frames = 6
+    params = {"lockstep": True, "lockstep_timeout": 5.0, "max_frames": frames}
+    with listening(name="joint_lockstep") as listener:
+        listener.subscribe("/joint_states", JointState, RELIABLE)
+        publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
+        answered = 0
+        with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
+            deadline = time.monotonic() + 60.0
+            while answered < frames and time.monotonic() < deadline:
+                if len(listener.received("/joint_states")) > answered:
+                    publisher.publish(Float64MultiArray(data=[float(v) for v in qdot]))
+                    answered += 1
+                time.sleep(0.002)
+            process.wait(30.0)
+        states = listener.received("/joint_states")
+    assert len(states) == frames
+    q0 = np.array(states[0].position)
+    for k, state in enumerate(states):
+        assert np.allclose(state.position, q0 + qdot * 0.04 * k, atol=1e-12)
+        assert stamp_ns(state.header.stamp) == k * 40_000_000
+
+
+def test_panda_sim_publishes_its_seven_joints_and_sees_the_scenario_pose(tmp_path):
+    with listening(name="panda_listener") as listener:
+        listen(listener)
+        with running_node("sim", params={"robot": "panda", "max_frames": 2}, log_path=str(tmp_path / "sim.log")) as process:
+            listener.wait_for_count("/sim/target_pose_true", 2, timeout=30.0)
+            process.wait(30.0)
+        joints = listener.received("/joint_states")[0]
+        truth = pose_to_matrix(listener.received("/sim/target_pose_true")[0].pose)
+    assert list(joints.name) == [f"panda_joint{i}" for i in range(1, 8)]
+    translation, rotation = se3.pose_error(truth, se3.transform(np.eye(3), [-0.253, -0.101, 1.5]))
+    assert translation < 1e-6 and rotation < 1e-6
+
+
+def test_every_sim_parameter_is_listed_in_config_pbvs_yaml():
+    import yaml
+
+    from pbvs_ros.nodes.sim import PARAMS
+    from rosproc import ROOT
+
+    with open(f"{ROOT}/config/pbvs.yaml") as f:
+        listed = yaml.safe_load(f)["sim"]["ros__parameters"]
+    assert set(listed) == {p.name for p in PARAMS}
+    for p in PARAMS:
+        if isinstance(p.default, (float, list)):
+            assert listed[p.name] == pytest.approx(p.default), p.name
+        else:
+            assert listed[p.name] == p.default, p.name

@@ -212,3 +212,15 @@ def test_two_worlds_with_same_seed_and_commands_are_identical():
         runs.append(frames)
     for (image_a, pose_a), (image_b, pose_b) in zip(*runs):
         assert np.array_equal(image_a, image_b) and np.array_equal(pose_a, pose_b)
+
+
+def test_bench_sim_reports_render_and_physics_figures():
+    import argparse
+
+    from pbvs_ros.bench import sim as bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    figures = bench.run(parser.parse_args(["--frames", "3", "--no-node"]))
+    assert {"render_ms_median", "physics_step_twist_ms_median", "physics_step_joint_ms_median"} <= set(figures)
+    assert all(figures[key] > 0 for key in ("render_ms_median", "physics_step_twist_ms_median"))

@@ -161,10 +161,18 @@ class SimNode(Node):
             self.create_subscription(TwistStamped, "/cmd_twist", self.on_twist, qos),
             self.create_subscription(Float64MultiArray, "/joint_velocity_controller/commands", self.on_joint_command, qos),
         ]
+        self.add_post_set_parameters_callback(self.after_set_parameters)
         self.get_logger().info(
             f"{self.values['robot']} joints {self.world.joint_names}, scenario {self.scenario.name}, "
             f"{'lockstep' if self.lockstep else 'free-run'} at {self.values['rate_hz']:g} Hz"
         )
+
+    def after_set_parameters(self, parameters: list) -> None:
+        """The two run-time parameters (the others are read-only); ranges are checked by their descriptors."""
+        for parameter in parameters:
+            if parameter.name == "command_timeout":
+                self.world.command_timeout = float(parameter.value)
+            self.get_logger().info(f"set {parameter.name} = {parameter.value}")
 
     # --- commands ----------------------------------------------------------------------------
 

@@ -73,6 +73,7 @@ class World:
         self.period = 1.0 / config.rate_hz
         self.frame = 0
         self.command: Command | None = None
+        self.command_timeout = config.command_timeout  # [s] of sim time; may change at run time
         self._rng = np.random.default_rng(config.seed)
 
     def close(self) -> None:
@@ -127,7 +128,7 @@ class World:
         for i in range(self.config.substeps):
             t = self.time + i * h
             command = self.command
-            if command is not None and t - command.received >= self.config.command_timeout - 1e-12:
+            if command is not None and t - command.received >= self.command_timeout - 1e-12:
                 command = self.command = None
             self.robot.step(command, h)
         self.frame += 1
