@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader as RosbagsReader
@@ -290,3 +291,51 @@ def test_cli_refuses_a_truncated_bag_and_an_existing_output_naming_them(tmp_path
     assert played.returncode == 1 and str(path) in played.stderr and "truncated" in played.stderr
     recorded = run_cli("bag", "record", "-o", str(tmp_path / "cut"), "/anything")
     assert recorded.returncode == 1 and str(tmp_path / "cut") in recorded.stderr and "exists" in recorded.stderr
+
+
+def chatter_bag(path, n: int = 10, period_ns: int = 20_000_000) -> None:
+    with bag.BagWriter(path) as writer:
+        writer.add_topic("/chatter", "std_msgs/msg/String", [bag.qos_profile()])
+        for k in range(n):
+            writer.write("/chatter", serialize_message(String(data=f"c{k}")), T0 + k * period_ns)
+
+
+def test_loop_repeats_the_bag_and_start_offset_skips_its_beginning(tmp_path):
+    chatter_bag(tmp_path / "ten")
+    looped = {"bag": str(tmp_path / "ten"), "loop": True, "rate": 2.0, "wait_for_subscribers": 1}
+    offset = {"bag": str(tmp_path / "ten"), "start_offset": 0.1, "wait_for_subscribers": 1}  # 5 of 10 at 20 ms
+    with rosproc.listening(name="loop_probe") as listener:
+        listener.subscribe("/chatter", String, RELIABLE)
+        with rosproc.running_node("player", params=looped) as player:
+            received = listener.wait_for_count("/chatter", 25, 10.0)
+            assert rosproc.stop(player) == 0
+        listener.messages["/chatter"].clear()
+        with rosproc.running_node("player", params=offset) as player:
+            assert player.wait(10) == 0
+            skipped = listener.received("/chatter")
+    assert [m.data for m in received[:25]] == [f"c{k % 10}" for k in range(25)]
+    assert [m.data for m in skipped] == [f"c{k}" for k in range(5, 10)]
+
+
+def test_cli_record_and_play_turn_flags_into_node_parameters(tmp_path):
+    out = tmp_path / "cli"
+    record = [sys.executable, "-m", "pbvs_ros.cli", "bag", "record", "-o", str(out), "--all",
+              "-x", "/rosout|/parameter_events", "--compression", "zstd"]
+    with rosproc.listening(name="cli_probe") as listener:
+        chatter = listener.publisher("/cli/chatter", String, RELIABLE)
+        recorder = subprocess.Popen(record, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            wait_subscribed(listener, ["/cli/chatter"])
+            for k in range(10):
+                chatter.publish(String(data=f"cli {k}"))
+                time.sleep(0.01)
+            assert wait_recorded(listener, {"/cli/chatter": 10}) == {"/cli/chatter": 10}
+        finally:
+            assert rosproc.stop(recorder) == 0
+        listener.subscribe("/cli/renamed", String, RELIABLE)
+        played = run_cli("bag", "play", str(out), "--remap", "/cli/chatter:=/cli/renamed", "--rate", "4", "--wait-for-subscribers", "1")
+        assert played.returncode == 0, played.stderr
+        received = listener.wait_for_count("/cli/renamed", 10, 5.0)
+    assert [m.data for m in received] == [f"cli {k}" for k in range(10)]
+    with open(out / "cli_0.mcap", "rb") as stream:
+        assert {i.compression for i in make_reader(stream).get_summary().chunk_indexes} == {"zstd"}
