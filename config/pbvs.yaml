@@ -31,3 +31,38 @@ sim:
     hand_eye.use_default: true    # use the robot's default camera mount (cartesian6: the URDF's camera_joint)
     hand_eye.translation: [0.0, 0.0, 0.0]   # camera_optical_frame in the flange link (cartesian6: tool0, panda: panda_hand) [m]
     hand_eye.rotation: [0.0, 0.0, 0.0]      # camera_optical_frame in the flange link, rotation vector [rad]
+
+# recorder and player: per-run values are comments here (defaults shown), because a node's own
+# section in a params file outranks `-p name:=value` on the command line; give them with -p.
+recorder:
+  ros__parameters:
+    # output: ""                  # bag directory to create; "": bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>
+    # topics: [/camera/image_raw, /target/pose]   # explicit list of topics to record
+    # all_topics: false           # record every topic (hidden ones only with include_hidden_topics)
+    # regex: ""                   # also record topics whose full name matches
+    # exclude_regex: ""           # never record topics whose full name matches
+    # compression: none           # none | zstd (MCAP chunk compression, rosbag2's zstd_fast preset)
+    # max_bag_size: 0             # split into <bag>_1.mcap, ... beyond this size [bytes]; 0: never
+    # max_bag_duration: 0.0       # split beyond this span of log time [s]; 0: never
+    # overwrite: false            # replace an existing bag instead of refusing
+    include_hidden_topics: false
+    chunk_size: 1048576           # MCAP chunk size [bytes]; a SIGKILL loses at most the chunk being built
+    qos_depth: 100                # history depth of the recording subscriptions [messages]
+    discovery_period: 0.1         # graph polling period for new topics and publishers [s] (steady time)
+
+player:
+  ros__parameters:
+    # bag: ""                     # bag directory or .mcap file (required)
+    # topics: [/camera/image_raw] # play only these; absent: all
+    # rate: 1.0                   # speed factor
+    # loop: false
+    # start_offset: 0.0           # skip this much of the bag's beginning [s]
+    # delay: 0.0                  # wait after creating the publishers [s]
+    # clock: 0.0                  # publish /clock at this rate [Hz] from the bag time; 0: do not
+    # qos_reliability: ""         # "" (as recorded) | reliable | best_effort, for every topic
+    # qos_durability: ""          # "" (as recorded) | volatile | transient_local, for every topic
+    # wait_for_subscribers: 0     # before playing, wait for this many subscribers on every topic
+    # start_paused: false         # resume with: ros2 service call /player/resume std_srvs/srv/Trigger
+    qos_depth: 10                 # history depth of the playback publishers [messages]
+    wait_for_subscribers_timeout: 10.0   # [s]
+    exit_on_end: true
