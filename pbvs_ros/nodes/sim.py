@@ -234,38 +234,38 @@ class SimNode(Node):
             return False
         return not self.lockstep or any(sub.get_publisher_count() > 0 for sub in self.command_subs)
 
+    def spin_until(self, executor: SingleThreadedExecutor, deadline: float, done=lambda: False) -> None:
+        """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
+        executor.spin_once(timeout_sec=0.0)  # at least once: commands are taken even when running late
+        while rclpy.ok() and not done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
+
     def run(self, executor: SingleThreadedExecutor) -> None:
         """Frame loop: publish, wait (lockstep: the answer; free-run: the next wall deadline), step."""
-        max_frames = int(self.values["max_frames"])
+        max_frames, rate_hz = int(self.values["max_frames"]), float(self.values["rate_hz"])
         # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
-        deadline = time.monotonic() + float(self.values["startup_timeout"])
-        while rclpy.ok() and not self.connected() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
+        self.spin_until(executor, time.monotonic() + float(self.values["startup_timeout"]), self.connected)
         if self.connected():  # the same participants' other endpoints match within moments
-            settle = time.monotonic() + STARTUP_SETTLE_SECONDS
-            while rclpy.ok() and time.monotonic() < settle:
-                executor.spin_once(timeout_sec=0.02)
+            self.spin_until(executor, time.monotonic() + STARTUP_SETTLE_SECONDS)
         start = time.monotonic()
         while rclpy.ok() and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
             if self.lockstep:
-                deadline = time.monotonic() + float(self.get_parameter("lockstep_timeout").value)
-                while rclpy.ok() and not self.answered and time.monotonic() < deadline:
-                    executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
+                timeout = float(self.get_parameter("lockstep_timeout").value)
+                self.spin_until(executor, time.monotonic() + timeout, lambda: self.answered)
                 if not self.answered:
                     self.get_logger().warn(
-                        f"lockstep: no command answered frame {self.world.frame} within the timeout",
+                        f"lockstep: no command answered frame {self.world.frame} within {timeout:g} s",
                         throttle_duration_sec=5.0,
                     )
             else:
-                deadline = start + (self.world.frame + 1) / self.values["rate_hz"]
-                while rclpy.ok() and time.monotonic() < deadline:
-                    executor.spin_once(timeout_sec=max(0.0, deadline - time.monotonic()))
+                if time.monotonic() > start + (self.world.frame + 2) / rate_hz:
+                    # more than a frame behind (rate_hz beyond this machine): run late, not in bursts
+                    start = time.monotonic() - (self.world.frame + 1) / rate_hz
+                self.spin_until(executor, start + (self.world.frame + 1) / rate_hz)
             self.awaiting = None
             self.world.step_frame()
-        drain = time.monotonic() + DRAIN_SECONDS
-        while rclpy.ok() and time.monotonic() < drain:
-            executor.spin_once(timeout_sec=0.05)
+        self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
 
     def destroy_node(self) -> None:
         self.world.close()
