@@ -142,10 +142,10 @@ def test_lockstep_frames_advance_by_the_answered_twist_and_repeat_exactly(tmp_pa
         assert pose_to_matrix(a.pose).tolist() == pose_to_matrix(b.pose).tolist()
 
 
-def test_joint_commands_of_bad_length_or_nan_are_refused_and_robot_holds_still(tmp_path):
+def test_bad_length_nan_or_wrong_frame_commands_are_refused_and_robot_holds_still(tmp_path):
     log = tmp_path / "sim.log"
     with listening(name="joint_commander") as listener:
-        listener.subscribe("/joint_states", JointState, RELIABLE)
+        listen(listener)  # the sim starts once an image subscriber is matched
         publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
         with running_node("sim", params={"lockstep": False}, log_path=str(log)):
             first = listener.wait_for_count("/joint_states", 3, timeout=30.0)[-1]
@@ -154,6 +154,14 @@ def test_joint_commands_of_bad_length_or_nan_are_refused_and_robot_holds_still(t
                 for _ in range(5):
                     publisher.publish(Float64MultiArray(data=bad))
                     time.sleep(0.04)
+            twists = listener.publisher("/cmd_twist", TwistStamped, RELIABLE)
+            wrong_frame = TwistStamped()
+            wrong_frame.header.frame_id = "base_link"
+            wrong_frame.twist = array_to_twist(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]))
+            listener.wait_for(lambda: twists.get_subscription_count() > 0, timeout=10.0)
+            for _ in range(5):
+                twists.publish(wrong_frame)
+                time.sleep(0.04)
             later = listener.received("/joint_states")[-1]
             assert stamp_ns(later.header.stamp) > stamp_ns(first.header.stamp)
             assert list(later.position) == list(first.position)
@@ -164,7 +172,7 @@ def test_joint_commands_of_bad_length_or_nan_are_refused_and_robot_holds_still(t
             moved = listener.received("/joint_states")[-1]
     assert moved.position[0] > first.position[0]
     text = log.read_text()
-    assert "expected 6 joint velocities" in text and "must be finite" in text
+    assert "expected 6 joint velocities" in text and "must be finite" in text and "'base_link'" in text
 
 
 def test_lockstep_joint_commands_answer_frames_and_integrate_exactly(tmp_path):
@@ -172,7 +180,7 @@ def test_lockstep_joint_commands_answer_frames_and_integrate_exactly(tmp_path):
     frames = 6
     params = {"lockstep": True, "lockstep_timeout": 5.0, "max_frames": frames}
     with listening(name="joint_lockstep") as listener:
-        listener.subscribe("/joint_states", JointState, RELIABLE)
+        listen(listener)  # the sim starts once an image subscriber is matched
         publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
         answered = 0
         with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
