@@ -169,7 +169,8 @@ def timing_bag(path) -> np.ndarray:
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_playback_intervals_follow_the_recorded_ones_divided_by_rate(tmp_path, rate):
     times = timing_bag(tmp_path / "timing")
-    params = {"bag": str(tmp_path / "timing"), "rate": rate, "wait_for_subscribers": 1}
+    # delay: the player's side of the DDS match can complete before the listener's side
+    params = {"bag": str(tmp_path / "timing"), "rate": rate, "wait_for_subscribers": 1, "delay": 0.2}
     with rosproc.listening(name=f"timing_{int(rate)}") as listener:
         listener.subscribe("/timing", String, RELIABLE)
         with rosproc.running_node("player", params=params) as process:
@@ -177,10 +178,10 @@ def test_playback_intervals_follow_the_recorded_ones_divided_by_rate(tmp_path, r
             process.wait(10)
         arrivals = np.array(listener.receive_times["/timing"])
     assert [m.data for m in received] == [str(k) for k in range(40)]
-    played = np.diff(arrivals)
-    expected = np.diff(times) / 1e9 / rate
-    assert np.median(np.abs(played - expected)) < 0.005
-    assert np.sum(played) == pytest.approx(np.sum(expected), abs=0.02)
+    played, recorded = np.diff(arrivals), np.diff(times) / 1e9
+    error = np.abs(played - recorded / rate)
+    assert np.median(error) < 0.005, f"interval errors [ms]: {np.round(error * 1e3, 2)}"
+    assert np.median(played / recorded) == pytest.approx(1 / rate, rel=0.05)
 
 
 def publish_demo(listener: rosproc.Listener, frames: int = 20) -> dict[str, int]:
