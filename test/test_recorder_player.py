@@ -310,10 +310,10 @@ def test_loop_repeats_the_bag_and_start_offset_skips_its_beginning(tmp_path):
         with rosproc.running_node("player", params=looped) as player:
             received = listener.wait_for_count("/chatter", 25, 10.0)
             assert rosproc.stop(player) == 0
-        listener.messages["/chatter"].clear()
-        with rosproc.running_node("player", params=offset) as player:
+        listener.subscribe("/offset/chatter", String, RELIABLE)
+        with rosproc.running_node("player", params=offset, remaps={"/chatter": "/offset/chatter"}) as player:
             assert player.wait(10) == 0
-            skipped = listener.received("/chatter")
+            skipped = listener.wait_for_count("/offset/chatter", 5, 5.0)
     assert [m.data for m in received[:25]] == [f"c{k % 10}" for k in range(25)]
     assert [m.data for m in skipped] == [f"c{k}" for k in range(5, 10)]
 
