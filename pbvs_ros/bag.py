@@ -458,7 +458,8 @@ class BagWriter:
     def size(self) -> int:
         """Bytes written to disk so far (all files)."""
         with self._lock:
-            done = sum((self.path / f.path).stat().st_size for f in self.files[:-1])
+            closed = self.files if self._file is None else self.files[:-1]
+            done = sum((self.path / f.path).stat().st_size for f in closed)
             return done + (self._file.size() if self._file else 0)
 
     def metadata(self) -> dict[str, Any]:
