@@ -139,12 +139,14 @@ class LedLabeller:
     per image stream: it holds the track (the last poses and labels).
     """
 
-    def __init__(self, model: TargetModel, config: LabellingConfig = LabellingConfig()) -> None:
+    def __init__(self, model: TargetModel, config: LabellingConfig = LabellingConfig(),
+                 estimator: PoseEstimator | None = None) -> None:
+        """`estimator` for `model.points` (e.g. with its own POSIT tolerance); a default one if None."""
         model.validate()
         config.validate()
         self.model = model
         self.config = config
-        self.estimator = PoseEstimator(model.points)
+        self.estimator = estimator if estimator is not None else PoseEstimator(model.points)
         self._poses: list[tuple[float, np.ndarray]] = []
         self._lost = 0
 

@@ -1,0 +1,219 @@
+"""led_detector and pose_estimator as real processes on DDS, fed synthetic camera images."""
+import time
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rosproc import listening, running_node
+from sensor_msgs.msg import CameraInfo, Image
+from test_leds import render_discs
+
+from pbvs_ros import se3
+from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.nodes._ros import pose_to_matrix
+from pbvs_ros.posit import reprojection
+from pbvs_ros.target import TargetModel
+
+CAMERA = CameraIntrinsics()
+MODEL = TargetModel.default()
+FRAME = "camera_optical_frame"
+INITIAL = se3.transform(np.eye(3), [-0.253, -0.101, 1.5])
+
+
+def stamp(k: int) -> Time:
+    """Stamp of frame k at 25 Hz, starting at 100 s (clear of zero)."""
+    nanoseconds = 100_000_000_000 + k * 40_000_000
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def key(header) -> tuple[int, int]:
+    return header.stamp.sec, header.stamp.nanosec
+
+
+def led_image(c_M_o: np.ndarray, k: int, encoding: str = "mono8") -> Image:
+    """The target at c_M_o as a 640x480 image: LED discs of radius f r / z at the pinhole projections."""
+    uv, z = reprojection(c_M_o, MODEL.points, CAMERA)
+    pixels = render_discs(uv, CAMERA.fx * MODEL.led_radii / z)
+    msg = Image(height=CAMERA.height, width=CAMERA.width, encoding=encoding, is_bigendian=0)
+    msg.header.stamp, msg.header.frame_id = stamp(k), FRAME
+    if encoding != "mono8":
+        pixels = np.repeat(pixels[:, :, None], 3, axis=2)
+    msg.step = CAMERA.width * (1 if encoding == "mono8" else 3)
+    msg.data = pixels.tobytes()
+    return msg
+
+
+def camera_info(k: int) -> CameraInfo:
+    msg = CameraInfo(height=CAMERA.height, width=CAMERA.width, distortion_model="plumb_bob")
+    msg.header.stamp, msg.header.frame_id = stamp(k), FRAME
+    msg.d = [0.0] * 5
+    msg.k = CAMERA.K.reshape(-1).tolist()
+    msg.p = np.hstack([CAMERA.K, np.zeros((3, 1))]).reshape(-1).tolist()
+    return msg
+
+
+def trajectory(frames: int) -> list[np.ndarray]:
+    """A slow screw motion of the target about its own frame from the paper's initial pose."""
+    xi = np.array([0.004, 0.002, -0.01, 0.02, -0.03, 0.01])
+    return [INITIAL @ se3.se3_exp(xi * k) for k in range(frames)]
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    logs = tmp_path_factory.mktemp("logs")
+    with running_node("led_detector", log_path=str(logs / "led_detector.log")) as detector, \
+            running_node("pose_estimator", log_path=str(logs / "pose_estimator.log")) as estimator, \
+            listening([("/leds/points", PolygonStamped), ("/target/pose", PoseStamped)]) as listener:
+        image_pub = listener.publisher("/camera/image_raw", Image)
+        info_pub = listener.publisher("/camera/camera_info", CameraInfo)
+        points_pub = listener.publisher("/leds/points", PolygonStamped)
+        # discovery: repeat a warm-up frame (k < 0 stamps are not used by the tests) until a pose
+        warm = -1000
+        deadline = time.monotonic() + 30.0
+        while not listener.received("/target/pose") and time.monotonic() < deadline:
+            info_pub.publish(camera_info(warm))
+            image_pub.publish(led_image(INITIAL, warm))
+            listener.wait_for(lambda: bool(listener.received("/target/pose")), 0.3)
+        assert listener.received("/target/pose"), "the nodes never answered (see their logs in " + str(logs) + ")"
+        yield {"listener": listener, "image": image_pub, "info": info_pub, "points": points_pub,
+               "processes": (detector, estimator), "logs": logs}
+
+
+def messages_at(listener, topic: str, k: int) -> list:
+    wanted = (stamp(k).sec, stamp(k).nanosec)
+    return [m for m in listener.received(topic) if key(m.header) == wanted]
+
+
+def wait_for_stamp(listener, topic: str, k: int, timeout: float = 5.0) -> list:
+    listener.wait_for(lambda: bool(messages_at(listener, topic, k)), timeout)
+    return messages_at(listener, topic, k)
+
+
+def test_detector_publishes_led_barycenters_with_the_image_header(graph):
+    listener = graph["listener"]
+    c_M_o = INITIAL
+    graph["info"].publish(camera_info(1))
+    graph["image"].publish(led_image(c_M_o, 1))
+    (points,) = wait_for_stamp(listener, "/leds/points", 1)
+    assert points.header.frame_id == FRAME
+    uv, z = reprojection(c_M_o, MODEL.points, CAMERA)
+    found = np.array([(p.x, p.y) for p in points.polygon.points])
+    assert found.shape == (4, 2)
+    # largest first: LED 0, then LED 1, then LEDs 2 and 3
+    assert np.allclose(found[:2], uv[:2], atol=0.05)
+    areas = np.array([p.z for p in points.polygon.points])
+    assert np.allclose(areas[:2], np.pi * (CAMERA.fx * MODEL.led_radii[:2] / z[:2]) ** 2, rtol=0.02)
+
+
+def test_pose_estimator_publishes_the_true_pose_at_every_image_stamp(graph):
+    listener = graph["listener"]
+    poses = trajectory(20)
+    for k, c_M_o in enumerate(poses, start=10):
+        graph["info"].publish(camera_info(k))
+        graph["image"].publish(led_image(c_M_o, k))
+        time.sleep(0.04)  # a 25 Hz camera
+    for k, c_M_o in enumerate(poses, start=10):
+        received = wait_for_stamp(listener, "/target/pose", k)
+        assert len(received) == 1, f"frame {k}"
+        assert received[0].header.frame_id == FRAME
+        translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(received[0].pose))
+        assert translation < 0.001 and rotation < np.deg2rad(0.1), f"frame {k}"
+
+
+def test_colour_images_give_the_mono_points_through_a_reliable_image_subscription(tmp_path):
+    # 900 kB colour frames exceed Fast DDS's shared-memory segment: over best effort UDP they are
+    # often lost whole, so this detector subscribes reliable (image_qos), as a lockstep run may
+    remaps = {"/camera/image_raw": "/camera/image_colour", "/leds/points": "/leds/points_colour"}
+    with running_node("led_detector", log_path=str(tmp_path / "log"), params={"image_qos": "reliable"}, remaps=remaps), \
+            listening([("/leds/points_colour", PolygonStamped)], name="colour_listener") as listener:
+        image_pub = listener.publisher("/camera/image_colour", Image)
+        deadline = time.monotonic() + 20.0
+        while not listener.received("/leds/points_colour") and time.monotonic() < deadline:
+            image_pub.publish(led_image(INITIAL, -1000, "rgb8"))
+            listener.wait_for(lambda: bool(listener.received("/leds/points_colour")), 0.3)
+        uv, _ = reprojection(INITIAL, MODEL.points, CAMERA)
+        for k, encoding in ((30, "rgb8"), (31, "bgr8")):
+            image_pub.publish(led_image(INITIAL, k, encoding))
+            (points,) = wait_for_stamp(listener, "/leds/points_colour", k)
+            assert np.allclose([(p.x, p.y) for p in points.polygon.points[:2]], uv[:2], atol=0.05), encoding
+
+
+def test_bad_images_publish_nothing_and_the_detector_survives(graph):
+    listener = graph["listener"]
+    empty = Image(height=0, width=0, encoding="mono8")
+    wrong = led_image(INITIAL, 41)
+    wrong.encoding = "mono16"
+    truncated = led_image(INITIAL, 42)
+    truncated.data = truncated.data[: len(truncated.data) // 2]
+    empty.header.stamp = stamp(40)
+    for msg in (empty, wrong, truncated):
+        graph["image"].publish(msg)
+    graph["image"].publish(led_image(INITIAL, 43))
+    assert wait_for_stamp(listener, "/leds/points", 43), "a good image after bad ones is answered"
+    for k in (40, 41, 42):
+        assert not messages_at(listener, "/leds/points", k)
+    assert all(process.poll() is None for process in graph["processes"])
+
+
+def test_dark_image_gives_empty_points_and_no_pose(graph):
+    listener = graph["listener"]
+    dark = led_image(INITIAL, 50)
+    dark.data = bytes(len(dark.data))
+    graph["image"].publish(dark)
+    (points,) = wait_for_stamp(listener, "/leds/points", 50)
+    assert len(points.polygon.points) == 0
+    time.sleep(0.3)
+    assert not messages_at(listener, "/target/pose", 50)
+
+
+def _points(k: int, uv: np.ndarray, areas: np.ndarray) -> PolygonStamped:
+    msg = PolygonStamped()
+    msg.header.stamp, msg.header.frame_id = stamp(k), FRAME
+    msg.polygon.points = [Point32(x=float(u), y=float(v), z=float(a)) for (u, v), a in zip(uv, areas)]
+    return msg
+
+
+def test_three_points_or_non_finite_points_publish_no_pose(graph):
+    listener = graph["listener"]
+    uv, z = reprojection(INITIAL, MODEL.points, CAMERA)
+    areas = np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2
+    graph["points"].publish(_points(60, uv[:3], areas[:3]))
+    bad = uv.copy()
+    bad[1, 0] = np.nan
+    graph["points"].publish(_points(61, bad, areas))
+    graph["points"].publish(_points(62, uv, areas))
+    assert wait_for_stamp(listener, "/target/pose", 62), "valid points after invalid ones are answered"
+    assert not messages_at(listener, "/target/pose", 60)
+    assert not messages_at(listener, "/target/pose", 61)
+    assert all(process.poll() is None for process in graph["processes"])
+
+
+def _set_method(listener, value: str):
+    client = listener.node.create_client(SetParameters, "/pose_estimator/set_parameters")
+    assert client.wait_for_service(timeout_sec=10.0)
+    request = SetParameters.Request()
+    request.parameters = [ParameterMsg(name="method", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))]
+    future = client.call_async(request)
+    deadline = time.monotonic() + 10.0
+    while not future.done() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    listener.node.destroy_client(client)
+    return future.result().results[0]
+
+
+def test_method_changes_at_run_time_and_an_unknown_one_is_refused_with_a_reason(graph):
+    listener = graph["listener"]
+    refused = _set_method(listener, "epnp")
+    assert not refused.successful and "method" in refused.reason
+    for k, method in ((70, "sqpnp"), (71, "posit"), (72, "posit_lm")):
+        assert _set_method(listener, method).successful
+        c_M_o = se3.transform(se3.so3_exp([0.1, -0.1, 0.05]), [-0.2, -0.08, 1.4])
+        graph["info"].publish(camera_info(k))
+        graph["image"].publish(led_image(c_M_o, k))
+        (pose,) = wait_for_stamp(listener, "/target/pose", k)
+        translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(pose.pose))
+        assert translation < 0.001 and rotation < np.deg2rad(0.1), method
