@@ -66,3 +66,33 @@ player:
     qos_depth: 10                 # history depth of the playback publishers [messages]
     wait_for_subscribers_timeout: 10.0   # [s]
     exit_on_end: true
+led_detector:
+  ros__parameters:
+    threshold: 0                  # fixed threshold [grey level 0-255]; 0 = automatic: background + auto_fraction * (peak - background)
+    auto_fraction: 0.5            # automatic threshold position between background (0) and peak (1) [-]
+    min_contrast: 40              # peak - background below this: no LED in the frame [grey levels]
+    min_area: 3                   # smallest blob [px above threshold]; smaller ones are salt noise
+    max_area: 5000                # largest blob [px above threshold]; larger is not an LED
+    max_blobs: 8                  # keep at most this many blobs, the largest (equivalent area) first [-]
+    margin: 2                     # ring around a blob included in its barycenter and area [px]
+    max_elongation: 1.5           # second-moment elongation above which a blob is flagged merged (two LEDs) [-]
+    publish_flagged: false        # also publish blobs touching the border or flagged merged (biased barycenters)
+    image_qos: sensor_data        # image subscription: sensor_data (best effort) | reliable (lockstep: no frame lost); read at start
+pose_estimator:
+  ros__parameters:
+    method: posit_lm              # posit | posit_lm (POSIT + Levenberg-Marquardt) | sqpnp (OpenCV baseline); settable at run time
+    # LED centres in the target frame, x y z per LED [m] (must match the simulator's target.points)
+    target.points: [0.0, 0.0, -0.06123724356957946, 0.0, 0.05773502691896258, 0.020412414523193152, -0.05, -0.028867513459481298, 0.020412414523193152, 0.04999999999999999, -0.028867513459481315, 0.020412414523193152]
+    target.led_radii: [0.008, 0.006, 0.004, 0.004]   # LED sphere radii [m]: the labelling's size cue
+    posit.tolerance: 1.0e-08      # POSIT stops when no perspective correction eps_i changes by more [-]
+    posit.max_iterations: 100     # POSIT iteration limit [-]; not converged -> no pose (method posit)
+    labelling.max_reprojection_px: 2.0   # largest reprojection RMS of a published pose [px]
+    labelling.pixel_sigma_px: 0.1        # assumed blob-centre noise per coordinate [px]
+    labelling.size_sigma: 0.02           # assumed relative blob-area noise [log units]
+    labelling.rim_px: 0.05               # pixelisation: relative area noise += rim_px / blob radius [px]
+    labelling.max_size_chi2: 16.0        # size-cue chi-square above which labels are refused [-]
+    labelling.min_evidence: 16.0         # acquisition: chi-square lead of the best labelling over the next [-]
+    labelling.gate_px: 20.0              # tracking: largest distance of a blob from its predicted LED [px]
+    labelling.ambiguity_ratio: 2.0       # tracking: second-nearest blob at least this many times farther [-]
+    labelling.max_lost_frames: 5         # frames without a pose before the track is dropped [frames]
+    log_period: 1.0               # at most one "no pose: <reason>" log line per period [s]
