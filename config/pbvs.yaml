@@ -5,11 +5,12 @@
     use_sim_time: true
 sim:
   ros__parameters:
-    robot: cartesian6             # robot model: cartesian6 (urdf/cartesian6.urdf) | panda (pybullet_data franka_panda)
-    scenario: paper-exp           # config/scenarios/NAME.yaml or a YAML path: the initial c_M_o
-    rate_hz: 25.0                 # camera frame rate [Hz]; one frame = one command period (the paper: 40 ms)
+    # Set per run by `pbvs launch` (a node section here outranks a plain `-p`), so commented out; defaults shown:
+    # robot: cartesian6           # robot model: cartesian6 (urdf/cartesian6.urdf) | panda (pybullet_data franka_panda)
+    # scenario: paper-exp         # config/scenarios/NAME.yaml or a YAML path: the initial c_M_o
+    # rate_hz: 25.0               # camera frame rate [Hz]; one frame = one command period (the paper: 40 ms)
+    # lockstep: false             # true: wait for the command answering each frame (reproducible); false: free-run at rate_hz
     physics_substeps: 10          # physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz
-    lockstep: false               # true: wait for the command answering each frame (reproducible); false: free-run at rate_hz
     lockstep_timeout: 1.0         # lockstep: longest wait for a frame's command [s, wall time]
     command_timeout: 0.2          # no command for this long [s, sim time] -> the robot stops
     startup_timeout: 10.0         # before frame 0, wait for an image subscriber (+ a command publisher in lockstep) [s, wall time]; 0 = no wait

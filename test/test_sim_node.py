@@ -213,13 +213,20 @@ def test_panda_sim_publishes_its_seven_joints_and_sees_the_scenario_pose(tmp_pat
 
 
 def test_every_sim_parameter_is_listed_in_config_pbvs_yaml():
+    import re
+
     import yaml
 
     from pbvs_ros.nodes.sim import PARAMS
     from rosproc import ROOT
 
     with open(f"{ROOT}/config/pbvs.yaml") as f:
-        listed = yaml.safe_load(f)["sim"]["ros__parameters"]
+        text = f.read()
+    listed = yaml.safe_load(text)["sim"]["ros__parameters"]
+    # the per-run ones are listed as comments ("# name: default  # unit"): a node section outranks -p
+    section = text.split("\nsim:\n", 1)[1].split("\n\n", 1)[0]
+    for name, value in re.findall(r"^\s*#\s*([\w.]+):\s*(\S+)\s+#", section, re.MULTILINE):
+        listed[name] = yaml.safe_load(value)
     assert set(listed) == {p.name for p in PARAMS}
     for p in PARAMS:
         if isinstance(p.default, (float, list)):

@@ -46,7 +46,8 @@ CAMERA_FRAME = "camera_optical_frame"
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
-STARTUP_SETTLE_SECONDS = 0.2
+# before frame 0: the matched endpoints must have stayed the same this long [s] (discovery is done)
+STARTUP_SETTLE_SECONDS = 0.5
 
 PARAMS = [
     Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True),
@@ -228,6 +229,26 @@ class SimNode(Node):
         self.image_pub.publish(image)
         self.truth_pub.publish(truth)
 
+    def matched(self) -> tuple[int, ...]:
+        """Matched subscriptions of every publisher and matched publishers of every command topic."""
+        publishers = (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub)
+        return tuple(p.get_subscription_count() for p in publishers) + tuple(s.get_publisher_count() for s in self.command_subs)
+
+    def wait_for_readers(self, executor: SingleThreadedExecutor, deadline: float) -> None:
+        """Until `deadline`: wait to be connected, then for the matches to stay unchanged a while.
+
+        Frame 0 is then not lost to DDS discovery, by the pipeline nor by a recorder or monitor
+        whose participant is discovered a little later than the first reader's.
+        """
+        self.spin_until(executor, deadline, self.connected)
+        if not self.connected():
+            return
+        matched, since = self.matched(), time.monotonic()
+        while rclpy.ok() and time.monotonic() < min(deadline, since + STARTUP_SETTLE_SECONDS):
+            executor.spin_once(timeout_sec=0.02)
+            if self.matched() != matched:
+                matched, since = self.matched(), time.monotonic()
+
     def connected(self) -> bool:
         """An image subscriber is matched, and in lockstep a command publisher too."""
         if self.image_pub.get_subscription_count() == 0:
@@ -244,9 +265,7 @@ class SimNode(Node):
         """Frame loop: publish, wait (lockstep: the answer; free-run: the next wall deadline), step."""
         max_frames, rate_hz = int(self.values["max_frames"]), float(self.values["rate_hz"])
         # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
-        self.spin_until(executor, time.monotonic() + float(self.values["startup_timeout"]), self.connected)
-        if self.connected():  # the same participants' other endpoints match within moments
-            self.spin_until(executor, time.monotonic() + STARTUP_SETTLE_SECONDS)
+        self.wait_for_readers(executor, time.monotonic() + float(self.values["startup_timeout"]))
         start = time.monotonic()
         while rclpy.ok() and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
