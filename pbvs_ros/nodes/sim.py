@@ -15,7 +15,9 @@ holds still; no command for `command_timeout` of sim time stops the robot.
 answer - a /cmd_twist whose header stamp equals t_k, or any joint command received after frame k
 was published - then execute the command for one period and render frame k + 1. Twists stamped
 otherwise do not answer and are ignored in lockstep (so runs are reproducible). `lockstep: false`:
-frames at `rate_hz` of wall time, every command applied as it arrives.
+frames at `rate_hz` of wall time, every command applied as it arrives. Before frame 0, both wait
+(at most `startup_timeout`) for an image subscriber - in lockstep also a command publisher - and
+then for discovery to settle, so that no reader misses frame 0.
 """
 from __future__ import annotations
 
