@@ -200,3 +200,34 @@ def test_invalid_config_and_method_are_refused():
         LedLabeller(MODEL, LabellingConfig(gate_px=0.0))
     with pytest.raises(ValueError, match="unknown pose method"):
         LedLabeller(MODEL).update(np.zeros((4, 2)), np.ones(4), 0.0, CAMERA, method="dlt")
+
+
+@pytest.fixture(scope="module")
+def led_scene():
+    from pbvs_ros.sim.render import LedScene
+
+    scene = LedScene(MODEL, CAMERA, supersampling=4)
+    yield scene
+    scene.close()
+
+
+@pytest.mark.parametrize("axis, degrees", [((1, 0, 0), 15.0), ((1, 0, 0), -20.0), ((1, 1, 0), 60.0)])
+def test_labels_never_flip_on_simulator_images_detected_by_leds(led_scene, axis, degrees):
+    # the simulator's renderer (camera at the world origin) -> leds.detect -> labelling, with noise
+    from pbvs_ros.leds import detect
+    from pbvs_ros.sim.render import expose
+
+    rng = np.random.default_rng(12)
+    labeller = LedLabeller(MODEL)
+    poses = servo_trajectory(axis, degrees, frames=150)
+    for k, c_M_o in enumerate(poses):
+        led_scene.set_target_pose(c_M_o)
+        blobs = [b for b in detect(expose(led_scene.render(np.eye(4)), 2.0, rng)) if not b.flagged]
+        points = np.array([(b.u, b.v) for b in blobs])
+        result = labeller.update(points, np.array([b.area for b in blobs]), k * DT, CAMERA)
+        assert result.estimate is not None, f"frame {k}: {result.reason}"
+        uv, _ = reprojection(c_M_o, MODEL.points, CAMERA)
+        true_led = [int(np.argmin(np.linalg.norm(uv - points[j], axis=1))) for j in result.blob_of_led]
+        assert true_led == [0, 1, 2, 3], f"frame {k}"
+        translation, rotation = se3.pose_error(c_M_o, result.c_M_o)
+        assert translation < 0.003 and rotation < np.deg2rad(0.3), f"frame {k}"
