@@ -566,7 +566,7 @@ class _McapFileReader:
 
     def messages(self, topics: Sequence[str] | None, start_time: int | None) -> Iterator[BagMessage]:
         try:
-            for _, channel, message in self._reader.iter_messages(topics=topics, start_time=start_time, log_time_order=True):
+            for _, channel, message in self._reader.iter_messages(topics=topics, starting_at=start_time, log_time_order=True):
                 yield BagMessage(channel.topic, message.data, message.log_time, message.publish_time, message.sequence)
         except (McapError, struct.error, ValueError, KeyError, zlib.error) as error:
             raise BagError(f"{self.path}: corrupt chunk ({type(error).__name__}: {error})") from error

@@ -280,7 +280,7 @@ def truncate_in_a_chunk(path, keep_chunks):
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         indexes = sorted(reader.get_summary().chunk_indexes, key=lambda i: i.chunk_start_offset)
-        kept = [m.data for _, _, m in reader.iter_messages(end_time=indexes[keep_chunks].message_start_time, log_time_order=False)]
+        kept = [m.data for _, _, m in reader.iter_messages(ending_before=indexes[keep_chunks].message_start_time, log_time_order=False)]
     cut = indexes[keep_chunks].chunk_start_offset + indexes[keep_chunks].chunk_length // 2
     with open(path, "r+b") as stream:
         stream.truncate(cut)

@@ -45,7 +45,8 @@ def run(
     args: Sequence[str] | None = None,
     finished: Callable[[Node], bool] | None = None,
 ) -> int:
-    """init, create the node, spin until SIGINT/SIGTERM (or `finished(node)`), destroy, shutdown.
+    """init, create the node, spin until SIGINT/SIGTERM (or `finished(node)`), destroy, shutdown;
+    the exit code is the node's `exit_code` attribute (0 without one).
 
     A node whose construction fails with a BagError/ValueError/OSError (bad parameter, existing bag)
     prints the reason and returns 1, without a traceback.
@@ -66,6 +67,7 @@ def run(
         while not stop.is_set() and rclpy.ok() and not (finished is not None and finished(node)):
             executor.spin_once(timeout_sec=0.05)
         executor.remove_node(node)
+        code = int(getattr(node, "exit_code", 0))
     except (bag.BagError, ValueError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         code = 1

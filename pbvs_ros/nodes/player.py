@@ -94,6 +94,7 @@ class Player(Node):
             self.clock_publisher = self.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         self.played = 0
         self.finished = False
+        self.exit_code = 0
         self.position = self.bag.start_time
         self._stop = threading.Event()
         self._wake = threading.Condition()
@@ -227,24 +228,30 @@ class Player(Node):
 
     def _play(self) -> None:
         try:
-            self._wait_for_subscribers()
-            if self._stop.wait(self.p["delay"]):
-                return
-            while not self._stop.is_set():
-                self._play_once()
-                if not self.p["loop"]:
-                    break
-            if self._progress:
-                self._print_progress()
-                print(file=sys.stderr)
-            # let reliable subscribers take the last messages before the publishers go; Fast DDS
-            # acknowledges on its heartbeat period (seconds), so this is a bounded linger
-            linger = time.monotonic() + 0.5
-            for publisher in self.publishers_by_topic.values():
-                if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                    publisher.wait_for_all_acked(Duration(nanoseconds=max(0, int((linger - time.monotonic()) * 1e9))))
+            self._play_all()
+        except bag.BagError as error:  # a chunk that cannot be read: say which file, exit 1
+            self.get_logger().error(str(error))
+            self.exit_code = 1
         finally:
-            self.finished = self.p["exit_on_end"]
+            self.finished = self.p["exit_on_end"] or self.exit_code != 0
+
+    def _play_all(self) -> None:
+        self._wait_for_subscribers()
+        if self._stop.wait(self.p["delay"]):
+            return
+        while not self._stop.is_set():
+            self._play_once()
+            if not self.p["loop"]:
+                break
+        if self._progress:
+            self._print_progress()
+            print(file=sys.stderr)
+        # let reliable subscribers take the last messages before the publishers go; Fast DDS
+        # acknowledges on its heartbeat period (seconds), so this is a bounded linger
+        linger = time.monotonic() + 0.5
+        for publisher in self.publishers_by_topic.values():
+            if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                publisher.wait_for_all_acked(Duration(nanoseconds=max(0, int((linger - time.monotonic()) * 1e9))))
 
     def done(self) -> bool:
         """True once the bag has been played and the node should exit."""
