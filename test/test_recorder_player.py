@@ -105,7 +105,7 @@ def test_recorder_records_every_message_with_the_publishers_qos_and_type_hash(tm
         assert metadata["message_count"] == 126 and metadata == recorded.metadata()
 
 
-def test_sigterm_finalizes_a_sim_time_recording(tmp_path):
+def test_sigterm_finalizes_a_sim_time_recording_split_on_request(tmp_path):
     out = tmp_path / "simtime"
     params = {"output": str(out), "topics": ["/st/chatter"], "use_sim_time": True}
     with rosproc.listening(name="simtime_source") as listener:
@@ -114,6 +114,9 @@ def test_sigterm_finalizes_a_sim_time_recording(tmp_path):
         with rosproc.running_node("recorder", params=params) as process:
             wait_subscribed(listener, ["/st/chatter", "/clock"])
             for k in range(20):
+                if k == 10:
+                    wait_recorded(listener, {"/st/chatter": 10})
+                    assert trigger(listener, "/recorder/split").message.endswith("simtime_1.mcap")
                 stamp = Clock()
                 stamp.clock.sec, stamp.clock.nanosec = 1000 + k, 0
                 clock.publish(stamp)
@@ -128,6 +131,8 @@ def test_sigterm_finalizes_a_sim_time_recording(tmp_path):
     assert len(times) == 20
     # log_time is the node clock: /clock's 1000 + k s, not the wall time
     assert [t // 1_000_000_000 for t in times] == [1000 + k for k in range(20)]
+    files = bag.read_metadata_file(out)["files"]
+    assert [(f["path"], f["message_count"]) for f in files] == [("simtime_0.mcap", 10), ("simtime_1.mcap", 10)]
 
 
 def test_sigkill_then_reindex_recovers_every_complete_chunk(tmp_path):
