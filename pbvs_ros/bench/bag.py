@@ -3,8 +3,11 @@ the player's timing error.
 
 Recording: this process publishes `frames` images (reliable, as fast as DDS takes them) to a
 `recorder` node in its own process; throughput is the recorded bytes over the recorded log-time
-span, CPU share is the recorder process's user+system time over the same wall window (1.0 = one
-core). The baseline writes the same serialized bytes with the mcap library in this process.
+span (when `publisher_msgs_per_s` is lower, the publisher was the bottleneck), CPU share is the
+recorder process's user+system time over the wall window from the first publish to the last
+message recorded (1.0 = one core); CPU per message includes DDS reception. The baseline writes the
+same serialized bytes with the mcap library in this process (`recorder_to_raw_mcap_ratio`: MB/s
+over MB/s). Wall-time figures on a shared machine vary from run to run; CPU per message less.
 
 Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
 |received interval - recorded interval| per consecutive pair, received in this process.
@@ -65,13 +68,14 @@ def _image(k: int):
     return msg
 
 
-def _raw_mcap_mb_per_s(payloads: list[bytes], compression: str, directory: str) -> float:
+def _raw_mcap(payloads: list[bytes], compression: str, directory: str) -> tuple[float, float]:
+    """(MB/s, CPU seconds per message) of the mcap library writing the payloads to a file."""
     from mcap.writer import CompressionType, Writer
 
     from pbvs_ros import msgdefs
 
     path = os.path.join(directory, "raw.mcap")
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     with open(path, "wb") as stream:
         writer = Writer(stream, compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE)
         writer.start(profile="ros2", library="bench")
@@ -80,8 +84,8 @@ def _raw_mcap_mb_per_s(payloads: list[bytes], compression: str, directory: str) 
         for k, data in enumerate(payloads):
             writer.add_message(channel, k * 40_000_000, data, k * 40_000_000)
         writer.finish()
-    elapsed = time.perf_counter() - start
-    return sum(len(p) for p in payloads) / elapsed / 1e6
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    return sum(len(p) for p in payloads) / elapsed / 1e6, cpu / len(payloads)
 
 
 class _Probe:
@@ -157,6 +161,7 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
         cpu_start, wall_start = _cpu_seconds(recorder.pid), time.monotonic()
         for data in payloads:
             publisher.publish(data)
+        published = time.monotonic() - wall_start
         probe.wait(lambda: probe.recorded(topic) >= frames, 30.0)
         cpu, wall = _cpu_seconds(recorder.pid) - cpu_start, time.monotonic() - wall_start
     finally:
@@ -165,16 +170,19 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
         times = [m.log_time for m in recorded.messages()]
         size = sum(len(m.data) for m in recorded.messages())
     span = (times[-1] - times[0]) / 1e9 if len(times) > 1 else float("nan")
-    raw = _raw_mcap_mb_per_s(payloads, compression, directory)
+    raw, raw_cpu = _raw_mcap(payloads, compression, directory)
     rate = size / span / 1e6
     return {
         "image_bytes": len(payloads[0]),
         "frames_published": frames,
         "frames_recorded": len(times),
+        "publisher_msgs_per_s": frames / published,
         "recorder_msgs_per_s": (len(times) - 1) / span,
         "recorder_MB_per_s": rate,
         "recorder_cpu_share_of_one_core": cpu / wall,
+        "recorder_cpu_ms_per_msg": 1e3 * cpu / max(1, len(times)),
         "raw_mcap_writer_MB_per_s": raw,
+        "raw_mcap_writer_cpu_ms_per_msg": 1e3 * raw_cpu,
         "recorder_to_raw_mcap_ratio": rate / raw,
     }
 
