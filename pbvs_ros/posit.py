@@ -11,8 +11,9 @@ implemented from the algorithm, not by calling OpenCV:
 - POSIT: eps_i = A_i . k / Z0 from the last pose, POS again, until eps stops changing.
 
 Because x'_i is affine in q = k / Z0, so are I and J: I = a_x + C_x q, J = a_y + C_y q with
-a_x = B (x - x0), C_x = B diag(x) A (and likewise for y). `_linear_terms` computes a and C with
-numpy once per image; the iteration then runs on 3-vectors in plain floats. It is the same
+a_x = B (x - x0), C_x = B diag(x) A (and likewise for y), linear in the image coordinates: one
+matrix product with W (`pos_terms_matrix`, once per model) gives a and C per image, and the
+iteration then runs on 3-vectors in plain floats. It is the same
 fixed-point iteration as the paper's, rearranged so that its cost does not depend on the number of
 points and has no numpy per-call overhead (4 points: a few microseconds, see `pbvs bench perception`).
 
