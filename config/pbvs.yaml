@@ -13,6 +13,7 @@ sim:
     physics_substeps: 10          # physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz
     lockstep_timeout: 1.0         # lockstep: longest wait for a frame's command [s, wall time]
     command_timeout: 0.2          # no command for this long [s, sim time] -> the robot stops
+    startup_readers: [""]         # also wait before frame 0 for these readers: TOPIC or TOPIC=N subscribers ("" = none)
     startup_timeout: 10.0         # before frame 0, wait for an image subscriber (+ a command publisher in lockstep) [s, wall time]; 0 = no wait
     max_frames: 0                 # stop after this many frames [-]; 0 = unlimited
     camera.fx: 800.0              # focal length [px]

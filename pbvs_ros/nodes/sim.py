@@ -59,6 +59,7 @@ PARAMS = [
     Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True),
     Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
+    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true for a monitor", read_only=True),
     Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
     Param("max_frames", 0, "stop after this many frames (0 = unlimited)", 0, 2**31 - 1, read_only=True),
     Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
@@ -252,9 +253,13 @@ class SimNode(Node):
                 matched, since = self.matched(), time.monotonic()
 
     def connected(self) -> bool:
-        """An image subscriber is matched, and in lockstep a command publisher too."""
+        """An image subscriber is matched, in lockstep a command publisher too, and every `startup_readers` entry."""
         if self.image_pub.get_subscription_count() == 0:
             return False
+        for entry in self.values["startup_readers"]:
+            topic, _, count = entry.partition("=")
+            if topic and self.count_subscribers(topic) < int(count or 1):
+                return False
         return not self.lockstep or any(sub.get_publisher_count() > 0 for sub in self.command_subs)
 
     def spin_until(self, executor: SingleThreadedExecutor, deadline: float, done=lambda: False) -> None:

@@ -1,0 +1,55 @@
+"""`ros2 launch pbvs_ros pbvs.launch.py [scenario:=paper-exp] [theta_x:=15] [law:=screw] [output:=twist] [record:=BAG_DIR]`.
+
+The same graph as `pbvs launch`: the parameters come from pbvs_ros.graph, on top of
+config/pbvs.yaml, so both ways of starting a run start the same run.
+"""
+import tempfile
+from pathlib import Path
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from pbvs_ros import graph
+
+ARGUMENTS = {
+    "scenario": ("paper-exp", "scenario name in config/scenarios"),
+    "theta_x": ("", "desired rotation about the camera x axis [deg]; empty: the scenario's"),
+    "law": ("task_function", "task_function | screw"),
+    "output": ("twist", "twist | joint_velocity"),
+    "robot": ("cartesian6", "cartesian6 | panda"),
+    "lockstep": ("true", "true: the sim waits for each command; false: free-running"),
+    "record": ("", "bag directory to record every topic to; empty: no recording"),
+}
+
+
+def nodes(context):
+    value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    spec = graph.RunSpec(
+        scenario=value["scenario"],
+        theta_x_deg=float(value["theta_x"]) if value["theta_x"] else None,
+        law=value["law"],
+        output=value["output"],
+        robot=value["robot"],
+        lockstep=value["lockstep"].lower() == "true",
+        record=value["record"] or None,
+    )
+    # one section per node in a file of its own: launch_ros writes a dict under /**, which the
+    # nodes' sections in config/pbvs.yaml would outrank
+    run_params = graph.write_run_params(graph.node_parameters(spec), Path(tempfile.mkdtemp(prefix="pbvs-")) / "run.yaml")
+    actions = [
+        Node(package="pbvs_ros", executable=name, name=name, output="screen",
+             parameters=[str(graph.params_file()), str(run_params)])
+        for name in graph.NODES
+    ]
+    if value["record"]:
+        actions.append(ExecuteProcess(cmd=graph.recorder_argv(value["record"]), output="screen"))
+    return actions
+
+
+def generate_launch_description():
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=text) for name, (default, text) in ARGUMENTS.items()]
+        + [OpaqueFunction(function=nodes)]
+    )

@@ -1,0 +1,230 @@
+"""`pbvs launch`: the whole graph, one OS process per node, watched until it converges.
+
+Convergence, iterations and speeds are measured on the simulator's ground truth
+(`/sim/target_pose_true`), never on the estimate the controller sees. Exit status: 0 converged,
+1 a node died, 2 not converged within the iteration limit or the wall-time limit.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pbvs_ros import graph, laws, se3
+
+HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
+
+EXIT_CONVERGED, EXIT_NODE_DIED, EXIT_NOT_CONVERGED = 0, 1, 2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default="paper-exp", help="scenario name in config/scenarios (paper-exp, paper-sim, panda-approach) or a YAML path")
+    parser.add_argument("--theta-x", type=float, help="desired rotation about the camera x axis [deg]")
+    parser.add_argument("--law", choices=laws.LAWS, default="task_function")
+    parser.add_argument("--output", choices=("twist", "joint_velocity"), default="twist")
+    parser.add_argument("--robot", default="cartesian6", help="cartesian6 (the paper's) or panda")
+    timing = parser.add_mutually_exclusive_group()
+    timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="sim waits for each command (default)")
+    timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
+    parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
+    parser.add_argument("--max-iterations", type=int, default=200, help="stop after this many frames")
+    parser.add_argument("--translation-tolerance", type=float, default=1e-3, help="converged within [m] of the goal (truth)")
+    parser.add_argument("--rotation-tolerance-deg", type=float, default=0.2, help="converged within [deg] of the goal (truth)")
+    parser.add_argument("--timeout", type=float, default=300.0, help="wall-time limit [s]")
+    parser.add_argument("--log-dir", help="write each node's output to LOG_DIR/NODE.log (default: a temporary folder)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    parser.add_argument("-p", dest="overrides", action="append", default=[], metavar="NODE.PARAM:=VALUE", help="set a node parameter")
+
+
+class Progress:
+    """Ground-truth bookkeeping of one run: errors per frame, camera speeds between frames."""
+
+    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float) -> None:
+        self.cd_M_o = cd_M_o
+        self.tolerances = (translation_tolerance, rotation_tolerance)
+        self.frames = 0
+        self.converged_at: int | None = None
+        self.last: tuple[float, np.ndarray] | None = None
+        self.errors = (float("nan"), float("nan"))
+        self.max_linear = 0.0
+        self.max_angular = 0.0
+        self.history: list[tuple[float, np.ndarray]] = []
+
+    def add(self, stamp: float, c_M_o: np.ndarray) -> None:
+        if self.last is not None and stamp > self.last[0]:
+            # the camera motion between frames: c_M_o' = exp(-T dt) c_M_o
+            c_T = -se3.se3_log(c_M_o @ se3.inverse(self.last[1])) / (stamp - self.last[0])
+            self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
+            self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
+        self.last = (stamp, c_M_o)
+        self.history.append(self.last)
+        self.errors = se3.pose_error(c_M_o, self.cd_M_o)
+        if self.converged_at is None and self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
+            self.converged_at = self.frames
+        self.frames += 1
+
+
+class GraphRun:
+    """One run of the graph: the node processes and a monitor of the ground truth.
+
+    The monitor node spins in a thread of its own; `progress` is updated as frames arrive.
+    Use as a context manager: the processes stop (SIGINT, then SIGKILL) when the block ends.
+    """
+
+    def __init__(self, spec: graph.RunSpec, log_dir: Path, *,
+                 translation_tolerance: float = 1e-3, rotation_tolerance: float = np.deg2rad(0.2)) -> None:
+        self.params = graph.node_parameters(spec)
+        controller = self.params["controller"]
+        cd_M_o = se3.transform(se3.so3_exp(controller["desired.rotation"]), controller["desired.translation"])
+        self.progress = Progress(cd_M_o, translation_tolerance, rotation_tolerance)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.record = spec.record
+        self.processes = graph.Processes()
+        self.started = time.monotonic()
+
+    def __enter__(self) -> "GraphRun":
+        import threading
+
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from pbvs_ros.nodes._ros import pose_to_matrix
+
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = rclpy.create_node("pbvs_launch_monitor")
+        self.node.create_subscription(
+            PoseStamped,
+            "/sim/target_pose_true",
+            lambda msg: self.progress.add(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, pose_to_matrix(msg.pose)),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+        )
+        self._executor = SingleThreadedExecutor()
+        self._executor.add_node(self.node)
+        self._spinning = True
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        run_params = graph.write_run_params(self.params, self.log_dir / "run_params.yaml")
+        if self.record:
+            self.processes.start("recorder", graph.recorder_argv(self.record), self.log_dir / "recorder.log")
+        # the sim last, so that the pipeline is listening when frame 0 is rendered
+        for name in ("controller", "pose_estimator", "led_detector", "sim"):
+            self.start_node(name, run_params)
+        self.started = time.monotonic()
+        return self
+
+    def start_node(self, name: str, run_params: Path | None = None) -> None:
+        """(Re)start one node of the graph with the run's parameters."""
+        run_params = run_params or self.log_dir / "run_params.yaml"
+        self.processes.start(name, graph.node_argv(name, run_params), self.log_dir / f"{name}.log")
+
+    def _spin(self) -> None:
+        import rclpy
+
+        while self._spinning and rclpy.ok():
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def wait(self, max_iterations: int, timeout: float, show_progress: bool = False) -> int:
+        """Block until converged (0), a node died (1), or the iteration or wall-time limit (2)."""
+        while True:
+            dead = self.processes.dead()
+            if dead:
+                name, code = next(iter(dead.items()))
+                print(f"\npbvs launch: node {name} exited with {code}; see {self.log_dir / (name + '.log')}", file=sys.stderr)
+                return EXIT_NODE_DIED
+            if self.progress.converged_at is not None:
+                return EXIT_CONVERGED
+            if self.progress.frames > max_iterations or time.monotonic() - self.started > timeout:
+                return EXIT_NOT_CONVERGED
+            if show_progress:
+                translation, rotation = self.progress.errors
+                print(
+                    f"\riteration {max(self.progress.frames - 1, 0):4d}  translation error {translation * 1e3:9.3f} mm  "
+                    f"rotation error {np.degrees(rotation):7.3f} deg",
+                    end="",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            time.sleep(0.05)
+
+    def wait_until(self, condition, timeout: float) -> bool:
+        """Poll `condition()` until it holds, a node dies, or `timeout` [s, wall] passes."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self.processes.dead():
+            if condition():
+                return True
+            time.sleep(0.01)
+        return bool(condition())
+
+    def summary(self) -> dict:
+        progress = self.progress
+        return {
+            "law": self.params["controller"]["law"],
+            "output": self.params["controller"]["output"],
+            "robot": self.params["sim"]["robot"],
+            "scenario": self.params["sim"]["scenario"],
+            "iterations": progress.converged_at if progress.converged_at is not None else max(progress.frames - 1, 0),
+            "converged": progress.converged_at is not None,
+            "final_translation_error_m": progress.errors[0],
+            "final_rotation_error_rad": progress.errors[1],
+            "max_linear_speed": progress.max_linear,
+            "max_angular_speed": progress.max_angular,
+            "wall_time_s": time.monotonic() - self.started,
+            "log_dir": str(self.log_dir),
+        }
+
+    def __exit__(self, *exc: object) -> None:
+        import rclpy
+
+        self.processes.stop_all(["sim", "led_detector", "pose_estimator", "controller", "recorder"])
+        self._spinning = False
+        self._thread.join(2.0)
+        self._executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
+    overrides: dict[str, dict] = {}
+    try:
+        for text in args.overrides:
+            node, name, value = graph.parse_override(text)
+            overrides.setdefault(node, {})[name] = value
+        spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
+                             record=args.record, overrides=overrides)
+        graph.node_parameters(spec)
+    except ValueError as error:
+        raise SystemExit(f"pbvs launch: {error}")
+    return spec
+
+
+def run(args: argparse.Namespace) -> int:
+    import rclpy
+
+    spec = spec_from_args(args)
+    log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-launch-"))
+    status = EXIT_NOT_CONVERGED
+    run = GraphRun(spec, log_dir, translation_tolerance=args.translation_tolerance,
+                   rotation_tolerance=np.deg2rad(args.rotation_tolerance_deg))
+    try:
+        with run:
+            status = run.wait(args.max_iterations, args.timeout, show_progress=not args.json or sys.stderr.isatty())
+    except KeyboardInterrupt:
+        status = EXIT_NOT_CONVERGED
+    finally:
+        rclpy.try_shutdown()
+    print(file=sys.stderr)
+    summary = run.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key:<28} {value}")
+    return status

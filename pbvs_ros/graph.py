@@ -1,0 +1,142 @@
+"""The node graph: which nodes run, with which parameters, as which OS processes (no rclpy).
+
+`pbvs launch` and `launch/pbvs.launch.py` both take their parameters from here, so that a run
+started either way is the same run: config/pbvs.yaml first, then what the scenario and the
+command line say.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pbvs_ros import scenario as scenarios
+
+NODES = ("sim", "led_detector", "pose_estimator", "controller")
+
+
+SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim/target_pose_true")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What a user chooses for one run of the graph."""
+
+    scenario: str = "paper-exp"
+    theta_x_deg: float | None = None
+    law: str = "task_function"
+    output: str = "twist"
+    robot: str = "cartesian6"
+    lockstep: bool = True
+    record: str | None = None  # bag directory: a recorder of every topic runs too
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def params_file() -> Path:
+    return scenarios.config_dir() / "pbvs.yaml"
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """`node.param:=value` (value in YAML, as `ros2 param set`) -> (node, param, value)."""
+    key, sep, value = text.partition(":=")
+    node, dot, name = key.partition(".")
+    if not sep or not dot or not name:
+        raise ValueError(f"expected NODE.PARAM:=VALUE, got {text!r}")
+    return node, name, yaml.safe_load(value)
+
+
+def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
+    """Per node, the parameters set on top of config/pbvs.yaml for this run."""
+    case = scenarios.load(spec.scenario)
+    readers = 2 if spec.record else 1
+    if spec.theta_x_deg is not None:
+        case = case.with_theta_x(spec.theta_x_deg)
+    params: dict[str, dict[str, Any]] = {
+        "sim": {
+            "scenario": spec.scenario,
+            "robot": spec.robot,
+            "lockstep": spec.lockstep,
+            "rate_hz": 1.0 / case.dt,
+            # frame 0 waits for the ground-truth monitor (and the recorder) as well as the pipeline
+            "startup_readers": [f"{topic}={readers}" for topic in SIM_TOPICS],
+        },
+        "led_detector": {},
+        "pose_estimator": {},
+        "controller": {
+            "law": spec.law,
+            "output": spec.output,
+            "robot": spec.robot,
+            "sample_period": case.dt,
+            "desired.translation": [float(v) for v in case.desired_signal[:3]],
+            "desired.rotation": [float(v) for v in case.desired_signal[3:]],
+        },
+    }
+    for node, values in spec.overrides.items():
+        if node not in params:
+            raise ValueError(f"unknown node {node!r} in an override: the graph has {', '.join(NODES)}")
+        params[node].update(values)
+    return params
+
+
+def write_run_params(params: dict[str, dict[str, Any]], path: Path) -> Path:
+    """The run's parameters as a ROS 2 params file with one section per node.
+
+    It is given after config/pbvs.yaml: a node's own section in a params file outranks
+    `-p name:=value` (a `/**` override), but a later file's section outranks an earlier one's.
+    """
+    sections = {node: {"ros__parameters": values} for node, values in params.items() if values}
+    path.write_text(yaml.safe_dump(sections, sort_keys=True))
+    return path
+
+
+def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] | None = None) -> list[str]:
+    """argv of one node process: its module with --ros-args, config/pbvs.yaml, then the run's file."""
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{node}", "--ros-args", "--params-file", str(params_file())]
+    if run_params is not None:
+        argv += ["--params-file", str(run_params)]
+    return argv + list(extra_args or [])
+
+
+class Processes:
+    """The graph's OS processes: started together, stopped together with SIGINT then SIGKILL."""
+
+    def __init__(self) -> None:
+        self.running: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, argv: list[str], log: Path | None = None) -> subprocess.Popen:
+        out = open(log, "w") if log else subprocess.DEVNULL
+        self.running[name] = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        return self.running[name]
+
+    def dead(self) -> dict[str, int]:
+        """Processes that exited, with their exit codes."""
+        return {name: p.returncode for name, p in self.running.items() if p.poll() is not None}
+
+    def stop(self, name: str, timeout: float = 10.0) -> int | None:
+        process = self.running.pop(name, None)
+        if process is None:
+            return None
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        return process.returncode
+
+    def stop_all(self, order: list[str] | None = None) -> None:
+        for name in order or list(reversed(list(self.running))):
+            self.stop(name)
+        for name in list(self.running):
+            self.stop(name)
+
+
+def recorder_argv(bag_dir: str) -> list[str]:
+    """argv of a recorder of every topic into bag_dir (started before the graph, so frame 0 is in)."""
+    return node_argv("recorder", extra_args=["-p", f"output:={bag_dir}", "-p", "all_topics:=true"])

@@ -1,0 +1,138 @@
+"""The whole graph over DDS, one OS process per node, lockstep, on the test run's own domain.
+
+Every figure is measured on the simulator's ground truth (/sim/target_pose_true), not on the
+estimate the controller sees; the paper: convergence within about 200 iterations, camera speeds
+under 1 m/s and 114 deg/s.
+"""
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Polygon, PolygonStamped, PoseStamped, TwistStamped
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from pbvs_ros import graph, scenario
+from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
+from pbvs_ros.nodes._ros import twist_to_array
+
+from rosproc import listening
+
+pytestmark = pytest.mark.dds
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+TOLERANCE_M, TOLERANCE_RAD = 1e-3, np.deg2rad(0.2)
+MAX_LINEAR, MAX_ANGULAR = 1.0, np.deg2rad(114.0)
+
+
+def assert_converged_within_limits(run: GraphRun, status: int, iterations: int = 200) -> dict:
+    summary = run.summary()
+    assert status == EXIT_CONVERGED, summary
+    assert run.progress.history[0][0] == 0.0, "the monitor missed frame 0: the iteration count would be short"
+    assert summary["iterations"] <= iterations
+    assert summary["final_translation_error_m"] <= TOLERANCE_M
+    assert summary["final_rotation_error_rad"] <= TOLERANCE_RAD
+    assert summary["max_linear_speed"] <= MAX_LINEAR + 1e-6
+    assert summary["max_angular_speed"] <= MAX_ANGULAR + 1e-6
+    return summary
+
+
+def commands_within_limits(commands: list[TwistStamped]) -> None:
+    for msg in commands:
+        c_T = twist_to_array(msg.twist)
+        assert np.all(np.isfinite(c_T))
+        assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= 1.99 + 1e-9
+
+
+@pytest.mark.parametrize("theta_x", scenario.load("paper-exp").theta_x_deg)
+@pytest.mark.parametrize("law", ["task_function", "screw"])
+def test_paper_experiment_converges(law, theta_x, tmp_path):
+    with listening() as listener:
+        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        with GraphRun(graph.RunSpec(theta_x_deg=theta_x, law=law), tmp_path) as run:
+            status = run.wait(max_iterations=200, timeout=120)
+        assert_converged_within_limits(run, status)
+        commands_within_limits(listener.received("/cmd_twist"))
+
+
+@pytest.mark.parametrize("robot,case", [("cartesian6", "paper-exp"), ("panda", "panda-approach")])
+def test_joint_velocity_output_converges(robot, case, tmp_path):
+    with GraphRun(graph.RunSpec(scenario=case, output="joint_velocity", robot=robot), tmp_path) as run:
+        status = run.wait(max_iterations=200, timeout=120)
+    assert_converged_within_limits(run, status)
+
+
+def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
+    with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
+        pids = {name: p.pid for name, p in run.processes.running.items()}
+        client = AsyncParameterClient(run.node, "/controller")
+        assert client.wait_for_services(timeout_sec=20.0)
+        assert run.wait_until(lambda: run.progress.frames >= 50, timeout=60)
+        future = client.set_parameters([Parameter("law", value="screw")])
+        deadline = time.monotonic() + 10
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert future.result().results[0].successful
+        swapped_at = run.progress.frames
+        status = run.wait(max_iterations=300, timeout=120)
+        assert {name: p.pid for name, p in run.processes.running.items()} == pids  # same processes
+    summary = assert_converged_within_limits(run, status, iterations=300)
+    # the task-function law alone needs ~110 iterations from here; the screw law far fewer after 50
+    assert summary["iterations"] < 100, (swapped_at, summary)
+
+
+def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
+    with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
+        assert run.wait_until(lambda: run.progress.frames >= 20, timeout=60)
+        estimator = run.processes.running["pose_estimator"]
+        estimator.send_signal(signal.SIGKILL)
+        estimator.wait()
+        run.processes.running.pop("pose_estimator")
+        killed_at = run.progress.frames
+        # pose_timeout is 0.2 s of sim time, 5 frames; after that the camera must stand still
+        assert run.wait_until(lambda: run.progress.frames >= killed_at + 15, timeout=120)
+        still = run.progress.history[-5:]
+        for (_, a), (_, b) in zip(still, still[1:]):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        run.start_node("pose_estimator")
+        status = run.wait(max_iterations=400, timeout=180)
+    assert_converged_within_limits(run, status, iterations=400)
+
+
+def test_bad_input_never_makes_a_bad_command(tmp_path):
+    with listening() as listener:
+        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
+        points = listener.publisher("/leds/points", PolygonStamped, RELIABLE)
+        with GraphRun(graph.RunSpec(law="screw"), tmp_path) as run:
+            assert run.wait_until(lambda: run.progress.frames >= 5, timeout=60)
+            nan_pose, behind = PoseStamped(), PoseStamped()
+            nan_pose.pose.position.x = float("nan")
+            nan_pose.pose.orientation.w = 1.0
+            behind.pose.position.z = -50.0
+            behind.pose.orientation.w = 1.0
+            for msg in (nan_pose, behind):
+                msg.header.frame_id = "camera_optical_frame"
+                poses.publish(msg)
+            points.publish(PolygonStamped(polygon=Polygon(points=[])))
+            status = run.wait(max_iterations=200, timeout=120)
+        assert_converged_within_limits(run, status)
+        commands = listener.received("/cmd_twist")
+        assert len(commands) >= 10
+        commands_within_limits(commands)
+
+
+def test_lockstep_runs_are_identical(tmp_path):
+    trajectories = []
+    for i in range(2):
+        with GraphRun(graph.RunSpec(law="screw"), tmp_path / str(i)) as run:
+            status = run.wait(max_iterations=200, timeout=120)
+        assert status == EXIT_CONVERGED
+        trajectories.append(np.array([pose for _, pose in run.progress.history]))
+        assert run.progress.history[0][0] == 0.0  # the monitor saw frame 0
+    # the runs stop at convergence; the monitor may see one frame more in one of them
+    frames = min(len(t) for t in trajectories)
+    assert frames >= 20
+    np.testing.assert_array_equal(trajectories[0][:frames], trajectories[1][:frames])
