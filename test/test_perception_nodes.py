@@ -192,17 +192,20 @@ def test_three_points_or_non_finite_points_publish_no_pose(graph):
     assert all(process.poll() is None for process in graph["processes"])
 
 
-def _set_method(listener, value: str):
-    client = listener.node.create_client(SetParameters, "/pose_estimator/set_parameters")
+def _set_parameter(listener, node: str, name: str, value: ParameterValue):
+    client = listener.node.create_client(SetParameters, f"/{node}/set_parameters")
     assert client.wait_for_service(timeout_sec=10.0)
-    request = SetParameters.Request()
-    request.parameters = [ParameterMsg(name="method", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))]
-    future = client.call_async(request)
+    future = client.call_async(SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)]))
     deadline = time.monotonic() + 10.0
     while not future.done() and time.monotonic() < deadline:
         time.sleep(0.02)
     listener.node.destroy_client(client)
     return future.result().results[0]
+
+
+def _set_method(listener, value: str):
+    return _set_parameter(listener, "pose_estimator", "method",
+                          ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
 
 
 def test_method_changes_at_run_time_and_an_unknown_one_is_refused_with_a_reason(graph):
@@ -217,3 +220,34 @@ def test_method_changes_at_run_time_and_an_unknown_one_is_refused_with_a_reason(
         (pose,) = wait_for_stamp(listener, "/target/pose", k)
         translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(pose.pose))
         assert translation < 0.001 and rotation < np.deg2rad(0.1), method
+
+
+def test_detector_refuses_inconsistent_area_limits_and_keeps_detecting(graph):
+    listener = graph["listener"]
+    result = _set_parameter(listener, "led_detector", "min_area",
+                            ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=10_000))
+    assert not result.successful and "min_area" in result.reason
+    graph["image"].publish(led_image(INITIAL, 80))
+    (points,) = wait_for_stamp(listener, "/leds/points", 80)
+    assert len(points.polygon.points) == 4
+
+
+def test_distorted_camera_points_are_undistorted_before_the_pose(graph):
+    # the last test of the module: it leaves the estimator with a distorted camera
+    import cv2
+
+    listener = graph["listener"]
+    c_M_o = se3.transform(se3.so3_exp([0.05, 0.1, 0.0]), [0.15, 0.1, 1.0])
+    distortion = np.array([-0.2, 0.05, 0.001, -0.001, 0.0])
+    info = camera_info(90)
+    info.d = distortion.tolist()
+    rvec = cv2.Rodrigues(c_M_o[:3, :3])[0]
+    uv = cv2.projectPoints(MODEL.points, rvec, c_M_o[:3, 3], CAMERA.K, distortion)[0].reshape(-1, 2)
+    _, z = reprojection(c_M_o, MODEL.points, CAMERA)
+    areas = np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2
+    graph["info"].publish(info)
+    time.sleep(0.3)
+    graph["points"].publish(_points(90, uv, areas))
+    (pose,) = wait_for_stamp(listener, "/target/pose", 90)
+    translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(pose.pose))
+    assert translation < 1e-4 and rotation < 1e-3
