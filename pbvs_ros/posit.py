@@ -137,19 +137,21 @@ def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points:
     return float(np.sqrt(np.mean(np.sum((uv - image_points) ** 2, axis=1))))
 
 
-def _reprojection_rms_floats(R: list, t: list, model: list, uv: list, intrinsics: CameraIntrinsics) -> float:
-    """reprojection_rms on plain lists (a few points: no numpy call overhead); `uv` relative to (cx, cy)."""
+def _reprojection_rms_floats(R: list, t: list, model: list, xy: list, intrinsics: CameraIntrinsics) -> float:
+    """reprojection_rms on plain lists (a few points: no numpy call overhead).
+
+    `xy` are the normalised image points; residuals are scaled back to pixels by fx and fy.
+    """
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
     t0, t1, t2 = t
     fx, fy = intrinsics.fx, intrinsics.fy
-    # u - cx and v - cy once per point, not per coordinate
     total = 0.0
-    for (X, Y, Z), (u, v) in zip(model, uv):
+    for (X, Y, Z), (x, y) in zip(model, xy):
         z = r20 * X + r21 * Y + r22 * Z + t2
         if not z > 0.0:
             raise PoseError("pose puts model points behind the camera (z <= 0)")
-        du = fx * (r00 * X + r01 * Y + r02 * Z + t0) / z - u
-        dv = fy * (r10 * X + r11 * Y + r12 * Z + t1) / z - v
+        du = fx * ((r00 * X + r01 * Y + r02 * Z + t0) / z - x)
+        dv = fy * ((r10 * X + r11 * Y + r12 * Z + t1) / z - y)
         total += du * du + dv * dv
     return math.sqrt(total / len(model))
 
@@ -209,14 +211,15 @@ class Posit:
             validate_image_points(uv, len(self._model))
         centre, inverse_focal = self._normalisation(intrinsics)
         xy = (uv - centre) * inverse_focal
-        x0, y0 = xy[0].tolist()
+        xy_list = xy.tolist()
+        x0, y0 = xy_list[0]
         G = (xy[1:].T @ self.W).tolist()
         a, C = self._linear_terms(G, x0, y0)
         if not math.isfinite(sum(a) + sum(C)):
             raise PoseError("image points must be finite")
         I, J, nI, nJ, iterations, converged = self._iterate(a, C)
         R, t = self._pose(I, J, nI, nJ, x0, y0)
-        rms = _reprojection_rms_floats(R, t, self._model, (uv - centre).tolist(), intrinsics)
+        rms = _reprojection_rms_floats(R, t, self._model, xy_list, intrinsics)
         c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
         return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
 
@@ -275,7 +278,9 @@ class Posit:
         R = _orthonormal_rows(I, J, nI, nJ)
         Z0 = 2.0 / (nI + nJ)
         X0, Y0, W0 = self._M0
-        t = [c - (r[0] * X0 + r[1] * Y0 + r[2] * W0) for c, r in zip((x0 * Z0, y0 * Z0, Z0), R)]
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R
+        t = [x0 * Z0 - (a0 * X0 + a1 * Y0 + a2 * W0), y0 * Z0 - (b0 * X0 + b1 * Y0 + b2 * W0),
+             Z0 - (c0 * X0 + c1 * Y0 + c2 * W0)]
         return R, t
 
 

@@ -134,19 +134,23 @@ def run(args: argparse.Namespace) -> dict:
 
 def _posit_parts(posit, uv: np.ndarray, camera: CameraIntrinsics, repeats: int) -> dict[str, list[float]]:
     """POSIT's own steps timed apart: set-up (normalise, the a and C terms), iteration, finish."""
-    def setup():
-        xy = (uv - (camera.cx, camera.cy)) * (1.0 / camera.fx, 1.0 / camera.fy)
-        x0, y0 = xy[0].tolist()
-        return posit._linear_terms((xy[1:].T @ posit.W).tolist(), x0, y0), x0, y0
+    centre, inverse_focal = posit._normalisation(camera)
 
-    (a, C), x0, y0 = setup()
+    def setup():
+        xy = (uv - centre) * inverse_focal
+        xy_list = xy.tolist()
+        x0, y0 = xy_list[0]
+        return posit._linear_terms((xy[1:].T @ posit.W).tolist(), x0, y0), xy_list
+
+    (a, C), xy_list = setup()
+    x0, y0 = xy_list[0]
     I, J, nI, nJ, _, _ = posit._iterate(a, C)
 
     def finish():
         from pbvs_ros.posit import _reprojection_rms_floats
 
         R, t = posit._pose(I, J, nI, nJ, x0, y0)
-        _reprojection_rms_floats(R, t, posit._model, (uv - (camera.cx, camera.cy)).tolist(), camera)
+        _reprojection_rms_floats(R, t, posit._model, xy_list, camera)
         return np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
 
     return {
