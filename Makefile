@@ -24,8 +24,9 @@ test: setup
 test-all: setup
 	$(PY) -m pytest -q
 
+# a DDS domain of the demo's own unless one is set, so two demos on one machine never cross
 demo: setup
-	$(VENV)/bin/pbvs demo
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 200 + 1 ))} $(VENV)/bin/pbvs demo
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .hypothesis

@@ -1,22 +1,32 @@
-"""`pbvs demo` (make demo): the paper's experiment with both laws, one table row per run."""
+"""`pbvs demo` (make demo): the paper's experiment with both laws, on the DDS graph and on a perfect robot.
+
+The first table is the node graph (PyBullet images, LED detection, POSIT, controller, each its
+own process, lockstep); the second the kinematic closed loop of the same laws, the paper's
+theory with a perfect robot and perfect poses.
+"""
 from __future__ import annotations
 
 import argparse
+import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import laws
+from pbvs_ros import graph, laws
 from pbvs_ros.commands.kinematic import add_law_arguments, law_config, load_scenario
 from pbvs_ros.kinematic import run_loop
 
-HELP = "the paper's experiment (theta_x = 15 deg) with both laws, printed as a table"
+HELP = "the paper's experiment (theta_x = 15 deg) with both laws: node graph and perfect robot, as tables"
 
-COLUMNS = ("law", "iterations", "converged", "final_translation_error_m", "final_rotation_error_rad", "max_linear_speed", "max_angular_speed")
+COLUMNS = ("law", "iterations", "converged", "final_translation_error_m", "final_rotation_error_rad", "max_linear_speed", "max_angular_speed", "wall_time_s")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_law_arguments(parser)
     parser.set_defaults(theta_x=15.0)
+    parser.add_argument("--kinematic-only", action="store_true", help="skip the node graph (no DDS)")
+    parser.add_argument("--log-dir", help="node logs go to LOG_DIR/LAW/ (default: a temporary folder)")
 
 
 def format_row(summary: dict) -> list[str]:
@@ -32,14 +42,40 @@ def format_row(summary: dict) -> list[str]:
     return shown
 
 
+def print_table(title: str, summaries: list[dict]) -> None:
+    rows = [COLUMNS] + [format_row(s) for s in summaries]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
+    print(title)
+    for row in rows:
+        print("  " + "  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip())
+
+
 def run(args: argparse.Namespace) -> int:
     case = load_scenario(args)
-    print(f"scenario {case.name}: theta_x = {args.theta_x:g} deg, dt = {case.dt} s, kinematic (perfect) robot")
-    rows = [COLUMNS]
+    print(f"scenario {case.name}: theta_x = {args.theta_x:g} deg, dt = {case.dt} s, "
+          f"convergence: graph 1 mm / 0.2 deg (ground truth), perfect robot 0.1 mm / 1e-4 rad\n")
+    status = 0
+    if not args.kinematic_only:
+        import rclpy
+
+        from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
+
+        log_root = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-demo-"))
+        summaries = []
+        try:
+            for law in laws.LAWS:
+                with GraphRun(graph.RunSpec(scenario=args.scenario, theta_x_deg=args.theta_x, law=law), log_root / law) as graph_run:
+                    code = graph_run.wait(max_iterations=case.max_iterations, timeout=300)
+                summaries.append(graph_run.summary())
+                status = status or (0 if code == EXIT_CONVERGED else code)
+        finally:
+            rclpy.try_shutdown()
+        print_table("node graph over DDS (sim, led_detector, pose_estimator, controller; lockstep):", summaries)
+        print(f"  node logs: {log_root}\n")
+    summaries = []
     for law in laws.LAWS:
-        result = run_loop(case.c_M_o, case.cd_M_o, law_config(args, law), case.dt, case.max_iterations, scenario=case.name)
-        rows.append(format_row(result.summary()))
-    widths = [max(len(row[i]) for row in rows) for i in range(len(COLUMNS))]
-    for row in rows:
-        print("  ".join(cell.ljust(width) for cell, width in zip(row, widths)))
-    return 0
+        start = time.perf_counter()
+        summary = run_loop(case.c_M_o, case.cd_M_o, law_config(args, law), case.dt, case.max_iterations, scenario=case.name).summary()
+        summaries.append({**summary, "wall_time_s": time.perf_counter() - start})
+    print_table("perfect robot, perfect poses (pbvs kinematic):", summaries)
+    return status

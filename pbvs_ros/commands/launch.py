@@ -77,7 +77,8 @@ class GraphRun:
     """
 
     def __init__(self, spec: graph.RunSpec, log_dir: Path, *,
-                 translation_tolerance: float = 1e-3, rotation_tolerance: float = np.deg2rad(0.2)) -> None:
+                 translation_tolerance: float = 1e-3, rotation_tolerance: float = np.deg2rad(0.2),
+                 on_node=None) -> None:
         self.params = graph.node_parameters(spec)
         controller = self.params["controller"]
         cd_M_o = se3.transform(se3.so3_exp(controller["desired.rotation"]), controller["desired.translation"])
@@ -87,6 +88,7 @@ class GraphRun:
         self.record = spec.record
         self.processes = graph.Processes()
         self.started = time.monotonic()
+        self.on_node = on_node  # called with the monitor node before any process starts
 
     def __enter__(self) -> "GraphRun":
         import threading
@@ -107,6 +109,8 @@ class GraphRun:
             lambda msg: self.progress.add(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, pose_to_matrix(msg.pose)),
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
         )
+        if self.on_node is not None:
+            self.on_node(self.node)
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)
         self._spinning = True

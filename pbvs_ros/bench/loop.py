@@ -1,0 +1,98 @@
+"""`pbvs bench loop`: end-to-end latency, lockstep rate and CPU per node of the whole graph.
+
+Latency is measured in one process, the monitor's: from the arrival of frame k's image to the
+arrival of the command stamped k (both over the same localhost DDS), so it spans detection,
+pose estimation, the law and three DDS hops. The baseline in the same run is the sim's own
+render time for the same frame: the lockstep period cannot go below it.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pbvs_ros import graph
+
+HELP = "end-to-end latency image -> command, lockstep iterations per second, CPU s per node per 100 iterations"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=300, help="frames to run (the first 10 are not measured)")
+    parser.add_argument("--law", default="task_function")
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process [s], from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def render_ms_median(frames: int = 50) -> float:
+    """Baseline: the sim world's render time per 640x480 frame, in this process."""
+    from pbvs_ros import scenario
+    from pbvs_ros.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(), scenario.load("paper-exp"))
+    try:
+        world.render()
+        times = []
+        for _ in range(frames):
+            start = time.perf_counter()
+            world.render()
+            times.append(time.perf_counter() - start)
+        return float(np.median(times) * 1e3)
+    finally:
+        world.close()
+
+
+def run(args: argparse.Namespace) -> dict:
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from pbvs_ros.commands.launch import GraphRun
+
+    images: dict[int, float] = {}
+    commands: dict[int, float] = {}
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+    def key(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    def subscribe(node) -> None:
+        node.create_subscription(Image, "/camera/image_raw", lambda m: images.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+        node.create_subscription(TwistStamped, "/cmd_twist", lambda m: commands.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+
+    # frame 0 also waits for this process's image subscription (the pipeline's is the other one)
+    readers = ["/camera/image_raw=2", "/camera/camera_info", "/joint_states", "/sim/target_pose_true"]
+    spec = graph.RunSpec(law=args.law, overrides={"sim": {"startup_readers": readers}})
+    warmup = 10
+    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
+        assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
+        pids = {name: p.pid for name, p in run.processes.running.items()}
+        cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        wall_start, frames_start = time.perf_counter(), run.progress.frames
+        assert run.wait_until(lambda: run.progress.frames >= args.frames, timeout=600), "the graph stalled"
+        wall, frames = time.perf_counter() - wall_start, run.progress.frames - frames_start
+        cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
+    rclpy.try_shutdown()
+    stamps = sorted(set(images) & set(commands))[warmup:]
+    if not stamps:
+        raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
+    latency_ms = np.array([(commands[s] - images[s]) * 1e3 for s in stamps])
+    figures = {
+        "latency_ms_p50": float(np.percentile(latency_ms, 50)),
+        "latency_ms_p99": float(np.percentile(latency_ms, 99)),
+        "lockstep_hz": frames / wall,
+        "frames_measured": frames,
+        "latency_samples": int(len(latency_ms)),
+        "baseline_render_ms_median": render_ms_median(),
+    }
+    figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
+    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items()})
+    return figures
