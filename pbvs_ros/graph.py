@@ -21,6 +21,9 @@ NODES = ("sim", "led_detector", "pose_estimator", "controller")
 
 
 SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim/target_pose_true")
+# published by led_detector, pose_estimator and controller, whose publishers exist before the sim:
+# a recorder must subscribe to them before frame 0 (it cannot wait for them as the sim waits for it)
+PIPELINE_TOPICS = ("/leds/points", "/target/pose", "/cmd_twist", "/joint_velocity_controller/commands", "/controller/status")
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,7 @@ class RunSpec:
     robot: str = "cartesian6"
     lockstep: bool = True
     record: str | None = None  # bag directory: a recorder of every topic runs too
+    record_compression: str = "none"  # MCAP chunk compression of that bag: none | zstd
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -137,6 +141,6 @@ class Processes:
             self.stop(name)
 
 
-def recorder_argv(bag_dir: str) -> list[str]:
+def recorder_argv(bag_dir: str, compression: str = "none") -> list[str]:
     """argv of a recorder of every topic into bag_dir (started before the graph, so frame 0 is in)."""
-    return node_argv("recorder", extra_args=["-p", f"output:={bag_dir}", "-p", "all_topics:=true"])
+    return node_argv("recorder", extra_args=["-p", f"output:={bag_dir}", "-p", "all_topics:=true", "-p", f"compression:={compression}"])

@@ -20,6 +20,7 @@ from pbvs_ros import graph, laws, se3
 HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
 
 EXIT_CONVERGED, EXIT_NODE_DIED, EXIT_NOT_CONVERGED = 0, 1, 2
+RECORDER_TIMEOUT = 30.0  # [s, wall] longest wait for the recorder's subscriptions before the sim starts
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="sim waits for each command (default)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
+    parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--max-iterations", type=int, default=200, help="stop after this many frames")
     parser.add_argument("--translation-tolerance", type=float, default=1e-3, help="converged within [m] of the goal (truth)")
     parser.add_argument("--rotation-tolerance-deg", type=float, default=0.2, help="converged within [deg] of the goal (truth)")
@@ -86,6 +88,7 @@ class GraphRun:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.record = spec.record
+        self.record_compression = spec.record_compression
         self.processes = graph.Processes()
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
@@ -118,12 +121,41 @@ class GraphRun:
         self._thread.start()
         run_params = graph.write_run_params(self.params, self.log_dir / "run_params.yaml")
         if self.record:
-            self.processes.start("recorder", graph.recorder_argv(self.record), self.log_dir / "recorder.log")
+            self.processes.start("recorder", graph.recorder_argv(self.record, self.record_compression), self.log_dir / "recorder.log")
         # the sim last, so that the pipeline is listening when frame 0 is rendered
-        for name in ("controller", "pose_estimator", "led_detector", "sim"):
+        for name in ("controller", "pose_estimator", "led_detector"):
             self.start_node(name, run_params)
+        if self.record and not self.wait_until(self.recorder_subscribed, timeout=RECORDER_TIMEOUT):
+            print(f"pbvs launch: the recorder has not subscribed to {', '.join(self.unrecorded())} yet; "
+                  "their first messages may be missing from the bag", file=sys.stderr)
+        self.start_node("sim", run_params)
         self.started = time.monotonic()
         return self
+
+    def unrecorded(self) -> list[str]:
+        """Topics of the pipeline nodes' publishers without a recorder subscription, in the graph.
+
+        The sim waits before frame 0 for the recorder on its own topics; the pipeline's
+        publishers exist before, so the run waits here, before starting the sim, until the graph
+        shows the recorder subscribed to each of them (DESIGN.md's and any further ones).
+        """
+        from rclpy.node import NodeNameNonExistentError
+        from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+
+        topics = set(graph.PIPELINE_TOPICS)
+        for name in ("controller", "pose_estimator", "led_detector"):
+            try:
+                topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, "/"))
+            except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
+                pass
+        return sorted(
+            t for t in topics
+            if not topic_or_service_is_hidden(t)
+            and not any(info.node_name == "recorder" for info in self.node.get_subscriptions_info_by_topic(t))
+        )
+
+    def recorder_subscribed(self) -> bool:
+        return not self.unrecorded()
 
     def start_node(self, name: str, run_params: Path | None = None) -> None:
         """(Re)start one node of the graph with the run's parameters."""
@@ -185,10 +217,47 @@ class GraphRun:
             "log_dir": str(self.log_dir),
         }
 
+    def drain_recorder(self, settle: float = 0.3, timeout: float = 5.0) -> dict[str, int] | None:
+        """Wait until the recorder's /recorder/counts stay unchanged `settle` [s]: the messages
+        still in DDS when the nodes stopped are then in the bag before it is closed."""
+        import json
+
+        import rclpy
+        from std_srvs.srv import Trigger
+
+        if not rclpy.ok():
+            return None
+        client = self.node.create_client(Trigger, "/recorder/counts")
+        deadline = time.monotonic() + timeout
+        counts, since = None, time.monotonic()
+        try:
+            while time.monotonic() < deadline and self.processes.running["recorder"].poll() is None:
+                if not client.service_is_ready():
+                    time.sleep(0.05)
+                    continue
+                future = client.call_async(Trigger.Request())
+                while not future.done() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                if not future.done():
+                    break
+                now = json.loads(future.result().message)
+                if now != counts:
+                    counts, since = now, time.monotonic()
+                elif time.monotonic() - since >= settle:
+                    break
+                time.sleep(0.05)
+        finally:
+            self.node.destroy_client(client)
+        return counts
+
     def __exit__(self, *exc: object) -> None:
         import rclpy
 
-        self.processes.stop_all(["sim", "led_detector", "pose_estimator", "controller", "recorder"])
+        for name in ("sim", "led_detector", "pose_estimator", "controller"):
+            self.processes.stop(name)
+        if "recorder" in self.processes.running:
+            self.drain_recorder()
+        self.processes.stop_all(["recorder"])
         self._spinning = False
         self._thread.join(2.0)
         self._executor.remove_node(self.node)
@@ -202,7 +271,7 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
             node, name, value = graph.parse_override(text)
             overrides.setdefault(node, {})[name] = value
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
-                             record=args.record, overrides=overrides)
+                             record=args.record, record_compression=args.record_compression, overrides=overrides)
         graph.node_parameters(spec)
     except ValueError as error:
         raise SystemExit(f"pbvs launch: {error}")
