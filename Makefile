@@ -30,3 +30,11 @@ demo: setup
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .hypothesis
+
+# the sample bag of the replay tests (bags/README.md): the demo's task-function run (theta_x = 15 deg)
+# recorded by `pbvs launch --record`, zstd chunks
+.PHONY: sample-bag
+sample-bag: setup
+	rm -rf bags/sample_demo
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 200 + 1 ))} $(VENV)/bin/pbvs launch --law task_function --theta-x 15 \
+		--record bags/sample_demo --record-compression zstd
