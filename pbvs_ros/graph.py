@@ -69,7 +69,8 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
             # frame 0 waits for the ground-truth monitor (and the recorder) as well as the pipeline
             "startup_readers": [f"{topic}={readers}" for topic in SIM_TOPICS],
         },
-        "led_detector": {},
+        # lockstep: no frame may be lost, so the detector takes images reliably
+        "led_detector": {"image_qos": "reliable"} if spec.lockstep else {},
         "pose_estimator": {},
         "controller": {
             "law": spec.law,

@@ -41,7 +41,9 @@ def screw_from_transform(M: np.ndarray) -> Screw:
     theta = float(np.linalg.norm(w))
     if theta < _TINY_ANGLE:
         mu = float(np.linalg.norm(v))
-        direction = v / mu if mu > 0.0 else np.array([0.0, 0.0, 1.0])
+        largest = float(np.abs(v).max())
+        # scaled first: a subnormal v would lose digits in v / |v|
+        direction = v / largest / np.linalg.norm(v / largest) if largest > 0.0 else np.array([0.0, 0.0, 1.0])
         return Screw(direction, np.zeros(3), 0.0, mu)
     direction = w / theta
     # twist (v, w) of a screw: v = -w x p + (mu/theta) w, with p on the axis and p . w = 0

@@ -84,21 +84,32 @@ def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
 
 
 def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
-    with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
-        assert run.wait_until(lambda: run.progress.frames >= 20, timeout=60)
-        estimator = run.processes.running["pose_estimator"]
-        estimator.send_signal(signal.SIGKILL)
-        estimator.wait()
-        run.processes.running.pop("pose_estimator")
-        killed_at = run.progress.frames
-        # pose_timeout is 0.2 s of sim time, 5 frames; after that the camera must stand still
-        assert run.wait_until(lambda: run.progress.frames >= killed_at + 15, timeout=120)
-        still = run.progress.history[-5:]
-        for (_, a), (_, b) in zip(still, still[1:]):
-            np.testing.assert_allclose(a, b, atol=1e-9)
-        run.start_node("pose_estimator")
-        status = run.wait(max_iterations=400, timeout=180)
-    assert_converged_within_limits(run, status, iterations=400)
+    pose_timeout, period = 0.2, 0.04
+    with listening() as listener:
+        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
+            assert run.wait_until(lambda: run.progress.frames >= 20, timeout=60)
+            estimator = run.processes.running.pop("pose_estimator")
+            estimator.send_signal(signal.SIGKILL)
+            estimator.wait()
+            killed_at = run.progress.history[-1][0]
+            assert run.wait_until(lambda: run.progress.frames >= round(killed_at / period) + 15, timeout=120)
+            # the controller commands zero within pose_timeout (sim time) of the last pose
+            stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731
+            zeros = [stamp(m) for m in listener.received("/cmd_twist") if stamp(m) > killed_at and not np.any(twist_to_array(m.twist))]
+            assert zeros and zeros[0] <= killed_at + pose_timeout + 2 * period
+            # and the camera stands still
+            still = run.progress.history[-5:]
+            for (_, a), (_, b) in zip(still, still[1:]):
+                np.testing.assert_allclose(a, b, atol=1e-9)
+            # meanwhile the controller's zero commands answer every frame, so lockstep runs on at
+            # full speed: count the iterations to convergence from the first pose after the restart
+            listener.subscribe("/target/pose", PoseStamped, RELIABLE)
+            run.start_node("pose_estimator")
+            assert run.wait_until(lambda: len(listener.received("/target/pose")) > 0, timeout=60)
+            resumed_at = run.progress.frames
+            status = run.wait(max_iterations=resumed_at + 200, timeout=180)
+    assert_converged_within_limits(run, status, iterations=resumed_at + 200)
 
 
 def test_bad_input_never_makes_a_bad_command(tmp_path):

@@ -94,3 +94,12 @@ def test_screw_power_is_accurate_near_zero_and_pi(angle):
     M = se3.se3_exp(np.array([0.3, -0.2, 0.5, 0.0, angle, 0.0]))
     half = screw_power(M, 0.5)
     close(half @ half, M, atol=1e-10)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 5e-324, 1e-9])
+def test_screw_of_tiny_translation_has_a_unit_axis(scale):
+    # subnormal and tiny translations: the axis direction must still be a unit vector along t
+    t = np.array([3.0, 1.0, -2.0]) * scale
+    screw = screw_from_transform(se3.transform(np.eye(3), t))
+    assert abs(np.linalg.norm(screw.direction) - 1.0) < 1e-15
+    assert screw.theta == 0.0

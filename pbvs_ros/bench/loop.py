@@ -23,6 +23,8 @@ HELP = "end-to-end latency image -> command, lockstep iterations per second, CPU
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=300, help="frames to run (the first 10 are not measured)")
     parser.add_argument("--law", default="task_function")
+    parser.add_argument("--stages", action="store_true",
+                        help="also time /leds/points and /target/pose arrivals (their extra subscriptions add load)")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -57,8 +59,12 @@ def run(args: argparse.Namespace) -> dict:
 
     from pbvs_ros.commands.launch import GraphRun
 
+    from geometry_msgs.msg import PolygonStamped, PoseStamped
+
     images: dict[int, float] = {}
     commands: dict[int, float] = {}
+    points: dict[int, float] = {}
+    poses: dict[int, float] = {}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
     def key(stamp) -> int:
@@ -67,6 +73,9 @@ def run(args: argparse.Namespace) -> dict:
     def subscribe(node) -> None:
         node.create_subscription(Image, "/camera/image_raw", lambda m: images.setdefault(key(m.header.stamp), time.perf_counter()), qos)
         node.create_subscription(TwistStamped, "/cmd_twist", lambda m: commands.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+        if args.stages:
+            node.create_subscription(PolygonStamped, "/leds/points", lambda m: points.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+            node.create_subscription(PoseStamped, "/target/pose", lambda m: poses.setdefault(key(m.header.stamp), time.perf_counter()), qos)
 
     # frame 0 also waits for this process's image subscription (the pipeline's is the other one)
     readers = ["/camera/image_raw=2", "/camera/camera_info", "/joint_states", "/sim/target_pose_true"]
@@ -93,6 +102,10 @@ def run(args: argparse.Namespace) -> dict:
         "latency_samples": int(len(latency_ms)),
         "baseline_render_ms_median": render_ms_median(),
     }
+    if args.stages:
+        for name, arrivals in (("image_to_points", points), ("image_to_pose", poses)):
+            delays = [(arrivals[s] - images[s]) * 1e3 for s in stamps if s in arrivals]
+            figures[f"{name}_ms_p50"] = float(np.median(delays))
     figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
     figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items()})
     return figures
