@@ -4,8 +4,10 @@ Every figure is measured on the simulator's ground truth (/sim/target_pose_true)
 estimate the controller sees; the paper: convergence within about 200 iterations, camera speeds
 under 1 m/s and 114 deg/s.
 """
-import os
+import json
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -19,7 +21,7 @@ from pbvs_ros import graph, scenario
 from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
 from pbvs_ros.nodes._ros import twist_to_array
 
-from rosproc import listening
+from rosproc import ROOT, listening
 
 pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -147,3 +149,26 @@ def test_lockstep_runs_are_identical(tmp_path):
     frames = min(len(t) for t in trajectories)
     assert frames >= 20
     np.testing.assert_array_equal(trajectories[0][:frames], trajectories[1][:frames])
+
+
+def run_pbvs(*argv: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *argv], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def test_pbvs_launch_prints_one_json_object_of_the_ground_truth(tmp_path):
+    result = run_pbvs("launch", "--law", "screw", "--theta-x", "-15", "--json", "--log-dir", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    for key in ("law", "output", "iterations", "converged", "final_translation_error_m", "final_rotation_error_rad",
+                "max_linear_speed", "max_angular_speed", "wall_time_s"):
+        assert key in summary
+    assert summary["law"] == "screw" and summary["output"] == "twist" and summary["converged"]
+    assert summary["final_translation_error_m"] <= TOLERANCE_M and summary["iterations"] <= 200
+
+
+def test_pbvs_launch_exits_non_zero_when_a_node_dies(tmp_path):
+    # an unknown robot model makes the controller fail at start-up
+    result = run_pbvs("launch", "--output", "joint_velocity", "-p", "controller.robot:=nonexistent", "--json",
+                      "--log-dir", str(tmp_path), timeout=120)
+    assert result.returncode == 1
+    assert "node controller exited" in result.stderr
