@@ -47,3 +47,41 @@ def test_installed_pbvs_command_runs(colcon_install: Path):
     )
     assert result.returncode == 0, result.stderr
     assert "kinematic" in result.stdout
+
+
+def test_launch_file_starts_the_graph_nodes_with_the_run_parameters():
+    # `launch` is not installable here: check the file compiles and names only installed nodes
+    import ast
+
+    from pbvs_ros import graph
+
+    source = (ROOT / "launch" / "pbvs.launch.py").read_text()
+    tree = ast.parse(source)
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
+    assert set(graph.NODES) <= set(NODES)
+    assert "graph.node_parameters" in source and "graph.write_run_params" in source
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
+    import signal
+    import time
+
+    from pbvs_ros import graph
+
+    processes = {}
+    extras = {
+        "recorder": ["-p", f"output:={tmp_path / 'bag'}", "-p", "all_topics:=true"],
+        "player": ["-p", f"bag:={ROOT / 'bags' / 'sample_demo'}", "-p", "loop:=true"],
+    }
+    for node in NODES:
+        extra = extras.get(node, [])
+        processes[node] = subprocess.Popen(graph.node_argv(node, extra_args=extra), cwd=ROOT,
+                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    time.sleep(4.0)  # up and spinning (the sim waits for its readers)
+    for process in processes.values():
+        process.send_signal(getattr(signal, signal_name))
+    for node, process in processes.items():
+        out, _ = process.communicate(timeout=20)
+        assert process.returncode == 0, f"{node} exited {process.returncode}:\n{out}"
+        assert "Traceback" not in out, out

@@ -6,6 +6,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from geometry_msgs.msg import Pose, Twist
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
@@ -58,6 +59,10 @@ def main_for(node_class: Callable[[], Node]) -> Callable[[Sequence[str] | None],
             rclpy.spin(node)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except RCLError:
+            # a signal shut the context down while a callback was publishing
+            if rclpy.ok():
+                raise
         finally:
             if node is not None:
                 node.destroy_node()

@@ -27,6 +27,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -309,6 +310,10 @@ def main(args: Sequence[str] | None = None) -> int:
         node.run(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a signal shut the context down between the loop's rclpy.ok() and a publish
+        if rclpy.ok():
+            raise
     except ValueError as error:
         if node is None:
             print(f"sim: {error}", file=sys.stderr)
