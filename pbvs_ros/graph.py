@@ -107,6 +107,18 @@ def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] |
     return argv + list(extra_args or [])
 
 
+def stop_process(process: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGINT (a node's clean shutdown), then SIGKILL after `timeout` [s]; the exit code."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
+
+
 class Processes:
     """The graph's OS processes: started together, stopped together with SIGINT then SIGKILL."""
 
@@ -124,16 +136,7 @@ class Processes:
 
     def stop(self, name: str, timeout: float = 10.0) -> int | None:
         process = self.running.pop(name, None)
-        if process is None:
-            return None
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-            try:
-                process.wait(timeout)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-        return process.returncode
+        return None if process is None else stop_process(process, timeout)
 
     def stop_all(self, order: list[str] | None = None) -> None:
         for name in order or list(reversed(list(self.running))):

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -19,6 +18,8 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+from pbvs_ros.graph import stop_process
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -61,16 +62,7 @@ def running_node(name: str, *, log_path: str | None = None, **kwargs: Any) -> It
             log.close()
 
 
-def stop(process: subprocess.Popen, timeout: float = 10.0) -> int:
-    """SIGINT, then SIGKILL after `timeout`; the exit code."""
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    return process.returncode
+stop = stop_process
 
 
 class Listener:

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 from pbvs_ros import laws, scenario
+from pbvs_ros.commands._report import print_summary
 from pbvs_ros.kinematic import run_loop
 
 HELP = "run a control law in the kinematic closed-loop simulator (the paper's experiment or simulation)"
@@ -70,9 +70,5 @@ def run(args: argparse.Namespace) -> int:
         scenario=case.name,
     )
     summary = result.summary()
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for key, value in summary.items():
-            print(f"{key:<28} {value}")
+    print_summary(summary, args.json)
     return 0

@@ -7,7 +7,6 @@ Convergence, iterations and speeds are measured on the simulator's ground truth
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from pbvs_ros import graph, laws, se3
+from pbvs_ros.commands._report import print_summary
 
 HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
 
@@ -220,8 +220,7 @@ class GraphRun:
     def drain_recorder(self, settle: float = 0.3, timeout: float = 5.0) -> dict[str, int] | None:
         """Wait until the recorder's /recorder/counts stay unchanged `settle` [s]: the messages
         still in DDS when the nodes stopped are then in the bag before it is closed."""
-        import json
-
+        
         import rclpy
         from std_srvs.srv import Trigger
 
@@ -295,9 +294,5 @@ def run(args: argparse.Namespace) -> int:
         rclpy.try_shutdown()
     print(file=sys.stderr)
     summary = run.summary()
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        for key, value in summary.items():
-            print(f"{key:<28} {value}")
+    print_summary(summary, args.json)
     return status

@@ -1,6 +1,7 @@
 """What every node shares: declared parameters, message <-> array conversions, a clean main()."""
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -48,21 +49,30 @@ def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
     return {p.name: node.get_parameter(p.name).value for p in params}
 
 
-def main_for(node_class: Callable[[], Node]) -> Callable[[Sequence[str] | None], int]:
-    """A console-script main(): init, spin, and a clean shutdown on SIGINT or SIGTERM."""
+def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = rclpy.spin) -> Callable[[Sequence[str] | None], int]:
+    """A console-script main(): init, `run(node)` (default: spin), clean shutdown on SIGINT or SIGTERM.
+
+    A node whose parameters are refused at start (ValueError in its constructor) prints the
+    reason and exits 2.
+    """
 
     def main(args: Sequence[str] | None = None) -> int:
         rclpy.init(args=args)
         node = None
         try:
             node = node_class()
-            rclpy.spin(node)
+            run(node)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         except RCLError:
-            # a signal shut the context down while a callback was publishing
+            # a signal shut the context down while the node was publishing
             if rclpy.ok():
                 raise
+        except ValueError as error:
+            if node is not None:
+                raise
+            print(f"{node_class.__name__}: {error}", file=sys.stderr)
+            return 2
         finally:
             if node is not None:
                 node.destroy_node()

@@ -27,10 +27,9 @@ from typing import Any, Sequence
 
 import numpy as np
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -41,7 +40,7 @@ from pbvs_ros import scenario as scenarios
 from pbvs_ros import se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.kinematics import ROBOTS
-from pbvs_ros.nodes._ros import Param, declare, matrix_to_pose, twist_to_array
+from pbvs_ros.nodes._ros import Param, declare, main_for, matrix_to_pose, twist_to_array
 from pbvs_ros.sim.world import World, WorldConfig
 from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
@@ -299,32 +298,14 @@ class SimNode(Node):
         super().destroy_node()
 
 
-def main(args: Sequence[str] | None = None) -> int:
-    """init, run the frame loop, clean shutdown on SIGINT/SIGTERM or after max_frames."""
-    rclpy.init(args=args)  # rclpy's handlers turn SIGINT and SIGTERM into a shutdown
-    node = None
-    try:
-        node = SimNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        node.run(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        # a signal shut the context down between the loop's rclpy.ok() and a publish
-        if rclpy.ok():
-            raise
-    except ValueError as error:
-        if node is None:
-            print(f"sim: {error}", file=sys.stderr)
-            rclpy.try_shutdown()
-            return 2
-        raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def run_frames(node: SimNode) -> None:
+    """The frame loop on an executor of its own (rclpy's handlers turn SIGINT/SIGTERM into a shutdown)."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    node.run(executor)
+
+
+main = main_for(SimNode, run=run_frames)
 
 
 if __name__ == "__main__":
