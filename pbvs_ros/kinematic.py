@@ -31,13 +31,13 @@ def translation_closed_form(X0: np.ndarray, c_T: np.ndarray, t: float) -> np.nda
     """
     V, Omega = np.asarray(c_T[:3], float), np.asarray(c_T[3:], float)
     W = float(np.linalg.norm(Omega))
-    if W * t < 1e-12:
+    if W == 0.0:
         return X0 - V * t
-    v = Omega / W
-    c, s = np.cos(W * t), np.sin(W * t)
+    v, x = Omega / W, W * t
     A, vvt = se3.skew(v), np.outer(v, v)
-    rotation = c * np.eye(3) - s * A + (1.0 - c) * vvt
-    integral = s / W * np.eye(3) - (1.0 - c) / W * A + (t - s / W) * vvt
+    rotation = np.cos(x) * np.eye(3) - np.sin(x) * A + x * x * se3.one_minus_cos_over_x2(x) * vvt
+    # sin/W, (1 - cos)/W and t - sin/W through x = W t, free of cancellation at small W t
+    integral = t * (se3.sin_over_x(x) * np.eye(3) - x * se3.one_minus_cos_over_x2(x) * A + x * x * se3.x_minus_sin_over_x3(x) * vvt)
     return rotation @ X0 - integral @ V
 
 

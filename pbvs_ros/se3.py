@@ -39,15 +39,16 @@ def inverse(a_M_b: np.ndarray) -> np.ndarray:
     return transform(R.T, -R.T @ t)
 
 
-def _sin_over_x(x: float) -> float:
+def sin_over_x(x: float) -> float:
+    """sin(x) / x, exact to rounding at small x (the Taylor branches below serve every closed form here)."""
     return 1.0 - x * x / 6.0 + x**4 / 120.0 if x < _SMALL_ANGLE else np.sin(x) / x
 
 
-def _one_minus_cos_over_x2(x: float) -> float:
+def one_minus_cos_over_x2(x: float) -> float:
     return 0.5 - x * x / 24.0 + x**4 / 720.0 if x < _SMALL_ANGLE else (1.0 - np.cos(x)) / (x * x)
 
 
-def _x_minus_sin_over_x3(x: float) -> float:
+def x_minus_sin_over_x3(x: float) -> float:
     return 1.0 / 6.0 - x * x / 120.0 + x**4 / 5040.0 if x < _SMALL_ANGLE else (x - np.sin(x)) / x**3
 
 
@@ -55,7 +56,7 @@ def so3_exp(theta: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (eq. 6, Rodrigues' formula eq. 22), shape (3, 3)."""
     angle = float(np.linalg.norm(theta))
     W = skew(theta)
-    return np.eye(3) + _sin_over_x(angle) * W + _one_minus_cos_over_x2(angle) * (W @ W)
+    return np.eye(3) + sin_over_x(angle) * W + one_minus_cos_over_x2(angle) * (W @ W)
 
 
 def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
@@ -106,7 +107,7 @@ def quaternion_to_rotvec(q: np.ndarray) -> np.ndarray:
 def rotvec_to_quaternion(theta: np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w) of a rotation vector."""
     half = 0.5 * float(np.linalg.norm(theta))
-    return np.concatenate([0.5 * _sin_over_x(half) * np.asarray(theta, float), [np.cos(half)]])
+    return np.concatenate([0.5 * sin_over_x(half) * np.asarray(theta, float), [np.cos(half)]])
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -118,7 +119,7 @@ def so3_left_jacobian(theta: np.ndarray) -> np.ndarray:
     """J(theta) = sum_k AS(theta)^k / (k+1)!, shape (3, 3): exp(AS(theta)) = I + AS(theta) J(theta)."""
     angle = float(np.linalg.norm(theta))
     W = skew(theta)
-    return np.eye(3) + _one_minus_cos_over_x2(angle) * W + _x_minus_sin_over_x3(angle) * (W @ W)
+    return np.eye(3) + one_minus_cos_over_x2(angle) * W + x_minus_sin_over_x3(angle) * (W @ W)
 
 
 def so3_left_jacobian_inverse(theta: np.ndarray) -> np.ndarray:

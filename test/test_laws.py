@@ -1,7 +1,7 @@
 """Both control laws against the paper's theory: eq. (12)-(17) and (24), and exact kinematics."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from pbvs_ros import laws, scenario, se3

@@ -85,3 +85,10 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
         out, _ = process.communicate(timeout=20)
         assert process.returncode == 0, f"{node} exited {process.returncode}:\n{out}"
         assert "Traceback" not in out, out
+
+
+def test_sources_have_no_undefined_names_or_unused_imports():
+    # an undefined name in a rarely taken branch (a recorder's clean stop) fails only at run time
+    result = subprocess.run([sys.executable, "-m", "pyflakes", "pbvs_ros", "test", "launch"], cwd=ROOT,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr

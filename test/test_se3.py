@@ -1,7 +1,7 @@
 """SE(3) core against SciPy's independent rotation and matrix-exponential code."""
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation

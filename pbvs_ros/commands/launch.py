@@ -7,6 +7,7 @@ Convergence, iterations and speeds are measured on the simulator's ground truth
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -250,13 +251,14 @@ class GraphRun:
         return counts
 
     def __exit__(self, *exc: object) -> None:
-        import rclpy
-
-        for name in ("sim", "led_detector", "pose_estimator", "controller"):
-            self.processes.stop(name)
-        if "recorder" in self.processes.running:
-            self.drain_recorder()
-        self.processes.stop_all(["recorder"])
+        try:
+            for name in ("sim", "led_detector", "pose_estimator", "controller"):
+                self.processes.stop(name)
+            if "recorder" in self.processes.running:
+                self.drain_recorder()
+        finally:
+            # whatever failed above, no process of the run outlives it
+            self.processes.stop_all(["recorder"])
         self._spinning = False
         self._thread.join(2.0)
         self._executor.remove_node(self.node)
