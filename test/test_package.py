@@ -62,6 +62,7 @@ def test_launch_file_starts_the_graph_nodes_with_the_run_parameters():
     assert "graph.node_parameters" in source and "graph.write_run_params" in source
 
 
+@pytest.mark.dds
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
     import signal

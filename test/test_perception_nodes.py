@@ -18,6 +18,8 @@ from pbvs_ros.nodes._ros import pose_to_matrix
 from pbvs_ros.posit import reprojection
 from pbvs_ros.target import TargetModel
 
+pytestmark = pytest.mark.dds
+
 CAMERA = CameraIntrinsics()
 MODEL = TargetModel.default()
 FRAME = "camera_optical_frame"

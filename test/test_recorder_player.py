@@ -27,6 +27,8 @@ import rosproc
 from test_bag import T0, TOPICS, write_demo_bag
 from pbvs_ros import bag, msgdefs
 
+pytestmark = pytest.mark.dds
+
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ROOT = rosproc.ROOT

@@ -15,6 +15,8 @@ from pbvs_ros.nodes._ros import array_to_twist, pose_to_matrix
 from pbvs_ros.target import TargetModel
 from rosproc import Listener, listening, running_node
 
+pytestmark = pytest.mark.dds
+
 TOPICS = [
     ("/camera/image_raw", Image),
     ("/camera/camera_info", CameraInfo),

@@ -33,6 +33,40 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
+    """Baseline: one DDS hop between two Python nodes [ms], half the ping-pong round trip of a PoseStamped."""
+    import subprocess
+    import sys
+
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from pbvs_ros.graph import stop_process
+
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    echo = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._echo"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    answered: dict[int, float] = {}
+    node.create_subscription(PoseStamped, "/pbvs_bench/pong", lambda m: answered.setdefault(m.header.stamp.sec, time.perf_counter()), qos)
+    ping = node.create_publisher(PoseStamped, "/pbvs_bench/ping", qos)
+    try:
+        deadline = time.monotonic() + 30
+        while (ping.get_subscription_count() == 0 or node.count_publishers("/pbvs_bench/pong") == 0) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+        sent = {}
+        for i in range(samples + 10):
+            msg = PoseStamped()
+            msg.header.stamp.sec = i
+            sent[i] = time.perf_counter()
+            ping.publish(msg)
+            end = time.monotonic() + 1.0
+            while i not in answered and time.monotonic() < end:
+                time.sleep(0.0002)
+        return np.array([(answered[i] - sent[i]) * 1e3 / 2 for i in range(10, samples + 10) if i in answered])
+    finally:
+        stop_process(echo)
+
+
 def render_ms_median(frames: int = 50) -> float:
     """Baseline: the sim world's render time per 640x480 frame, in this process."""
     from pbvs_ros import scenario
@@ -89,6 +123,8 @@ def run(args: argparse.Namespace) -> dict:
         assert run.wait_until(lambda: run.progress.frames >= args.frames, timeout=600), "the graph stalled"
         wall, frames = time.perf_counter() - wall_start, run.progress.frames - frames_start
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
+        run.processes.stop("sim")  # the graph idles while the baseline is measured
+        hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
     stamps = sorted(set(images) & set(commands))[warmup:]
     if not stamps:
@@ -106,6 +142,9 @@ def run(args: argparse.Namespace) -> dict:
         for name, arrivals in (("image_to_points", points), ("image_to_pose", poses)):
             delays = [(arrivals[s] - images[s]) * 1e3 for s in stamps if s in arrivals]
             figures[f"{name}_ms_p50"] = float(np.median(delays))
+    figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
+    # image -> points -> pose -> command is three hops plus the three nodes' work
+    figures["latency_over_dds_hop"] = figures["latency_ms_p50"] / figures["baseline_dds_hop_ms_p50"]
     figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
     figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items()})
     return figures

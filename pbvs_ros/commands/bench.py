@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # every module of pbvs_ros.bench is a benchmark: HELP, add_arguments(parser), run(args) -> dict
     for info in pkgutil.iter_modules(benchmarks.__path__):
         name = info.name
+        if name.startswith("_"):
+            continue
         module = importlib.import_module(f"pbvs_ros.bench.{name}")
         bench = sub.add_parser(name, help=module.HELP, description=module.HELP)
         bench.add_argument("--json", action="store_true", help="print one JSON object")
