@@ -49,10 +49,16 @@ def pose_msg(c_M_o: np.ndarray, sec: int) -> PoseStamped:
 
 
 def command_for(graph, msg: PoseStamped) -> TwistStamped:
+    """The command answering `msg`; the pose is sent again every 0.2 s, since the controller's
+    best-effort subscription may not have matched this publisher yet when the first one goes."""
     graph.messages["/cmd_twist"].clear()
-    graph.poses.publish(msg)
     stamp = msg.header.stamp.sec
-    assert graph.wait_for(lambda: any(m.header.stamp.sec == stamp for m in graph.received("/cmd_twist")), 5.0)
+    answered = lambda: any(m.header.stamp.sec == stamp for m in graph.received("/cmd_twist"))  # noqa: E731
+    deadline = time.monotonic() + 5.0
+    while not answered() and time.monotonic() < deadline:
+        graph.poses.publish(msg)
+        graph.wait_for(answered, 0.2)
+    assert answered()
     return next(m for m in graph.received("/cmd_twist") if m.header.stamp.sec == stamp)
 
 
