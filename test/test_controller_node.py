@@ -6,6 +6,8 @@ import time
 
 import numpy as np
 import pytest
+from scipy.linalg import logm
+from scipy.spatial.transform import Rotation
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.parameter import Parameter
@@ -41,6 +43,23 @@ def graph():
         yield listener
 
 
+def expected_twist(law: str, gain: float = 1.5, lam: float = 0.5, dt: float = 0.04) -> np.ndarray:
+    """The default laws' twists for C_M_O in closed form, with SciPy's rotations and matrix log.
+
+    task_function, the paper's L at S* in our sign convention: T = lambda (e_X + X* x e_theta, e_theta);
+    screw: log((M_t M_*^-1)^lambda) / dt = lambda log(M_t M_*^-1) / dt. Then one common factor to
+    1 m/s and 1.99 rad/s.
+    """
+    if law == "task_function":
+        e_X = C_M_O[:3, 3] - CD_M_O[:3, 3]
+        e_theta = Rotation.from_matrix(C_M_O[:3, :3]).as_rotvec() - Rotation.from_matrix(CD_M_O[:3, :3]).as_rotvec()
+        c_T = gain * np.concatenate([e_X + np.cross(CD_M_O[:3, 3], e_theta), e_theta])
+    else:
+        log = np.real(logm(C_M_O @ np.linalg.inv(CD_M_O)))
+        c_T = lam / dt * np.array([log[0, 3], log[1, 3], log[2, 3], log[2, 1], log[0, 2], log[1, 0]])
+    return c_T * min(1.0, 1.0 / np.linalg.norm(c_T[:3]), 1.99 / np.linalg.norm(c_T[3:]))
+
+
 def pose_msg(c_M_o: np.ndarray, sec: int) -> PoseStamped:
     msg = PoseStamped()
     msg.header.stamp.sec, msg.header.frame_id = sec, "camera_optical_frame"
@@ -71,21 +90,21 @@ def set_params(graph, **values) -> list:
 def test_twist_answers_pose_with_its_stamp_and_the_law(graph):
     reply = command_for(graph, pose_msg(C_M_O, 100))
     assert reply.header.frame_id == "camera_optical_frame"
-    expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04)
+    expected = expected_twist("task_function")
     np.testing.assert_allclose(twist_to_array(reply.twist), expected, atol=1e-6)
 
 
 def test_law_swap_at_run_time_takes_effect_on_next_pose(graph):
     assert set_params(graph, law="screw")[0].successful
     reply = command_for(graph, pose_msg(C_M_O, 101))
-    expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(law="screw"), 0.04)
+    expected = expected_twist("screw")
     np.testing.assert_allclose(twist_to_array(reply.twist), expected, atol=1e-6)
     # through the pbvs command, as a user without ros2cli would
     out = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "param", "set", "/controller", "law", "task_function"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     reply = command_for(graph, pose_msg(C_M_O, 102))
-    np.testing.assert_allclose(twist_to_array(reply.twist), laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04), atol=1e-6)
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected_twist("task_function"), atol=1e-6)
 
 
 @pytest.mark.parametrize("name,value,reason", [
@@ -104,7 +123,7 @@ def test_refused_parameter_keeps_old_value_and_says_why(graph, name, value, reas
     assert after.result().values[0] == before.result().values[0]
     # and the loop still answers with the old configuration
     reply = command_for(graph, pose_msg(C_M_O, 110))
-    np.testing.assert_allclose(twist_to_array(reply.twist), laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04), atol=1e-6)
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected_twist("task_function"), atol=1e-6)
 
 
 def test_refusal_is_reported_by_pbvs_param_set(graph):
@@ -170,7 +189,7 @@ def test_joint_velocity_output_moves_the_camera_with_the_law_twist(graph):
         graph.poses.publish(pose_msg(C_M_O, 160))
         commands = graph.wait_for_count("/joint_velocity_controller/commands", 1, 5.0)
         qdot = np.array(commands[0].data)
-        expected = laws.camera_twist(C_M_O, CD_M_O, laws.LawConfig(), 0.04)
+        expected = expected_twist("task_function")
         np.testing.assert_allclose(robot.jacobian(q) @ qdot, expected, atol=1e-6)
     finally:
         assert set_params(graph, output="twist")[0].successful

@@ -1,7 +1,7 @@
 """Both control laws against the paper's theory: eq. (12)-(17) and (24), and exact kinematics."""
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from pbvs_ros import laws, scenario, se3
@@ -45,8 +45,7 @@ def test_interaction_inverses_are_inverses(X, axis, angle):
 @given(vectors, st.floats(0.0, 3.0), st.floats(-2.0, 2.0))
 def test_papers_interaction_is_exact_when_omega_parallel_to_theta(axis, angle, rate):
     # eq. (11) d theta/dt = Omega (our sign: -Omega) holds exactly for Omega parallel to theta
-    if np.linalg.norm(axis) < 1e-3:
-        return
+    assume(np.linalg.norm(axis) >= 1e-3)
     u = axis / np.linalg.norm(axis)
     S = np.concatenate([[0.1, -0.2, 1.0], angle * u])
     c_T = np.concatenate([[0.3, 0.1, -0.2], rate * u])

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 from pbvs_ros import laws, scenario
 from pbvs_ros.commands._report import print_summary
@@ -22,16 +23,15 @@ def add_law_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def law_config(args: argparse.Namespace, law: str) -> laws.LawConfig:
-    defaults = laws.LawConfig()
-    gain = args.gain if args.gain is not None else None
-    return laws.LawConfig(
+    """The LawConfig of the options; --gain is the gain of the law chosen (lambda [1/s] or the screw fraction)."""
+    gain = {"task_function": "gain", "screw": "screw_lambda"}[law]
+    config = laws.LawConfig(
         law=law,
-        gain=gain if gain is not None and law == "task_function" else defaults.gain,
         interaction=args.interaction,
         interaction_model=args.interaction_model,
-        screw_lambda=gain if gain is not None and law == "screw" else defaults.screw_lambda,
         limits=laws.SpeedLimits(args.max_linear_speed, args.max_angular_speed),
     )
+    return replace(config, **{gain: args.gain}) if args.gain is not None else config
 
 
 def load_scenario(args: argparse.Namespace) -> scenario.Scenario:

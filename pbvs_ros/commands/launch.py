@@ -45,31 +45,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class Progress:
-    """Ground-truth bookkeeping of one run: errors per frame, camera speeds between frames."""
+    """Ground-truth bookkeeping of one run: the true poses, errors, camera speeds between frames."""
 
     def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float) -> None:
         self.cd_M_o = cd_M_o
         self.tolerances = (translation_tolerance, rotation_tolerance)
-        self.frames = 0
         self.converged_at: int | None = None
-        self.last: tuple[float, np.ndarray] | None = None
         self.errors = (float("nan"), float("nan"))
         self.max_linear = 0.0
         self.max_angular = 0.0
-        self.history: list[tuple[float, np.ndarray]] = []
+        self.history: list[tuple[float, np.ndarray]] = []  # (stamp [s], c_M_o) per frame received
+
+    @property
+    def frames(self) -> int:
+        return len(self.history)
 
     def add(self, stamp: float, c_M_o: np.ndarray) -> None:
-        if self.last is not None and stamp > self.last[0]:
+        if self.history and stamp > self.history[-1][0]:
+            last_stamp, last_c_M_o = self.history[-1]
             # the camera motion between frames: c_M_o' = exp(-T dt) c_M_o
-            c_T = -se3.se3_log(c_M_o @ se3.inverse(self.last[1])) / (stamp - self.last[0])
+            c_T = -se3.se3_log(c_M_o @ se3.inverse(last_c_M_o)) / (stamp - last_stamp)
             self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
             self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
-        self.last = (stamp, c_M_o)
-        self.history.append(self.last)
         self.errors = se3.pose_error(c_M_o, self.cd_M_o)
         if self.converged_at is None and self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
             self.converged_at = self.frames
-        self.frames += 1
+        self.history.append((stamp, c_M_o))
 
 
 class GraphRun:
@@ -221,7 +222,6 @@ class GraphRun:
     def drain_recorder(self, settle: float = 0.3, timeout: float = 5.0) -> dict[str, int] | None:
         """Wait until the recorder's /recorder/counts stay unchanged `settle` [s]: the messages
         still in DDS when the nodes stopped are then in the bag before it is closed."""
-        
         import rclpy
         from std_srvs.srv import Trigger
 

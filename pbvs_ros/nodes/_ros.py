@@ -43,6 +43,34 @@ class Param:
         return descriptor
 
 
+def hand_eye_params(read_only: bool) -> list[Param]:
+    """The hand-eye parameters, named alike in the sim and the controller so that one file sets both."""
+    return [
+        Param("hand_eye.use_default", True, "use the robot's default camera mount (ignore hand_eye.translation/rotation)", read_only=read_only),
+        Param("hand_eye.translation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link [m]", read_only=read_only),
+        Param("hand_eye.rotation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link, rotation vector [rad]", read_only=read_only),
+    ]
+
+
+def finite_vector(value: Any, size: int, name: str) -> np.ndarray:
+    """`value` as a (size,) array; ValueError naming the parameter unless it is `size` finite numbers."""
+    vector = np.asarray(value, float)
+    if vector.shape != (size,) or not np.all(np.isfinite(vector)):
+        raise ValueError(f"{name} must be {size} finite numbers, got {value!r}")
+    return vector
+
+
+def transform_param(values: dict[str, Any], prefix: str) -> np.ndarray:
+    """(4, 4) transform of the parameters PREFIX.translation [m] and PREFIX.rotation [rotation vector, rad]."""
+    rotation = finite_vector(values[f"{prefix}.rotation"], 3, f"{prefix}.rotation")
+    return se3.transform(se3.so3_exp(rotation), finite_vector(values[f"{prefix}.translation"], 3, f"{prefix}.translation"))
+
+
+def hand_eye(values: dict[str, Any]) -> np.ndarray | None:
+    """f_M_c from the hand_eye.* parameters; None: the robot model's default mount."""
+    return None if values["hand_eye.use_default"] else transform_param(values, "hand_eye")
+
+
 def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
     """Declare every parameter with its descriptor; return name -> value (overrides applied)."""
     node.declare_parameters("", [(p.name, p.default, p.descriptor()) for p in params])

@@ -22,7 +22,16 @@ from std_srvs.srv import Trigger
 
 from pbvs_ros import laws, se3
 from pbvs_ros.kinematics import RobotModel
-from pbvs_ros.nodes._ros import Param, array_to_twist, declare, main_for, pose_to_matrix
+from pbvs_ros.nodes._ros import (
+    Param,
+    array_to_twist,
+    declare,
+    hand_eye,
+    hand_eye_params,
+    main_for,
+    pose_to_matrix,
+    transform_param,
+)
 
 OUTPUTS = ("twist", "joint_velocity")
 CAMERA_FRAME = "camera_optical_frame"
@@ -36,9 +45,7 @@ PARAMS = [
     Param("sample_period", 0.04, "sampling period dt [s]: the screw twist is log(C)/dt", 1e-4, 10.0),
     Param("output", "twist", "twist: /cmd_twist; joint_velocity: /joint_velocity_controller/commands", choices=OUTPUTS),
     Param("robot", "cartesian6", "robot kinematic model for the camera Jacobian (joint_velocity output)"),
-    Param("hand_eye.translation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link [m]; empty = the robot's default"),
-    Param("hand_eye.rotation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link, rotation vector [rad]"),
-    Param("hand_eye.use_default", True, "use the robot model's default hand-eye transform (ignore hand_eye.*)"),
+    *hand_eye_params(read_only=False),
     Param("desired.translation", [0.0, 0.0, 0.75], "desired target position in the camera frame, c*_t_o [m]"),
     Param("desired.rotation", [0.2617993877991494, 0.0, 0.0], "desired target orientation in the camera frame, rotation vector [rad]"),
     Param("max_linear_speed", laws.DEFAULT_MAX_LINEAR_SPEED, "camera linear speed limit [m/s]", 1e-6, 100.0),
@@ -48,13 +55,6 @@ PARAMS = [
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
     Param("watchdog_rate", 25.0, "rate of the pose-timeout check [Hz]", 0.1, 1000.0),
 ]
-
-
-def _vector3(value: object, name: str) -> np.ndarray:
-    vector = np.asarray(value, dtype=float)
-    if vector.shape != (3,) or not np.all(np.isfinite(vector)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
-    return vector
 
 
 class Controller(Node):
@@ -97,21 +97,12 @@ class Controller(Node):
         config.validate()
         if values["output"] not in OUTPUTS:
             raise ValueError(f"output must be one of {OUTPUTS}, got {values['output']!r}")
-        cd_M_o = se3.transform(
-            se3.so3_exp(_vector3(values["desired.rotation"], "desired.rotation")),
-            _vector3(values["desired.translation"], "desired.translation"),
-        )
+        cd_M_o = transform_param(values, "desired")
         if cd_M_o[2, 3] <= 0.0:
             raise ValueError("desired.translation must put the target in front of the camera (z > 0)")
         robot = None
         if values["output"] == "joint_velocity":
-            f_M_c = None
-            if not values["hand_eye.use_default"]:
-                f_M_c = se3.transform(
-                    se3.so3_exp(_vector3(values["hand_eye.rotation"], "hand_eye.rotation")),
-                    _vector3(values["hand_eye.translation"], "hand_eye.translation"),
-                )
-            robot = RobotModel(values["robot"], f_M_c)
+            robot = RobotModel(values["robot"], hand_eye(values))
         return config, cd_M_o, robot
 
     def on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:

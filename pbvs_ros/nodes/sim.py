@@ -40,7 +40,7 @@ from pbvs_ros import scenario as scenarios
 from pbvs_ros import se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.kinematics import ROBOTS
-from pbvs_ros.nodes._ros import Param, declare, main_for, matrix_to_pose, twist_to_array
+from pbvs_ros.nodes._ros import Param, declare, finite_vector, hand_eye, hand_eye_params, main_for, matrix_to_pose, twist_to_array
 from pbvs_ros.sim.world import World, WorldConfig
 from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
@@ -75,17 +75,8 @@ PARAMS = [
     Param("target.led_radii", [float(v) for v in DEFAULT_LED_RADII], "LED sphere radii [m], one per point", read_only=True),
     Param("target.placement", "home", "home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot)", choices=PLACEMENTS, read_only=True),
     Param("target.world_pose", [1.2, 0.3, 1.2, -1.2091995761561452, 1.2091995761561452, -1.2091995761561452], "target pose in the world: x y z [m], rotation vector [rad] (target.placement world_pose)", read_only=True),
-    Param("hand_eye.use_default", True, "use the robot's default hand-eye transform (ignore hand_eye.translation/rotation)", read_only=True),
-    Param("hand_eye.translation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link [m]", read_only=True),
-    Param("hand_eye.rotation", [0.0, 0.0, 0.0], "camera_optical_frame in the flange link, rotation vector [rad]", read_only=True),
+    *hand_eye_params(read_only=True),
 ]
-
-
-def _vector(value: Any, size: int, name: str) -> np.ndarray:
-    vector = np.asarray(value, float)
-    if vector.shape != (size,) or not np.all(np.isfinite(vector)):
-        raise ValueError(f"{name} must be {size} finite numbers, got {value!r}")
-    return vector
 
 
 def world_config(values: dict[str, Any]) -> WorldConfig:
@@ -94,21 +85,15 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         fx=values["camera.fx"], fy=values["camera.fy"], cx=values["camera.cx"], cy=values["camera.cy"],
         width=values["camera.width"], height=values["camera.height"],
     )
-    f_M_c = None
-    if not values["hand_eye.use_default"]:
-        f_M_c = se3.transform(
-            se3.so3_exp(_vector(values["hand_eye.rotation"], 3, "hand_eye.rotation")),
-            _vector(values["hand_eye.translation"], 3, "hand_eye.translation"),
-        )
     w_M_o = None
     if values["target.placement"] == "world_pose":
-        pose = _vector(values["target.world_pose"], 6, "target.world_pose")
+        pose = finite_vector(values["target.world_pose"], 6, "target.world_pose")
         w_M_o = se3.transform(se3.so3_exp(pose[3:]), pose[:3])
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
     return WorldConfig(
         robot=values["robot"],
-        f_M_c=f_M_c,
+        f_M_c=hand_eye(values),
         intrinsics=intrinsics,
         target=TargetModel.from_parameters(values["target.points"], values["target.led_radii"]),
         w_M_o=w_M_o,
