@@ -208,11 +208,20 @@ class LedLabeller:
             return LabelledPose(None, why)
         return self._checked_pose(points, areas, blob_of_led, intrinsics, method, acquired=False)
 
-    def _checked_pose(self, points, areas, blob_of_led, intrinsics, method, acquired) -> LabelledPose:
-        try:
-            estimate = self.estimator.estimate(points[blob_of_led], intrinsics, method)
-        except PoseError as error:
-            return LabelledPose(None, f"pose: {error}")
+    def _checked_pose(self, points, areas, blob_of_led, intrinsics, method, acquired,
+                      estimate: PoseEstimate | None = None) -> LabelledPose:
+        """The pose of these labels (fitted here unless `estimate` is that fit), if it passes every check.
+
+        A returned estimate is always finite: a non-finite c_M_o fails the reprojection check
+        (its RMS is NaN or inf, and `not rms <= max` rejects it), and is refused here explicitly too.
+        """
+        if estimate is None:
+            try:
+                estimate = self.estimator.estimate(points[blob_of_led], intrinsics, method)
+            except PoseError as error:
+                return LabelledPose(None, f"pose: {error}")
+        if not np.isfinite(estimate.c_M_o).all():
+            return LabelledPose(None, "non-finite pose")
         if method == "posit" and not estimate.converged:
             return LabelledPose(None, f"POSIT did not converge in {estimate.iterations} iterations")
         if not estimate.reprojection_rms_px <= self.config.max_reprojection_px:
@@ -235,18 +244,23 @@ class LedLabeller:
         n = len(self.model.points)
         if len(points) != n:
             return LabelledPose(None, f"{len(points)} blobs: labelling from the size cue needs exactly {n}")
-        candidates = sorted(self._fitting_candidates(points, areas, intrinsics))
+        candidates = sorted(self._fitting_candidates(points, areas, intrinsics), key=lambda c: c[:3])
         if not candidates:
             return LabelledPose(None, "no labelling of the blobs fits the target model")
-        best_total, best_size, best = candidates[0]
+        best_total, best_size, best, best_estimate = candidates[0]
         if best_size > self.config.max_size_chi2:
             return LabelledPose(None, f"blob sizes match no labelling (best size chi-square {best_size:.1f})")
         if len(candidates) > 1 and candidates[1][0] - best_total < self.config.min_evidence:
             return LabelledPose(None, f"labelling ambiguous (chi-square {best_total:.1f} vs {candidates[1][0]:.1f})")
-        return self._checked_pose(points, areas, list(best), intrinsics, method, acquired=True)
+        # the candidates were fitted with posit_lm: reuse that fit rather than fitting the winner again
+        reuse = best_estimate if method == "posit_lm" else None
+        return self._checked_pose(points, areas, list(best), intrinsics, method, acquired=True, estimate=reuse)
 
-    def _fitting_candidates(self, points, areas, intrinsics) -> list[tuple[float, float, tuple[int, ...]]]:
-        """(total chi-square, size chi-square, assignment) of every assignment that reprojects well."""
+    def _fitting_candidates(self, points, areas, intrinsics) -> list[tuple[float, float, tuple[int, ...], PoseEstimate]]:
+        """(total chi-square, size chi-square, assignment, posit_lm fit) of every assignment that reprojects well.
+
+        Assignments are distinct, so sorting the tuples never reaches (compares) the estimates.
+        """
         candidates = []
         for assignment in itertools.permutations(range(len(points))):
             try:
@@ -259,5 +273,5 @@ class LedLabeller:
             geometry = len(points) * (rms / self.config.pixel_sigma_px) ** 2
             size = self._size_chi2(estimate.c_M_o, areas[list(assignment)], intrinsics)
             if math.isfinite(size):
-                candidates.append((geometry + size, size, assignment))
+                candidates.append((geometry + size, size, assignment, estimate))
         return candidates

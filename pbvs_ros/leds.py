@@ -148,21 +148,24 @@ def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box:
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, width), min(y + h + m, height)
     own = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(own, [contour], 0, 1, thickness=cv2.FILLED, offset=(-x0, -y0))
-    own &= binary[y0:y1, x0:x1] > 0  # a filled contour also fills the blob's holes
+    in_blobs = binary[y0:y1, x0:x1] > 0
+    own &= in_blobs  # a filled contour also fills the blob's holes
     pixels = int(np.count_nonzero(own))
     if not config.min_area <= pixels <= config.max_area:
         return None
     window = gray[y0:y1, x0:x1]
     ring = cv2.dilate(own, np.ones((2 * m + 1, 2 * m + 1), np.uint8)) if m else own
-    others = (binary[y0:y1, x0:x1] > 0) & (own == 0)
+    is_own = own > 0
+    others = in_blobs & ~is_own
     weights = np.where((ring > 0) & ~others, np.maximum(window - np.float32(background), 0.0), 0.0)
     weights = weights.astype(np.float32)
     if not weights.sum() > 0.0:
         return None
     u, v, moments, total = barycenter(weights)
-    peak = int(window[own > 0].max())
+    own_values = window[is_own]
+    peak = int(own_values.max())
     area = total / max(peak - background, 1.0)
-    saturated = peak >= 255 and int(np.count_nonzero(window[own > 0] >= 255)) > 1
+    saturated = peak >= 255 and int(np.count_nonzero(own_values >= 255)) > 1
     merged = pixels >= config.min_area_for_shape and elongation(*moments) > config.max_elongation
     touches = x <= 0 or y <= 0 or x + w >= width or y + h >= height
     return Blob(u + x0, v + y0, area, pixels, peak, touches, saturated, merged)

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.camera import CameraIntrinsics, project
 
 METHODS = ("posit", "posit_lm", "sqpnp")
 
@@ -84,11 +84,6 @@ def object_matrix(A: np.ndarray) -> np.ndarray:
 # --- per-image steps ------------------------------------------------------------------------------
 
 
-def normalized_image_points(image_points: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
-    """(N, 2) pixels -> (N, 2) normalised coordinates x = (u - cx) / fx, y = (v - cy) / fy (f = 1)."""
-    return (image_points - (intrinsics.cx, intrinsics.cy)) * (1.0 / intrinsics.fx, 1.0 / intrinsics.fy)
-
-
 def pos_terms_matrix(B: np.ndarray, A: np.ndarray) -> np.ndarray:
     """W (N-1, 12) such that [x; y] W gives C_x, C_y (9 each, row-major) and B x, B y (3 each).
 
@@ -123,9 +118,7 @@ _SQRT_HALF = math.sqrt(0.5)
 def reprojection(c_M_o: np.ndarray, object_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
     """Projected pixels (N, 2) and depths (N,) of the model points (N, 3) in pose c_M_o."""
     c_points = object_points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
-    z = c_points[:, 2]
-    uv = c_points[:, :2] / z[:, None] * (intrinsics.fx, intrinsics.fy) + (intrinsics.cx, intrinsics.cy)
-    return uv, z
+    return project(intrinsics, c_points), c_points[:, 2]
 
 
 def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points: np.ndarray,
@@ -206,6 +199,13 @@ class Posit:
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> PoseEstimate:
         """POSIT pose from image points (N, 2) [px], in the model's point order."""
+        a, C, xy_list = self._setup(image_points, intrinsics)
+        I, J, nI, nJ, iterations, converged = self._iterate(a, C)
+        c_M_o, rms = self._finish(I, J, nI, nJ, xy_list, intrinsics)
+        return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
+
+    def _setup(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[list, list, list]:
+        """Per-image set-up: validation, normalised points (as lists) and POS's a and C terms."""
         uv = np.asarray(image_points, dtype=float)
         if uv.shape != (len(self._model), 2):
             validate_image_points(uv, len(self._model))
@@ -217,11 +217,16 @@ class Posit:
         a, C = self._linear_terms(G, x0, y0)
         if not math.isfinite(sum(a) + sum(C)):
             raise PoseError("image points must be finite")
-        I, J, nI, nJ, iterations, converged = self._iterate(a, C)
+        return a, C, xy_list
+
+    def _finish(self, I: tuple, J: tuple, nI: float, nJ: float, xy_list: list,
+                intrinsics: CameraIntrinsics) -> tuple[np.ndarray, float]:
+        """c_M_o (4, 4) and its reprojection RMS [px] from the last POS (I, J)."""
+        x0, y0 = xy_list[0]
         R, t = self._pose(I, J, nI, nJ, x0, y0)
         rms = _reprojection_rms_floats(R, t, self._model, xy_list, intrinsics)
         c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
-        return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
+        return c_M_o, rms
 
     def _linear_terms(self, G: list, x0: float, y0: float) -> tuple[list, list]:
         """a (6,) and C (18,) with (I, J) = a + C q, q = k / Z0, from G = [x; y] W (2, 12).

@@ -2,22 +2,28 @@
 import numpy as np
 import pytest
 
-from pbvs_ros import se3
+from pbvs_ros import camera, scenario, se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.labelling import (LabellingConfig, LedLabeller, nearest_assignment, predicted_pose,
                                 size_chi2)
-from pbvs_ros.posit import reprojection
 from pbvs_ros.target import TargetModel
 
 CAMERA = CameraIntrinsics()
 MODEL = TargetModel.default()
 DT = 0.04
-INITIAL = se3.transform(np.eye(3), [-0.253, -0.101, 1.5])  # the paper's initial pose
+INITIAL = scenario.load("paper-exp").c_M_o  # the paper's initial pose
+
+
+def pinhole(c_M_o, points=None):
+    """Pixels (N, 2) and depths (N,) of model points at c_M_o: the camera model, not posit.reprojection."""
+    points = MODEL.points if points is None else points
+    c_points = points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
+    return camera.project(CAMERA, c_points), c_points[:, 2]
 
 
 def blobs_of(c_M_o, rng, pixel_sigma=0.05, area_sigma=0.01, model=MODEL):
     """Detector-like output of the target at c_M_o: shuffled (points, areas) and the true LED of each."""
-    uv, z = reprojection(c_M_o, model.points, CAMERA)
+    uv, z = pinhole(c_M_o, model.points)
     areas = np.pi * (CAMERA.fx * model.led_radii / z) ** 2 * (1.0 + rng.normal(0.0, area_sigma, len(z)))
     points = uv + rng.normal(0.0, pixel_sigma, uv.shape)
     order = rng.permutation(len(z))
@@ -91,7 +97,7 @@ def test_acquisition_labels_random_poses_correctly_and_answers_nearly_all():
 def test_acquisition_resolves_the_symmetric_desired_view_by_led_size():
     # centred, apex towards the camera: both labellings of LEDs 2 and 3 reproject exactly
     c_M_o = se3.transform(np.eye(3), [0.0, 0.0, 0.75])
-    uv, _ = reprojection(c_M_o, MODEL.points, CAMERA)
+    uv, _ = pinhole(c_M_o)
     mirrored = LedLabeller(MODEL).estimator.estimate(uv[[0, 1, 3, 2]], CAMERA, "posit_lm")
     assert mirrored.reprojection_rms_px < 1e-6
     points, areas, truth = blobs_of(c_M_o, np.random.default_rng(1))
@@ -188,7 +194,7 @@ def test_nearest_assignment_refuses_a_blob_taken_twice():
 
 
 def test_size_chi2_is_zero_for_exact_areas_of_any_scale():
-    _, z = reprojection(INITIAL, MODEL.points, CAMERA)
+    _, z = pinhole(INITIAL)
     areas = np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2
     assert size_chi2(areas, MODEL.led_radii, z, 0.02, 0.05) == pytest.approx(0.0, abs=1e-9)
     assert size_chi2(1.3 * areas, MODEL.led_radii, z, 0.02, 0.05) == pytest.approx(0.0, abs=1e-9)
@@ -226,7 +232,7 @@ def test_labels_never_flip_on_simulator_images_detected_by_leds(led_scene, axis,
         points = np.array([(b.u, b.v) for b in blobs])
         result = labeller.update(points, np.array([b.area for b in blobs]), k * DT, CAMERA)
         assert result.estimate is not None, f"frame {k}: {result.reason}"
-        uv, _ = reprojection(c_M_o, MODEL.points, CAMERA)
+        uv, _ = pinhole(c_M_o)
         true_led = [int(np.argmin(np.linalg.norm(uv - points[j], axis=1))) for j in result.blob_of_led]
         assert true_led == [0, 1, 2, 3], f"frame {k}"
         translation, rotation = se3.pose_error(c_M_o, result.c_M_o)

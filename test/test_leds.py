@@ -176,6 +176,22 @@ def test_rgb_and_bgr_images_give_the_mono_result():
     assert detect_image(colour, "rgb8") == detect_image(colour, "bgr8") == detect(mono)
 
 
+def test_colour_images_are_converted_with_their_own_channel_order():
+    # channels differ, so an RGB/BGR swap changes the result: red LEDs (grey 76 as rgb8) and a
+    # larger blue disc (grey 29, below the LEDs' threshold; grey 76 if the channels were swapped)
+    import cv2
+
+    red = render_discs([(100.2, 100.4), (400.7, 300.1)], [6.0, 4.0])
+    blue = render_discs([(250.3, 400.6)], [9.0])
+    rgb = np.dstack([red, np.zeros_like(red), blue])
+    truth = detect(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    assert [(round(b.u), round(b.v)) for b in truth] == [(100, 100), (401, 300)]
+    assert detect_image(rgb, "rgb8") == truth
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    assert detect_image(bgr, "bgr8") == truth
+    assert detect_image(rgb, "bgr8") != truth  # the swapped conversion is told apart
+
+
 def test_max_blobs_keeps_the_largest():
     centres = [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (400.0, 100.0)]
     blobs = detect(render_discs(centres, [9.0, 3.0, 7.0, 5.0]), DetectorConfig(max_blobs=2))

@@ -1,6 +1,7 @@
 """led_detector and pose_estimator as real processes on DDS, fed synthetic camera images."""
 import time
 
+import cv2
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
@@ -12,10 +13,10 @@ from rosproc import listening, running_node
 from sensor_msgs.msg import CameraInfo, Image
 from test_leds import render_discs
 
-from pbvs_ros import se3
+from pbvs_ros import camera, scenario, se3
 from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.leds import detect
 from pbvs_ros.nodes._ros import pose_to_matrix
-from pbvs_ros.posit import reprojection
 from pbvs_ros.target import TargetModel
 
 pytestmark = pytest.mark.dds
@@ -23,7 +24,14 @@ pytestmark = pytest.mark.dds
 CAMERA = CameraIntrinsics()
 MODEL = TargetModel.default()
 FRAME = "camera_optical_frame"
-INITIAL = se3.transform(np.eye(3), [-0.253, -0.101, 1.5])
+INITIAL = scenario.load("paper-exp").c_M_o  # the paper's initial pose
+
+
+def pinhole(c_M_o, points=None):
+    """Pixels (N, 2) and depths (N,) of model points at c_M_o: the camera model, not posit.reprojection."""
+    points = MODEL.points if points is None else points
+    c_points = points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
+    return camera.project(CAMERA, c_points), c_points[:, 2]
 
 
 def stamp(k: int) -> Time:
@@ -36,14 +44,26 @@ def key(header) -> tuple[int, int]:
     return header.stamp.sec, header.stamp.nanosec
 
 
-def led_image(c_M_o: np.ndarray, k: int, encoding: str = "mono8") -> Image:
-    """The target at c_M_o as a 640x480 image: LED discs of radius f r / z at the pinhole projections."""
-    uv, z = reprojection(c_M_o, MODEL.points, CAMERA)
+def led_pixels(c_M_o: np.ndarray, encoding: str = "mono8") -> np.ndarray:
+    """The target at c_M_o as a 640x480 array: LED discs of radius f r / z at the pinhole projections.
+
+    Colour images differ per channel, so that an RGB/BGR swap would show: red LEDs (grey 76) and
+    a larger blue disc off the target (grey 29, below the LEDs' threshold; 76 if swapped).
+    """
+    uv, z = pinhole(c_M_o)
     pixels = render_discs(uv, CAMERA.fx * MODEL.led_radii / z)
+    if encoding == "mono8":
+        return pixels
+    blue = render_discs([(560.3, 400.6)], [9.0])
+    rgb = np.dstack([pixels, np.zeros_like(pixels), blue])
+    return rgb if encoding == "rgb8" else np.ascontiguousarray(rgb[:, :, ::-1])
+
+
+def led_image(c_M_o: np.ndarray, k: int, encoding: str = "mono8") -> Image:
+    """`led_pixels` as an Image message stamped for frame k."""
+    pixels = led_pixels(c_M_o, encoding)
     msg = Image(height=CAMERA.height, width=CAMERA.width, encoding=encoding, is_bigendian=0)
     msg.header.stamp, msg.header.frame_id = stamp(k), FRAME
-    if encoding != "mono8":
-        pixels = np.repeat(pixels[:, :, None], 3, axis=2)
     msg.step = CAMERA.width * (1 if encoding == "mono8" else 3)
     msg.data = pixels.tobytes()
     return msg
@@ -102,7 +122,7 @@ def test_detector_publishes_led_barycenters_with_the_image_header(graph):
     graph["image"].publish(led_image(c_M_o, 1))
     (points,) = wait_for_stamp(listener, "/leds/points", 1)
     assert points.header.frame_id == FRAME
-    uv, z = reprojection(c_M_o, MODEL.points, CAMERA)
+    uv, z = pinhole(c_M_o)
     found = np.array([(p.x, p.y) for p in points.polygon.points])
     assert found.shape == (4, 2)
     # largest first: LED 0, then LED 1, then LEDs 2 and 3
@@ -137,11 +157,17 @@ def test_colour_images_give_the_mono_points_through_a_reliable_image_subscriptio
         while not listener.received("/leds/points_colour") and time.monotonic() < deadline:
             image_pub.publish(led_image(INITIAL, -1000, "rgb8"))
             listener.wait_for(lambda: bool(listener.received("/leds/points_colour")), 0.3)
-        uv, _ = reprojection(INITIAL, MODEL.points, CAMERA)
+        uv, _ = pinhole(INITIAL)
         for k, encoding in ((30, "rgb8"), (31, "bgr8")):
             image_pub.publish(led_image(INITIAL, k, encoding))
             (points,) = wait_for_stamp(listener, "/leds/points_colour", k)
             assert np.allclose([(p.x, p.y) for p in points.polygon.points[:2]], uv[:2], atol=0.05), encoding
+            # the truth: OpenCV's conversion of the encoding's own channel order, then the detector
+            code = cv2.COLOR_RGB2GRAY if encoding == "rgb8" else cv2.COLOR_BGR2GRAY
+            truth = detect(cv2.cvtColor(led_pixels(INITIAL, encoding), code))
+            assert len(truth) == len(points.polygon.points) == 4, encoding
+            found = np.array([(p.x, p.y, p.z) for p in points.polygon.points])
+            assert np.allclose(found, [(b.u, b.v, b.area) for b in truth], rtol=1e-6, atol=1e-4), encoding
 
 
 def test_bad_images_publish_nothing_and_the_detector_survives(graph):
@@ -181,7 +207,7 @@ def _points(k: int, uv: np.ndarray, areas: np.ndarray) -> PolygonStamped:
 
 def test_three_points_or_non_finite_points_publish_no_pose(graph):
     listener = graph["listener"]
-    uv, z = reprojection(INITIAL, MODEL.points, CAMERA)
+    uv, z = pinhole(INITIAL)
     areas = np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2
     graph["points"].publish(_points(60, uv[:3], areas[:3]))
     bad = uv.copy()
@@ -236,8 +262,6 @@ def test_detector_refuses_inconsistent_area_limits_and_keeps_detecting(graph):
 
 def test_distorted_camera_points_are_undistorted_before_the_pose(graph):
     # the last test of the module: it leaves the estimator with a distorted camera
-    import cv2
-
     listener = graph["listener"]
     c_M_o = se3.transform(se3.so3_exp([0.05, 0.1, 0.0]), [0.15, 0.1, 1.0])
     distortion = np.array([-0.2, 0.05, 0.001, -0.001, 0.0])
@@ -245,7 +269,7 @@ def test_distorted_camera_points_are_undistorted_before_the_pose(graph):
     info.d = distortion.tolist()
     rvec = cv2.Rodrigues(c_M_o[:3, :3])[0]
     uv = cv2.projectPoints(MODEL.points, rvec, c_M_o[:3, 3], CAMERA.K, distortion)[0].reshape(-1, 2)
-    _, z = reprojection(c_M_o, MODEL.points, CAMERA)
+    _, z = pinhole(c_M_o)
     areas = np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2
     graph["info"].publish(info)
     time.sleep(0.3)

@@ -6,7 +6,7 @@ same inputs, interleaved so that machine load affects every method alike:
   discs of the LEDs' projected radii at random poses (0.5-2 m), with sensor noise;
 - pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
   cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`); POSIT's time split
-  into its parts (numpy set-up per image, the float iteration, pose + reprojection RMS), to show
+  into its parts (numpy set-up per image incl. validation, the float iteration, pose + reprojection RMS), to show
   where the time goes on four points (per-call overhead, not arithmetic);
 - labelling: one tracked frame, and one acquisition (24 assignments fitted) from the size cue.
 """
@@ -19,7 +19,7 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from pbvs_ros import se3
+from pbvs_ros import scenario, se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.labelling import LedLabeller
 from pbvs_ros.leds import detect_image
@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> dict:
             times[key] += values
 
     labeller = LedLabeller(model)
-    c_M_o = se3.transform(np.eye(3), [-0.253, -0.101, 1.5])
+    c_M_o = scenario.load("paper-exp").c_M_o  # the paper's initial pose
     uv, z = reprojection(c_M_o, model.points, camera)
     areas = np.pi * (camera.fx * model.led_radii / z) ** 2
 
@@ -133,28 +133,11 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def _posit_parts(posit, uv: np.ndarray, camera: CameraIntrinsics, repeats: int) -> dict[str, list[float]]:
-    """POSIT's own steps timed apart: set-up (normalise, the a and C terms), iteration, finish."""
-    centre, inverse_focal = posit._normalisation(camera)
-
-    def setup():
-        xy = (uv - centre) * inverse_focal
-        xy_list = xy.tolist()
-        x0, y0 = xy_list[0]
-        return posit._linear_terms((xy[1:].T @ posit.W).tolist(), x0, y0), xy_list
-
-    (a, C), xy_list = setup()
-    x0, y0 = xy_list[0]
+    """POSIT's own steps timed apart (Posit._setup, _iterate, _finish, as in Posit.estimate)."""
+    a, C, xy_list = posit._setup(uv, camera)
     I, J, nI, nJ, _, _ = posit._iterate(a, C)
-
-    def finish():
-        from pbvs_ros.posit import _reprojection_rms_floats
-
-        R, t = posit._pose(I, J, nI, nJ, x0, y0)
-        _reprojection_rms_floats(R, t, posit._model, xy_list, camera)
-        return np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
-
     return {
-        "setup": time_call(setup, repeats),
+        "setup": time_call(lambda: posit._setup(uv, camera), repeats),
         "iterate": time_call(lambda: posit._iterate(a, C), repeats),
-        "finish": time_call(finish, repeats),
+        "finish": time_call(lambda: posit._finish(I, J, nI, nJ, xy_list, camera), repeats),
     }

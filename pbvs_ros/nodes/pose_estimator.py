@@ -162,11 +162,8 @@ class PoseEstimatorNode(Node):
         blobs = np.array([(p.x, p.y, p.z) for p in msg.polygon.points], dtype=float).reshape(-1, 3)
         points = self.undistorted(blobs[:, :2])
         result = self.labeller.update(points, blobs[:, 2], stamp, self.intrinsics, self.values["method"])
-        if result.estimate is None:
+        if result.estimate is None:  # the labeller never returns a non-finite pose (see _checked_pose)
             self.no_pose(result.reason)
-            return
-        if not np.all(np.isfinite(result.c_M_o)):
-            self.no_pose("non-finite pose")
             return
         pose = PoseStamped()
         pose.header.stamp = msg.header.stamp
