@@ -146,3 +146,7 @@ def test_hand_eye_transform_is_applied_on_the_flange_side():
     model = RobotModel("cartesian6", f_M_c)
     q = model.home
     assert np.allclose(model.forward(q), model.flange_pose(q) @ f_M_c, atol=1e-15)
+    # the truth: PyBullet's flange link (single precision) carrying the camera at f_M_c
+    for q in (model.home, np.array([0.2, -0.3, 0.8, 0.4, -0.5, 0.6])):
+        truth = pybullet_link_pose(model, q, model.spec.flange_link) @ f_M_c
+        assert np.abs(model.forward(q) - truth).max() < 1e-6

@@ -9,7 +9,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import se3
+from pbvs_ros import scenario, se3
 from pbvs_ros.camera import CameraIntrinsics, project
 from pbvs_ros.nodes._ros import array_to_twist, pose_to_matrix
 from pbvs_ros.target import TargetModel
@@ -25,6 +25,7 @@ TOPICS = [
     ("/clock", Clock),
 ]
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+INITIAL = scenario.load("paper-exp").c_M_o  # the sim's default scenario: the paper's initial pose
 CARTESIAN6_JOINTS = ["joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6"]
 
 
@@ -99,7 +100,7 @@ def test_leds_appear_where_camera_info_and_true_pose_project_them(free_run):
 
 def test_free_run_true_pose_is_the_scenario_initial_pose_when_no_command(free_run):
     c_M_o = pose_to_matrix(free_run["/sim/target_pose_true"][-1].pose)
-    translation, rotation = se3.pose_error(c_M_o, se3.transform(np.eye(3), [-0.253, -0.101, 1.5]))
+    translation, rotation = se3.pose_error(c_M_o, INITIAL)
     assert translation < 1e-6 and rotation < 1e-6
 
 
@@ -210,7 +211,7 @@ def test_panda_sim_publishes_its_seven_joints_and_sees_the_scenario_pose(tmp_pat
         joints = listener.received("/joint_states")[0]
         truth = pose_to_matrix(listener.received("/sim/target_pose_true")[0].pose)
     assert list(joints.name) == [f"panda_joint{i}" for i in range(1, 8)]
-    translation, rotation = se3.pose_error(truth, se3.transform(np.eye(3), [-0.253, -0.101, 1.5]))
+    translation, rotation = se3.pose_error(truth, INITIAL)
     assert translation < 1e-6 and rotation < 1e-6
 
 

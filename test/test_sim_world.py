@@ -1,5 +1,6 @@
 """The PyBullet world against independent truths: pinhole projection with K, se3_exp, FK."""
 import numpy as np
+import pybullet
 import pytest
 
 from pbvs_ros import scenario, se3
@@ -98,8 +99,22 @@ def test_noise_is_seeded_and_reproducible():
 def test_initial_placement_sees_target_at_scenario_pose(robot):
     world = World(WorldConfig(robot=robot), PAPER)
     translation, rotation = se3.pose_error(world.c_M_o(), PAPER.c_M_o)
+    w_M_c = pybullet_camera_pose(world)
     world.close()
     assert translation < 1e-6 and rotation < 1e-6
+    # the truth: the camera where PyBullet has put the world's robot body, not the model's FK
+    translation, rotation = se3.pose_error(se3.inverse(w_M_c) @ world.w_M_o, PAPER.c_M_o)
+    assert translation < 1e-6 and rotation < 1e-6
+
+
+def pybullet_camera_pose(world: World) -> np.ndarray:
+    """w_M_c of the world's PyBullet robot body: its flange link's state (single precision) @ f_M_c."""
+    robot, client = world.robot, world.robot._client
+    links = {pybullet.getJointInfo(robot._body, j, physicsClientId=client)[12].decode(): j
+             for j in range(pybullet.getNumJoints(robot._body, physicsClientId=client))}
+    state = pybullet.getLinkState(robot._body, links[world.model.spec.flange_link], computeForwardKinematics=1,
+                                  physicsClientId=client)
+    return se3.transform(se3.quaternion_to_matrix(state[5]), state[4]) @ world.model.f_M_c
 
 
 def test_initial_placement_by_ik_for_a_given_target_world_pose():
@@ -110,6 +125,13 @@ def test_initial_placement_by_ik_for_a_given_target_world_pose():
     translation, rotation = se3.pose_error(se3.inverse(model.forward(q0)) @ w_M_o_out, PAPER.c_M_o)
     assert translation < 1e-6 and rotation < 1e-6
     assert not np.allclose(q0, model.home)
+    # the world placed that way: PyBullet's camera sees the target (kept at w_M_o) at the scenario pose
+    world = World(WorldConfig(w_M_o=w_M_o), PAPER)
+    w_M_c = pybullet_camera_pose(world)
+    world.close()
+    assert np.array_equal(world.w_M_o, w_M_o)
+    translation, rotation = se3.pose_error(se3.inverse(w_M_c) @ w_M_o, PAPER.c_M_o)
+    assert translation < 1e-6 and rotation < 1e-6
 
 
 @pytest.mark.parametrize("robot", ["cartesian6", "panda"])

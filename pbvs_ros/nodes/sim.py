@@ -134,6 +134,8 @@ class SimNode(Node):
         self.world = World(world_config(self.values), self.scenario)
         self.period_ns = round(1e9 / self.values["rate_hz"])
         self.lockstep = bool(self.values["lockstep"])
+        # the intrinsics are read-only: the message is built once, its stamp set per frame
+        self.info = camera_info(self.world.config.intrinsics, stamp_of(0))
         self.awaiting: Time | None = None  # stamp of the frame whose answer lockstep waits for
         self.answered = False
 
@@ -202,8 +204,8 @@ class SimNode(Node):
         joints.position = [float(v) for v in self.world.robot.q]
         joints.velocity = [float(v) for v in self.world.robot.qdot]
         self.joint_pub.publish(joints)
-        intrinsics = self.world.config.intrinsics
-        self.info_pub.publish(camera_info(intrinsics, stamp))
+        self.info.header.stamp = stamp
+        self.info_pub.publish(self.info)
         pixels = self.world.render()
         image = Image()
         image.header.stamp, image.header.frame_id = stamp, CAMERA_FRAME
@@ -234,8 +236,9 @@ class SimNode(Node):
         matched, since = self.matched(), time.monotonic()
         while rclpy.ok() and time.monotonic() < min(deadline, since + STARTUP_SETTLE_SECONDS):
             executor.spin_once(timeout_sec=0.02)
-            if self.matched() != matched:
-                matched, since = self.matched(), time.monotonic()
+            now = self.matched()
+            if now != matched:
+                matched, since = now, time.monotonic()
 
     def connected(self) -> bool:
         """An image subscriber is matched, in lockstep a command publisher too, and every `startup_readers` entry."""

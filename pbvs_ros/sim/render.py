@@ -26,7 +26,7 @@ import numpy as np
 import pybullet
 
 from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros.camera import CameraIntrinsics, project
 from pbvs_ros.target import TargetModel
 
 NEAR = 0.01  # clipping planes [m]
@@ -89,8 +89,7 @@ def led_window(intrinsics: CameraIntrinsics, c_centre: np.ndarray, radius: float
     corners = c_centre + radius * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
     if np.any(corners[:, 2] <= NEAR):
         return None
-    u = intrinsics.fx * corners[:, 0] / corners[:, 2] + intrinsics.cx
-    v = intrinsics.fy * corners[:, 1] / corners[:, 2] + intrinsics.cy
+    u, v = project(intrinsics, corners).T
     u0 = max(int(np.floor(u.min())) - WINDOW_MARGIN, 0)
     v0 = max(int(np.floor(v.min())) - WINDOW_MARGIN, 0)
     u1 = min(int(np.ceil(u.max())) + WINDOW_MARGIN + 1, intrinsics.width)
@@ -137,12 +136,15 @@ class LedScene:
                 led, [float(v) for v in w_p], [0.0, 0.0, 0.0, 1.0], physicsClientId=self._client
             )
 
-    def _render(self, intrinsics: CameraIntrinsics, w_M_c: np.ndarray) -> np.ndarray:
-        """Radiance (H, W) in [0, 1] of the whole scene through `intrinsics`, point-sampled."""
+    def _render(self, intrinsics: CameraIntrinsics, view: list[float]) -> np.ndarray:
+        """Radiance (H, W) in [0, 1] of the whole scene through `intrinsics`, point-sampled.
+
+        `view` is column_major(opengl_view(w_M_c)): the same for every window of one frame.
+        """
         _, _, rgba, _, _ = pybullet.getCameraImage(
             intrinsics.width,
             intrinsics.height,
-            viewMatrix=column_major(opengl_view(w_M_c)),
+            viewMatrix=view,
             projectionMatrix=column_major(opengl_projection(intrinsics)),
             renderer=pybullet.ER_TINY_RENDERER,
             lightAmbientCoeff=1.0,
@@ -157,7 +159,7 @@ class LedScene:
 
     def render_full(self, w_M_c: np.ndarray) -> np.ndarray:
         """Radiance (H, W) in [0, 1] of one point-sampled full-frame render (no anti-aliasing)."""
-        return self._render(self.intrinsics, w_M_c)
+        return self._render(self.intrinsics, column_major(opengl_view(w_M_c)))
 
     def render(self, w_M_c: np.ndarray) -> np.ndarray:
         """Radiance (H, W) in [0, 1] seen by the camera at w_M_c (4, 4): LED windows, anti-aliased."""
@@ -165,12 +167,13 @@ class LedScene:
         image = np.zeros((K.height, K.width), np.float32)
         c_M_o = se3.inverse(w_M_c) @ self.w_M_o
         c_points = self.model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
+        view = column_major(opengl_view(w_M_c))  # once per frame, not per LED window
         for c_p, radius in zip(c_points, self.model.led_radii):
             box = led_window(K, c_p, float(radius))
             if box is None:
                 continue
             u0, v0, u1, v1 = box
-            fine = self._render(window_intrinsics(K, u0, v0, u1 - u0, v1 - v0, s), w_M_c)
+            fine = self._render(window_intrinsics(K, u0, v0, u1 - u0, v1 - v0, s), view)
             coarse = fine.reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))
             np.maximum(image[v0:v1, u0:u1], coarse, out=image[v0:v1, u0:u1])
         return image

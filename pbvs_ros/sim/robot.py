@@ -27,7 +27,8 @@ from pbvs_ros.kinematics import RobotModel
 class Command:
     """What the robot executes: `kind` "joint" (values = qdot (N,)) or "twist" (values = c_T (6,)).
 
-    `received` is the sim time [s] it arrived; it expires `timeout` seconds later.
+    `received` is the sim time [s] it arrived; the world drops it `command_timeout` seconds of sim
+    time later (SimWorld.command_timeout: the command itself holds no timeout).
     """
 
     kind: str
