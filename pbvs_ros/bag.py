@@ -215,12 +215,18 @@ class BagMessage:
     sequence: int = 0
 
 
-def bag_metadata(topics: Iterable[TopicInfo], files: Sequence[FileInfo], custom_data: dict[str, str] | None = None) -> dict[str, Any]:
-    """rosbag2 BagMetadata (version 9) of a bag made of `files`, each field as rosbag2 writes it."""
-    files = [f for f in files]
+def _span(files: Iterable[FileInfo]) -> tuple[int, int]:
+    """(first, last) log_time [ns] over the files holding messages; (0, 0) when none does."""
     counted = [f for f in files if f.message_count > 0]
     start = min((f.starting_time for f in counted), default=0)
     end = max((f.starting_time + f.duration for f in counted), default=0)
+    return start, end
+
+
+def bag_metadata(topics: Iterable[TopicInfo], files: Sequence[FileInfo], custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+    """rosbag2 BagMetadata (version 9) of a bag made of `files`, each field as rosbag2 writes it."""
+    files = list(files)
+    start, end = _span(files)
     return {
         "version": METADATA_VERSION,
         "storage_identifier": STORAGE_ID,
@@ -278,7 +284,6 @@ class _McapFile:
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
         self.info = FileInfo(path.name)
         self._end = 0
 
@@ -295,17 +300,12 @@ class _McapFile:
                 "topic_type_hash": topic.type_description_hash,
             },
         )
-        self.counts[topic.name] = 0
-
-    def has_topic(self, name: str) -> bool:
-        return name in self._channels
 
     def write(self, topic: str, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
         self._writer.add_message(self._channels[topic], log_time, data, publish_time, sequence & 0xFFFFFFFF)
         # a finished chunk sits in the file object's buffer: hand it to the OS, so that a SIGKILL
         # loses at most the chunk being built (flush is free when nothing was written)
         self._stream.flush()
-        self.counts[topic] += 1
         if self.info.message_count == 0:
             self.info.starting_time = self._end = log_time
         self.info.starting_time = min(self.info.starting_time, log_time)
@@ -378,6 +378,7 @@ class BagWriter:
         self.files: list[FileInfo] = []
         self._lock = threading.Lock()
         self._file: _McapFile | None = None
+        self._closed_size = 0  # bytes of the files already closed
         self.closed = False
         self._open_next_file()
 
@@ -440,6 +441,7 @@ class BagWriter:
     def _close_file(self) -> None:
         assert self._file is not None
         self._file.close(bag_metadata(self.topics.values(), self.files, self.custom_data))
+        self._closed_size += self._file.path.stat().st_size
         self._file = None
 
     def _check_open(self) -> None:
@@ -458,13 +460,7 @@ class BagWriter:
     def size(self) -> int:
         """Bytes written to disk so far (all files)."""
         with self._lock:
-            closed = self.files if self._file is None else self.files[:-1]
-            done = sum((self.path / f.path).stat().st_size for f in closed)
-            return done + (self._file.size() if self._file else 0)
-
-    def metadata(self) -> dict[str, Any]:
-        with self._lock:
-            return bag_metadata(self.topics.values(), self.files, self.custom_data)
+            return self._closed_size + (self._file.size() if self._file else 0)
 
     def close(self) -> dict[str, Any]:
         """Finish the last file (summary, statistics, rosbag2 record) and write metadata.yaml."""
@@ -561,9 +557,6 @@ class _McapFileReader:
             return FileInfo(self.path.name)
         return FileInfo(self.path.name, stats.message_start_time, stats.message_end_time - stats.message_start_time, stats.message_count)
 
-    def schemas(self) -> dict[str, tuple[str, str]]:
-        return {s.name: (s.encoding, s.data.decode()) for s in self.summary.schemas.values()}
-
     def messages(self, topics: Sequence[str] | None, start_time: int | None) -> Iterator[BagMessage]:
         try:
             for _, channel, message in self._reader.iter_messages(topics=topics, starting_at=start_time, log_time_order=True):
@@ -613,6 +606,9 @@ class Bag:
             self.close()
             raise
         self.topics = self._merge_topics()
+        self._file_infos = [f.file_info() for f in self._files]
+        self.start_time, self.end_time = _span(self._file_infos)
+        self.message_count = sum(f.message_count for f in self._file_infos)
 
     def _merge_topics(self) -> list[TopicInfo]:
         merged: dict[str, TopicInfo] = {}
@@ -629,34 +625,8 @@ class Bag:
         return [f.path for f in self._files]
 
     def file_infos(self) -> list[FileInfo]:
-        return [f.file_info() for f in self._files]
-
-    def topic(self, name: str) -> TopicInfo:
-        for topic in self.topics:
-            if topic.name == name:
-                return topic
-        raise KeyError(name)
-
-    def schemas(self) -> dict[str, tuple[str, str]]:
-        """type name -> (schema encoding, schema text)."""
-        out: dict[str, tuple[str, str]] = {}
-        for reader in self._files:
-            out.update(reader.schemas())
-        return out
-
-    @property
-    def message_count(self) -> int:
-        return sum(f.message_count for f in self.file_infos())
-
-    @property
-    def start_time(self) -> int:
-        infos = [f for f in self.file_infos() if f.message_count]
-        return min((f.starting_time for f in infos), default=0)
-
-    @property
-    def end_time(self) -> int:
-        infos = [f for f in self.file_infos() if f.message_count]
-        return max((f.starting_time + f.duration for f in infos), default=0)
+        """Each file's name, times and count (from its summary statistics, read once at opening)."""
+        return list(self._file_infos)
 
     @property
     def duration(self) -> int:
@@ -671,9 +641,6 @@ class Bag:
         if self.metadata_file:
             return str(self.metadata_file.get("ros_distro", ""))
         return ROS_DISTRO
-
-    def library(self) -> str:
-        return self._files[0].header.library
 
     def metadata(self) -> dict[str, Any]:
         """BagMetadata (version 9) computed from the MCAP files themselves."""
