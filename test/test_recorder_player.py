@@ -38,25 +38,34 @@ def wait_subscribed(listener: rosproc.Listener, topics, timeout: float = 10.0) -
     assert listener.wait_for(lambda: all(listener.node.count_subscribers(t) >= 1 for t in topics), timeout), topics
 
 
+def call(listener: rosproc.Listener, client, timeout: float = 10.0) -> Trigger.Response:
+    """One Trigger call on an existing client (its service waited for)."""
+    assert client.wait_for_service(timeout_sec=timeout), client.srv_name
+    future = client.call_async(Trigger.Request())
+    assert listener.wait_for(future.done, timeout), client.srv_name
+    return future.result()
+
+
 def trigger(listener: rosproc.Listener, service: str, timeout: float = 10.0) -> Trigger.Response:
     client = listener.node.create_client(Trigger, service)
     try:
-        assert client.wait_for_service(timeout_sec=timeout), service
-        future = client.call_async(Trigger.Request())
-        assert listener.wait_for(future.done, timeout), service
-        return future.result()
+        return call(listener, client, timeout)
     finally:
         listener.node.destroy_client(client)
 
 
 def wait_recorded(listener: rosproc.Listener, counts: dict[str, int], timeout: float = 10.0) -> dict[str, int]:
-    """Poll the recorder's ~/counts until every topic has its count."""
+    """Poll the recorder's ~/counts (one client for every poll) until every topic has its count."""
     deadline = time.monotonic() + timeout
-    while True:
-        got = json.loads(trigger(listener, "/recorder/counts").message)
-        if all(got.get(t, 0) >= n for t, n in counts.items()) or time.monotonic() > deadline:
-            return got
-        time.sleep(0.05)
+    client = listener.node.create_client(Trigger, "/recorder/counts")
+    try:
+        while True:
+            got = json.loads(call(listener, client).message)
+            if all(got.get(t, 0) >= n for t, n in counts.items()) or time.monotonic() > deadline:
+                return got
+            time.sleep(0.05)
+    finally:
+        listener.node.destroy_client(client)
 
 
 def test_recorder_records_every_message_with_the_publishers_qos_and_type_hash(tmp_path):
@@ -105,6 +114,14 @@ def test_recorder_records_every_message_with_the_publishers_qos_and_type_hash(tm
     metadata = bag.read_metadata_file(out)
     with bag.Bag(out) as recorded:
         assert metadata["message_count"] == 126 and metadata == recorded.metadata()
+    # and against an independent reader: rosbags' counts of the bag's messages
+    with RosbagsReader(out) as reader:
+        by_rosbags = {c.topic: 0 for c in reader.connections}
+        for connection, _, _ in reader.messages():
+            by_rosbags[connection.topic] += 1
+        assert reader.message_count == metadata["message_count"] == sum(by_rosbags.values())
+    by_metadata = {t["topic_metadata"]["name"]: t["message_count"] for t in metadata["topics_with_message_count"]}
+    assert by_metadata == by_rosbags == {"/rt/reliable": 100, "/rt/latched": 1, "/rt/sensor": 25}
 
 
 def test_sigterm_finalizes_a_sim_time_recording_split_on_request(tmp_path):
@@ -269,22 +286,31 @@ def test_clock_follows_bag_time_and_remap_and_topics_select_what_is_played(tmp_p
     with bag.BagWriter(tmp_path / "two") as writer:
         writer.add_topic("/chatter", "std_msgs/msg/String", [bag.qos_profile()])
         writer.add_topic("/ignored", "std_msgs/msg/String", [bag.qos_profile()])
+        writer.add_topic("/fast", "std_msgs/msg/String", [bag.qos_profile()])
         for k in range(25):
             writer.write("/chatter", serialize_message(String(data=f"c{k}")), T0 + k * 40_000_000)
             writer.write("/ignored", serialize_message(String(data=f"i{k}")), T0 + k * 40_000_000 + 1)
-    params = {"bag": str(tmp_path / "two"), "topics": ["/chatter"], "clock": 50.0, "wait_for_subscribers": 1}
+        # 200 Hz, faster than /clock: /clock must keep its own 50 Hz, not follow the messages
+        for k in range(192):
+            writer.write("/fast", serialize_message(String(data=f"f{k}")), T0 + k * 5_000_000 + 2)
+    params = {"bag": str(tmp_path / "two"), "topics": ["/chatter", "/fast"], "clock": 50.0, "wait_for_subscribers": 1}
     with rosproc.listening(name="remap_probe") as listener:
-        for topic in ("/renamed", "/chatter", "/ignored"):
+        for topic in ("/renamed", "/chatter", "/ignored", "/fast"):
             listener.subscribe(topic, String, RELIABLE)
         listener.subscribe("/clock", Clock, 10)
         with rosproc.running_node("player", params=params, remaps={"/chatter": "/renamed"}) as player:
             received = listener.wait_for_count("/renamed", 25, 10.0)
+            fast = listener.wait_for_count("/fast", 192, 10.0)
             assert player.wait(10) == 0
         clocks = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in listener.received("/clock")]
     assert [m.data for m in received] == [f"c{k}" for k in range(25)]
+    assert [m.data for m in fast] == [f"f{k}" for k in range(192)]
     assert listener.received("/chatter") == [] and listener.received("/ignored") == []
     assert len(clocks) >= 20  # ~1 s at 50 Hz
     assert clocks == sorted(clocks) and T0 <= clocks[0] and clocks[-1] <= T0 + 1_100_000_000
+    # /clock at the requested 50 Hz (20 ms of bag time apart at rate 1), not once per message
+    span = (clocks[-1] - clocks[0]) / 1e9
+    assert span / (len(clocks) - 1) == pytest.approx(1 / 50.0, rel=0.2), f"{len(clocks)} /clock messages over {span:.3f} s"
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:

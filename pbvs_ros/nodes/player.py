@@ -90,8 +90,11 @@ class Player(Node):
         for name in sorted(set(wanted) - {t.name for t in self.bag.topics}):
             self.get_logger().warning(f"{name} is not in {self.bag.path}")
         self.clock_publisher = None
+        self._clock_period: int | None = None  # ns between /clock messages
         if self.p["clock"] > 0:
             self.clock_publisher = self.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            self._clock_period = max(1, int(1e9 / self.p["clock"]))
+        self._next_tick = 0  # monotonic time [ns] of the next /clock message; set when playing starts
         self.played = 0
         self.finished = False
         self.exit_code = 0
@@ -126,10 +129,6 @@ class Player(Node):
                 self._shift += time.monotonic_ns() - self._paused_at
             self._paused = paused
             self._wake.notify_all()
-
-    @property
-    def paused(self) -> bool:
-        return self._paused
 
     def _answer(self, response: Trigger.Response) -> Trigger.Response:
         response.success = self._paused
@@ -172,22 +171,25 @@ class Player(Node):
         return start + int((now - t0 - self._shift) * self.p["rate"])
 
     def _sleep_until(self, due: int, t0: int, start: int) -> bool:
-        """Wait until monotonic time `due` (+ pauses), publishing /clock; False when stopped."""
-        period = int(1e9 / self.p["clock"]) if self.clock_publisher else None
-        next_tick = time.monotonic_ns()
+        """Wait until monotonic time `due` (+ pauses), publishing /clock on its own schedule
+        (self._next_tick, kept across messages, so /clock follows `clock` [Hz], not the messages);
+        False when stopped."""
+        period = self._clock_period
         while not self._stop.is_set():
             now = time.monotonic_ns()
-            if period is not None and now >= next_tick:
+            if period is not None and now >= self._next_tick:
                 self._publish_clock(self._bag_time(t0, start))
-                next_tick = now + period
+                self._next_tick += period
+                if self._next_tick <= now:  # fell behind (a slow publish, a long pause): no burst
+                    self._next_tick = now + period
             if self._paused:
                 with self._wake:
-                    self._wake.wait(period / 1e9 if period else 0.1)
+                    self._wake.wait((self._next_tick - now) / 1e9 if period else 0.1)
                 continue
             remaining = due + self._shift - now
             if remaining <= 0:
                 return True
-            wait = remaining if period is None else min(remaining, next_tick - now)
+            wait = remaining if period is None else min(remaining, self._next_tick - now)
             with self._wake:
                 self._wake.wait(wait / 1e9)
         return False
@@ -239,6 +241,7 @@ class Player(Node):
         self._wait_for_subscribers()
         if self._stop.wait(self.p["delay"]):
             return
+        self._next_tick = time.monotonic_ns()  # /clock at its rate from here, across loops
         while not self._stop.is_set():
             self._play_once()
             if not self.p["loop"]:
