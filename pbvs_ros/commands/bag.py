@@ -16,6 +16,8 @@ HELP = "record, play, inspect and reindex rosbag2-compatible MCAP bags (like ros
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pbvs_ros.bag import COMPRESSIONS, DEFAULT_CHUNK_SIZE  # the writer's own choices and default
+
     sub = parser.add_subparsers(dest="bag_command", metavar="VERB", required=True)
 
     record = sub.add_parser("record", help="record topics to a bag", description="record topics to a bag (Ctrl-C stops and finalizes it)")
@@ -28,8 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     record.add_argument("--overwrite", action="store_true", help="replace an existing bag at --output")
     record.add_argument("-b", "--max-bag-size", type=int, default=0, help="split files beyond this size [bytes] (0: never)")
     record.add_argument("-d", "--max-bag-duration", type=float, default=0.0, help="split files beyond this duration [s] (0: never)")
-    record.add_argument("--compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression")
-    record.add_argument("--chunk-size", type=int, default=1024 * 1024, help="MCAP chunk size [bytes]")
+    record.add_argument("--compression", choices=COMPRESSIONS, default="none", help="MCAP chunk compression")
+    record.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="MCAP chunk size [bytes]")
     record.add_argument("--use-sim-time", action="store_true", help="log_time from /clock")
     record.set_defaults(bag_run=_record)
 
@@ -127,11 +129,13 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _size(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+    if n < 1024:
+        return f"{int(n)} B"
+    for unit in ("KiB", "MiB"):
         n /= 1024
-    return f"{n:.1f} GiB"
+        if n < 1024:
+            return f"{n:.1f} {unit}"
+    return f"{n / 1024:.1f} GiB"
 
 
 def _stamp(ns: int) -> str:
