@@ -25,13 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
+from pbvs_ros.commands.bag import ros_args
+from pbvs_ros.graph import stop_process
+
 HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback timing error"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pbvs_ros.bag import COMPRESSIONS  # ~35 ms of the CLI's start-up (mcap), for one list of choices
+
     parser.add_argument("--frames", type=int, default=300, help="images published to the recorder")
     parser.add_argument("--play-frames", type=int, default=75, help="images at 25 Hz in the playback bag")
-    parser.add_argument("--compression", choices=("none", "zstd"), default="none", help="chunk compression of both writers")
+    parser.add_argument("--compression", choices=COMPRESSIONS, default="none", help="chunk compression of both writers")
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -40,22 +45,14 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def _node_process(name: str, params: dict) -> subprocess.Popen:
-    import json
-
-    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args"]
-    for key, value in params.items():
-        argv += ["-p", f"{key}:={json.dumps(value)}"]
+    # only these parameters: graph.node_argv would add config/pbvs.yaml, whose recorder section
+    # outranks -p values
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", *ros_args(params)]
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
 def _stop(process: subprocess.Popen) -> None:
-    if process.poll() is None:
-        process.send_signal(2)
-        try:
-            process.wait(20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    stop_process(process, timeout=20.0)
 
 
 def _image(k: int):
@@ -101,6 +98,7 @@ class _Probe:
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
         self.arrivals: list[float] = []
+        self._counts_client = None
         self._running = True
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -117,20 +115,25 @@ class _Probe:
             time.sleep(0.01)
         return predicate()
 
+    def connect_recorder(self, timeout: float = 10.0) -> bool:
+        """Create the /recorder/counts client (once) and wait for the service; False on timeout."""
+        from std_srvs.srv import Trigger
+
+        if self._counts_client is None:
+            self._counts_client = self.node.create_client(Trigger, "/recorder/counts")
+        return self._counts_client.wait_for_service(timeout_sec=timeout)
+
     def recorded(self, topic: str) -> int:
+        """The recorder's count of `topic` (0 when it does not answer within 10 s)."""
         import json
 
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, "/recorder/counts")
-        try:
-            if not client.wait_for_service(timeout_sec=10.0):
-                return 0
-            future = client.call_async(Trigger.Request())
-            self.wait(future.done, 10.0)
-            return json.loads(future.result().message).get(topic, 0) if future.done() else 0
-        finally:
-            self.node.destroy_client(client)
+        if self._counts_client is None and not self.connect_recorder():
+            return 0
+        future = self._counts_client.call_async(Trigger.Request())
+        self.wait(future.done, 10.0)
+        return json.loads(future.result().message).get(topic, 0) if future.done() else 0
 
     def close(self) -> None:
         import rclpy
@@ -158,6 +161,8 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
     try:
         if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
             raise RuntimeError("the recorder did not subscribe within 20 s")
+        if not probe.connect_recorder(20.0):  # before the measured window
+            raise RuntimeError("the recorder's ~/counts service did not appear within 20 s")
         cpu_start, wall_start = _cpu_seconds(recorder.pid), time.monotonic()
         for data in payloads:
             publisher.publish(data)
@@ -166,9 +171,11 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
         cpu, wall = _cpu_seconds(recorder.pid) - cpu_start, time.monotonic() - wall_start
     finally:
         _stop(recorder)
+    times, size = [], 0
     with bag.Bag(out) as recorded:
-        times = [m.log_time for m in recorded.messages()]
-        size = sum(len(m.data) for m in recorded.messages())
+        for message in recorded.messages():
+            times.append(message.log_time)
+            size += len(message.data)
     span = (times[-1] - times[0]) / 1e9 if len(times) > 1 else float("nan")
     raw, raw_cpu = _raw_mcap(payloads, compression, directory)
     rate = size / span / 1e6
