@@ -337,7 +337,9 @@ def test_info_prints_files_times_and_per_topic_type_count_format(demo, capsys):
     assert cli.main(["bag", "info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "Files:             demo_0.mcap" in out
-    assert "Duration:          0.760002000s"  # last: /target/pose of frame 19 in out
+    assert "Duration:          0.760002000s" in out  # last: /target/pose of frame 19
+    with RosbagsReader(path) as reader:  # rosbags' end time is exclusive: one ns past the last message
+        assert reader.duration - 1 == 760_002_000
     assert f"Messages:          {sum(len(v) for v in written.values())}" in out
     assert "Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 20 | Serialization Format: cdr" in out
     assert "Topic: /latched | Type: std_msgs/msg/String | Count: 1 | Serialization Format: cdr" in out
