@@ -111,6 +111,18 @@ def test_four_leds_are_found_largest_first_with_areas():
     assert not any(b.flagged for b in blobs)
 
 
+@pytest.mark.parametrize("margin", [0, 1, 2])
+@pytest.mark.parametrize("width", [1, 2, 3])
+def test_thin_blob_barycenter_is_its_centre_for_every_margin(width, margin):
+    # a window of exactly two columns is what cv2.moments would read as a list of points
+    image = np.zeros(SHAPE, np.uint8)
+    image[200:206, 300:300 + width] = 200
+    blobs = detect(image, DetectorConfig(margin=margin))
+    assert len(blobs) == 1
+    assert (blobs[0].u, blobs[0].v) == pytest.approx((300 + (width - 1) / 2, 202.5), abs=1e-9)
+    assert blobs[0].pixels == 6 * width
+
+
 def test_salt_noise_pixels_are_not_blobs():
     rng = np.random.default_rng(3)
     centres = _centres(rng, 4, margin=60)
