@@ -62,6 +62,8 @@ def run(
     code = 0
     try:
         node = node_factory()
+        # not the EventsExecutor of the other nodes: rclpy 7.1.6's raises SystemError ("null
+        # argument to internal routine") for a callback that takes MessageInfo, as the recorder's do
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok() and not (finished is not None and finished(node)):

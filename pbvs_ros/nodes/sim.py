@@ -29,7 +29,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -40,7 +40,17 @@ from pbvs_ros import scenario as scenarios
 from pbvs_ros import se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.kinematics import ROBOTS
-from pbvs_ros.nodes._ros import Param, declare, finite_vector, hand_eye, hand_eye_params, main_for, matrix_to_pose, twist_to_array
+from pbvs_ros.nodes._ros import (
+    Param,
+    declare,
+    finite_vector,
+    hand_eye,
+    hand_eye_params,
+    main_for,
+    make_executor,
+    matrix_to_pose,
+    twist_to_array,
+)
 from pbvs_ros.sim.world import World, WorldConfig
 from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
@@ -224,7 +234,7 @@ class SimNode(Node):
         publishers = (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub)
         return tuple(p.get_subscription_count() for p in publishers) + tuple(s.get_publisher_count() for s in self.command_subs)
 
-    def wait_for_readers(self, executor: SingleThreadedExecutor, deadline: float) -> None:
+    def wait_for_readers(self, executor: Executor, deadline: float) -> None:
         """Until `deadline`: wait to be connected, then for the matches to stay unchanged a while.
 
         Frame 0 is then not lost to DDS discovery, by the pipeline nor by a recorder or monitor
@@ -250,13 +260,13 @@ class SimNode(Node):
                 return False
         return not self.lockstep or any(sub.get_publisher_count() > 0 for sub in self.command_subs)
 
-    def spin_until(self, executor: SingleThreadedExecutor, deadline: float, done=lambda: False) -> None:
+    def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
         executor.spin_once(timeout_sec=0.0)  # at least once: commands are taken even when running late
         while rclpy.ok() and not done() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
 
-    def run(self, executor: SingleThreadedExecutor) -> None:
+    def run(self, executor: Executor) -> None:
         """Frame loop: publish, wait (lockstep: the answer; free-run: the next wall deadline), step."""
         max_frames, rate_hz = int(self.values["max_frames"]), float(self.values["rate_hz"])
         # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
@@ -288,7 +298,7 @@ class SimNode(Node):
 
 def run_frames(node: SimNode) -> None:
     """The frame loop on an executor of its own (rclpy's handlers turn SIGINT/SIGTERM into a shutdown)."""
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     executor.add_node(node)
     node.run(executor)
 
