@@ -1,14 +1,18 @@
 """`pbvs bench loop`: end-to-end latency, lockstep rate and CPU per node of the whole graph.
 
-Latency is measured in one process, the monitor's: from the arrival of frame k's image to the
-arrival of the command stamped k (both over the same localhost DDS), so it spans detection,
-pose estimation, the law and three DDS hops. The baseline in the same run is the sim's own
-render time for the same frame: the lockstep period cannot go below it.
+Latency is from the publication of frame k's image to the publication of the command stamped k:
+the publishers' own write times, DDS source timestamps (one host clock), read by a passive
+subscriber, so the monitor's own scheduling does not enter. It spans the image's transport,
+detection, pose estimation, the law and the two hops between them. In lockstep the stamps are sim
+time, so the image's publication stands for its stamp. Baselines in the same run: a DDS hop
+between two Python nodes, and the sim's render time per frame (the lockstep period cannot go
+below it).
 """
 from __future__ import annotations
 
 import argparse
 import os
+import struct
 import tempfile
 import time
 from pathlib import Path
@@ -24,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=300, help="frames to run (the first 10 are not measured)")
     parser.add_argument("--law", default="task_function")
     parser.add_argument("--stages", action="store_true",
-                        help="also time /leds/points and /target/pose arrivals (their extra subscriptions add load)")
+                        help="also time the /leds/points and /target/pose publications (their extra subscriptions add load)")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -95,21 +99,29 @@ def run(args: argparse.Namespace) -> dict:
 
     from geometry_msgs.msg import PolygonStamped, PoseStamped
 
-    images: dict[int, float] = {}
-    commands: dict[int, float] = {}
-    points: dict[int, float] = {}
-    poses: dict[int, float] = {}
+    # stamp key -> the publisher's DDS source timestamp [ns] (its write time, this host's clock)
+    published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
     def key(stamp) -> int:
         return stamp.sec * 1_000_000_000 + stamp.nanosec
 
+    def raw_key(serialized: bytes) -> int:
+        """key() of a serialized message's header stamp: its first field, after the CDR encapsulation."""
+        byte_order = "<" if serialized[1] & 1 else ">"  # encapsulation 0x0001 CDR_LE, 0x0000 CDR_BE
+        sec, nanosec = struct.unpack_from(byte_order + "iI", serialized, 4)
+        return sec * 1_000_000_000 + nanosec
+
+    def recorder(name: str, stamp_key):
+        return lambda msg, info: published[name].setdefault(stamp_key(msg), info["source_timestamp"])
+
     def subscribe(node) -> None:
-        node.create_subscription(Image, "/camera/image_raw", lambda m: images.setdefault(key(m.header.stamp), time.perf_counter()), qos)
-        node.create_subscription(TwistStamped, "/cmd_twist", lambda m: commands.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+        # raw: the image is not deserialised here (300 kB), only its stamp read
+        node.create_subscription(Image, "/camera/image_raw", recorder("image", raw_key), qos, raw=True)
+        node.create_subscription(TwistStamped, "/cmd_twist", recorder("command", lambda m: key(m.header.stamp)), qos)
         if args.stages:
-            node.create_subscription(PolygonStamped, "/leds/points", lambda m: points.setdefault(key(m.header.stamp), time.perf_counter()), qos)
-            node.create_subscription(PoseStamped, "/target/pose", lambda m: poses.setdefault(key(m.header.stamp), time.perf_counter()), qos)
+            node.create_subscription(PolygonStamped, "/leds/points", recorder("points", lambda m: key(m.header.stamp)), qos)
+            node.create_subscription(PoseStamped, "/target/pose", recorder("pose", lambda m: key(m.header.stamp)), qos)
 
     # frame 0 also waits for this process's image subscription (the pipeline's is the other one)
     readers = ["/camera/image_raw=2", "/camera/camera_info", "/joint_states", "/sim/target_pose_true"]
@@ -126,10 +138,11 @@ def run(args: argparse.Namespace) -> dict:
         run.processes.stop("sim")  # the graph idles while the baseline is measured
         hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
+    images, commands = published["image"], published["command"]
     stamps = sorted(set(images) & set(commands))[warmup:]
     if not stamps:
         raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
-    latency_ms = np.array([(commands[s] - images[s]) * 1e3 for s in stamps])
+    latency_ms = np.array([(commands[s] - images[s]) * 1e-6 for s in stamps])
     figures = {
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
         "latency_ms_p99": float(np.percentile(latency_ms, 99)),
@@ -139,9 +152,9 @@ def run(args: argparse.Namespace) -> dict:
         "baseline_render_ms_median": render_ms_median(),
     }
     if args.stages:
-        for name, arrivals in (("image_to_points", points), ("image_to_pose", poses)):
-            delays = [(arrivals[s] - images[s]) * 1e3 for s in stamps if s in arrivals]
-            figures[f"{name}_ms_p50"] = float(np.median(delays))
+        for name in ("points", "pose"):
+            delays = [(published[name][s] - images[s]) * 1e-6 for s in stamps if s in published[name]]
+            figures[f"image_to_{name}_ms_p50"] = float(np.median(delays))
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
     # image -> points -> pose -> command is three hops plus the three nodes' work
     figures["latency_over_dds_hop"] = figures["latency_ms_p50"] / figures["baseline_dds_hop_ms_p50"]

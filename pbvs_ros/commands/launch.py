@@ -116,6 +116,8 @@ class GraphRun:
         )
         if self.on_node is not None:
             self.on_node(self.node)
+        # not the nodes' EventsExecutor: callbacks of `on_node` may take MessageInfo (bench loop),
+        # which rclpy 7.1.6's EventsExecutor refuses with a SystemError
         self._executor = SingleThreadedExecutor()
         self._executor.add_node(self.node)
         self._spinning = True
