@@ -1,8 +1,10 @@
 """`sim`: the PyBullet robot + camera simulator on DDS (DESIGN.md topics), owning sim time.
 
 Publishes, per frame k (stamp t_k = k / rate_hz of sim time, starting at 0), in this order:
-/clock, /joint_states, /camera/camera_info, /camera/image_raw (mono8, camera_optical_frame),
-/sim/target_pose_true (the true c_M_o, camera_optical_frame). All publishers are RELIABLE,
+/clock, /joint_states, /camera/camera_info, /sim/target_pose_true (the true c_M_o,
+camera_optical_frame), then the rendered /camera/image_raw (mono8, camera_optical_frame) last:
+the other topics' readers are done with them, during the render, by the time the pipeline works on
+the image. All publishers are RELIABLE,
 KEEP_LAST 10, VOLATILE: a recorder loses nothing in lockstep, and best-effort subscribers
 (sensor-data QoS) still match. The command subscriptions are RELIABLE, depth 10: publish commands
 with the default (reliable) QoS.
@@ -205,7 +207,7 @@ class SimNode(Node):
     # --- frames ------------------------------------------------------------------------------
 
     def publish_frame(self) -> None:
-        """Render the current frame and publish it, its camera info, joint states, truth and clock."""
+        """Publish the frame's clock, joint states, camera info and truth, then render and publish its image."""
         stamp = stamp_of(self.world.frame * self.period_ns)
         self.clock_pub.publish(Clock(clock=stamp))
         joints = JointState()
@@ -216,18 +218,18 @@ class SimNode(Node):
         self.joint_pub.publish(joints)
         self.info.header.stamp = stamp
         self.info_pub.publish(self.info)
+        truth = PoseStamped()
+        truth.header.stamp, truth.header.frame_id = stamp, CAMERA_FRAME
+        truth.pose = matrix_to_pose(self.world.c_M_o())
+        self.truth_pub.publish(truth)
         pixels = self.world.render()
         image = Image()
         image.header.stamp, image.header.frame_id = stamp, CAMERA_FRAME
         image.height, image.width = pixels.shape
         image.encoding, image.is_bigendian, image.step = "mono8", 0, pixels.shape[1]
         image.data = pixels.tobytes()
-        truth = PoseStamped()
-        truth.header.stamp, truth.header.frame_id = stamp, CAMERA_FRAME
-        truth.pose = matrix_to_pose(self.world.c_M_o())
         self.awaiting, self.answered = stamp, False
         self.image_pub.publish(image)
-        self.truth_pub.publish(truth)
 
     def matched(self) -> tuple[int, ...]:
         """Matched subscriptions of every publisher and matched publishers of every command topic."""
