@@ -103,8 +103,9 @@ class GraphRun:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-        from pbvs_ros.nodes._ros import pose_to_matrix
+        from pbvs_ros.nodes._ros import keep_freed_memory, pose_to_matrix
 
+        keep_freed_memory()  # the monitor may take images (bench loop)
         if not rclpy.ok():
             rclpy.init()
         self.node = rclpy.create_node("pbvs_launch_monitor")

@@ -22,6 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import bag, msgdefs
+from pbvs_ros.nodes._ros import keep_freed_memory
 
 
 def declare_string_array(node: Node, name: str, description: str) -> list[str]:
@@ -51,6 +52,7 @@ def run(
     A node whose construction fails with a BagError/ValueError/OSError (bad parameter, existing bag)
     prints the reason and returns 1, without a traceback.
     """
+    keep_freed_memory()
     rclpy.init(args=list(args) if args is not None else None, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     in_main_thread = threading.current_thread() is threading.main_thread()

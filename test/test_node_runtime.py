@@ -1,12 +1,19 @@
-"""The executor every pbvs process spins (nodes/_ros.py): rclpy's EventsExecutor unless
-PBVS_EXECUTOR=single_threaded; an idle node sleeps, a bad choice is refused, and the loop closes
-on the standard executor as well."""
+"""How every pbvs node process runs (nodes/_ros.py).
+
+The executor: rclpy's EventsExecutor unless PBVS_EXECUTOR=single_threaded; an idle node sleeps, a
+bad choice is refused, and the loop closes on the standard executor as well. The allocator:
+image-sized buffers are reused, not page-faulted afresh per frame (the kernel's fault counter).
+"""
 import os
 import subprocess
 import time
 
+import numpy as np
 import pytest
 import rclpy
+from geometry_msgs.msg import PolygonStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 
@@ -15,7 +22,7 @@ from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
 from pbvs_ros.nodes._ros import make_executor
 
-from rosproc import ROOT, node_command, running_node
+from rosproc import ROOT, listening, node_command, running_node
 
 
 @pytest.fixture
@@ -63,3 +70,36 @@ def test_loop_converges_on_the_single_threaded_executor(tmp_path, monkeypatch):
     assert status == EXIT_CONVERGED, summary
     assert summary["final_translation_error_m"] <= 1e-3
     assert "Traceback" not in node_logs
+
+
+def minor_faults(pid: int) -> int:
+    """Minor page faults of a process so far, from /proc (field 10 of stat)."""
+    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[7])
+
+
+@pytest.mark.dds
+def test_the_detector_reuses_its_image_buffers(tmp_path):
+    # glibc's defaults map and unmap each 300 kB block: ~270 faults per 640x480 image measured here
+    reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pixels = np.zeros((480, 640), np.uint8)
+    pixels[200:210, 300:310] = 255
+
+    def send(publisher, count: int, first: int) -> None:
+        for k in range(count):
+            image = Image(height=480, width=640, step=640, encoding="mono8", data=pixels.tobytes())
+            image.header.stamp.sec = first + k
+            publisher.publish(image)
+            time.sleep(0.012)
+
+    with listening(name="buffer_probe") as listener:
+        listener.subscribe("/leds/points", PolygonStamped, reliable)
+        publisher = listener.publisher("/camera/image_raw", Image, reliable)
+        with running_node("led_detector", params={"image_qos": "reliable"}, log_path=str(tmp_path / "detector.log")) as process:
+            assert listener.wait_for(lambda: publisher.get_subscription_count() == 1, 30.0)
+            send(publisher, 30, 0)  # the heap grows to its working size
+            assert len(listener.wait_for_count("/leds/points", 30, 10.0)) == 30
+            before = minor_faults(process.pid)
+            send(publisher, 200, 100)
+            assert len(listener.wait_for_count("/leds/points", 230, 10.0)) == 230
+            faults = minor_faults(process.pid) - before
+    assert faults / 200 < 10, f"{faults / 200:.1f} minor page faults per image"
