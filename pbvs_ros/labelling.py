@@ -104,6 +104,8 @@ def predicted_pose(poses: list[tuple[float, np.ndarray]], stamp: float) -> np.nd
     """c_M_o at `stamp` from the last poses [(t, c_M_o), ...]: constant screw in the camera frame.
 
     With c_M_o(t2) = exp(xi) c_M_o(t1), the prediction is exp(xi (t - t2) / (t2 - t1)) c_M_o(t2).
+    At a steady frame rate the ratio is 1 and exp(log) is skipped: the prediction is
+    exp(xi) c_M_o(t2), the last motion applied once more.
     """
     t2, M2 = poses[-1]
     if len(poses) < 2:
@@ -111,8 +113,11 @@ def predicted_pose(poses: list[tuple[float, np.ndarray]], stamp: float) -> np.nd
     t1, M1 = poses[-2]
     if not t2 > t1:
         return M2
-    xi = se3.se3_log(M2 @ se3.inverse(M1))
-    return se3.se3_exp(xi * ((stamp - t2) / (t2 - t1))) @ M2
+    motion = M2 @ se3.inverse(M1)
+    ratio = (stamp - t2) / (t2 - t1)
+    if math.isclose(ratio, 1.0, rel_tol=1e-9):
+        return motion @ M2
+    return se3.se3_exp(se3.se3_log(motion) * ratio) @ M2
 
 
 def nearest_assignment(predicted: np.ndarray, points: np.ndarray, gate: float, ratio: float) -> tuple[list[int] | None, str]:

@@ -1,6 +1,7 @@
 """LED labelling (pbvs_ros/labelling.py): the true labels or no pose, along servo trajectories."""
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from pbvs_ros import camera, scenario, se3
 from pbvs_ros.camera import CameraIntrinsics
@@ -185,6 +186,17 @@ def test_predicted_pose_extrapolates_a_constant_screw_exactly():
     poses = [(k * DT, se3.se3_exp(xi * k) @ INITIAL) for k in range(3)]
     assert np.allclose(predicted_pose(poses[:2], 2 * DT), poses[2][1], atol=1e-12)
     assert np.allclose(predicted_pose(poses[:1], 2 * DT), poses[0][1])
+
+
+@pytest.mark.parametrize("frames_ahead", [0.5, 2.0, 3.0])
+def test_predicted_pose_scales_the_screw_off_the_frame_rate(frames_ahead):
+    # a late or early frame: the last motion's screw, scaled; SciPy's matrix exponential is the truth
+    xi = np.array([0.02, -0.01, 0.03, 0.1, -0.2, 0.05])
+    twist = np.zeros((4, 4))
+    twist[:3, :3], twist[:3, 3] = se3.skew(xi[3:]), xi[:3]
+    poses = [(0.0, INITIAL), (DT, expm(twist) @ INITIAL)]
+    expected = expm(twist * frames_ahead) @ poses[1][1]
+    assert np.allclose(predicted_pose(poses, DT + frames_ahead * DT), expected, atol=1e-12)
 
 
 def test_nearest_assignment_refuses_a_blob_taken_twice():
