@@ -82,7 +82,7 @@ led_detector:
     image_qos: sensor_data        # image subscription: sensor_data (best effort) | reliable (lockstep: no frame lost); read at start
 pose_estimator:
   ros__parameters:
-    method: posit_lm              # posit | posit_lm (POSIT + Levenberg-Marquardt) | sqpnp (OpenCV baseline); settable at run time
+    method: posit                 # posit (the paper's) | posit_lm (POSIT + Levenberg-Marquardt) | sqpnp (OpenCV baseline); settable at run time
     # LED centres in the target frame, x y z per LED [m] (must match the simulator's target.points)
     target.points: [0.0, 0.0, -0.06123724356957946, 0.0, 0.05773502691896258, 0.020412414523193152, -0.05, -0.028867513459481298, 0.020412414523193152, 0.04999999999999999, -0.028867513459481315, 0.020412414523193152]
     target.led_radii: [0.008, 0.006, 0.004, 0.004]   # LED sphere radii [m]: the labelling's size cue

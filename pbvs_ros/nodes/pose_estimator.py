@@ -34,7 +34,7 @@ CAMERA_FRAME = "camera_optical_frame"
 _TARGET = TargetModel.default()
 _LABELLING = LabellingConfig()
 PARAMS = [
-    Param("method", "posit_lm", "pose method: POSIT, POSIT + Levenberg-Marquardt, or OpenCV SQPnP", choices=METHODS),
+    Param("method", "posit", "pose method: POSIT (the paper's), POSIT + Levenberg-Marquardt, or OpenCV SQPnP", choices=METHODS),
     Param("target.points", _TARGET.points.reshape(-1).tolist(), "LED centres in the target frame, x y z per LED [m]"),
     Param("target.led_radii", _TARGET.led_radii.tolist(), "LED sphere radii [m], the labelling's size cue"),
     Param("posit.tolerance", DEFAULT_TOLERANCE, "POSIT stops when no eps_i changes by more than this [-]", 1e-15, 1e-2),
