@@ -34,6 +34,7 @@ def nodes(context):
         robot=value["robot"],
         lockstep=value["lockstep"].lower() == "true",
         record=value["record"] or None,
+        monitor=False,  # no ground-truth monitor here: the sim does not wait for one
     )
     # one section per node in a file of its own: launch_ros writes a dict under /**, which the
     # nodes' sections in config/pbvs.yaml would outrank

@@ -23,7 +23,21 @@ NODES = ("sim", "led_detector", "pose_estimator", "controller")
 SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim/target_pose_true")
 # published by led_detector, pose_estimator and controller, whose publishers exist before the sim:
 # a recorder must subscribe to them before frame 0 (it cannot wait for them as the sim waits for it)
-PIPELINE_TOPICS = ("/leds/points", "/target/pose", "/cmd_twist", "/joint_velocity_controller/commands", "/controller/status")
+PIPELINE_TOPICS = ("/leds/points", "/target/pose", "/cmd_twist", "/joint_velocity_controller/commands", "/controller/status",
+                   "/controller/task_error")
+# each topic's subscribers within the graph (the ground-truth monitor and a recorder aside)
+GRAPH_READERS = {
+    "/camera/image_raw": 1,  # led_detector
+    "/camera/camera_info": 1,  # pose_estimator
+    "/joint_states": 1,  # controller
+    "/sim/target_pose_true": 0,
+    "/leds/points": 1,  # pose_estimator
+    "/target/pose": 1,  # controller
+    "/cmd_twist": 1,  # sim
+    "/joint_velocity_controller/commands": 1,  # sim
+    "/controller/status": 0,
+    "/controller/task_error": 0,
+}
 
 
 @dataclass(frozen=True)
@@ -38,6 +52,7 @@ class RunSpec:
     lockstep: bool = True
     record: str | None = None  # bag directory: a recorder of every topic runs too
     record_compression: str = "none"  # MCAP chunk compression of that bag: none | zstd
+    monitor: bool = True  # `pbvs launch`'s ground-truth monitor reads /sim/target_pose_true (ros2 launch has none)
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -54,10 +69,22 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return node, name, yaml.safe_load(value)
 
 
+def startup_readers(spec: RunSpec) -> list[str]:
+    """The sim's `startup_readers` of a run: TOPIC=N for every subscriber frame 0 must not miss.
+
+    The pipeline's readers of the sim's topics, the monitor's of the truth, and with a recorder,
+    its subscription to every topic, the pipeline's included (their publishers exist before frame
+    0, so the recorder could subscribe after their first message; `ros2 launch` has no other wait).
+    """
+    recorder = 1 if spec.record else 0
+    counts = {topic: GRAPH_READERS[topic] + recorder for topic in (*SIM_TOPICS, *(PIPELINE_TOPICS if spec.record else ()))}
+    counts["/sim/target_pose_true"] += 1 if spec.monitor else 0
+    return [f"{topic}={count}" for topic, count in counts.items() if count]
+
+
 def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
     """Per node, the parameters set on top of config/pbvs.yaml for this run."""
     case = scenarios.load(spec.scenario)
-    readers = 2 if spec.record else 1
     if spec.theta_x_deg is not None:
         case = case.with_theta_x(spec.theta_x_deg)
     params: dict[str, dict[str, Any]] = {
@@ -67,7 +94,7 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
             "lockstep": spec.lockstep,
             "rate_hz": 1.0 / case.dt,
             # frame 0 waits for the ground-truth monitor (and the recorder) as well as the pipeline
-            "startup_readers": [f"{topic}={readers}" for topic in SIM_TOPICS],
+            "startup_readers": startup_readers(spec),
         },
         # lockstep: no frame may be lost, so the detector takes images reliably
         "led_detector": {"image_qos": "reliable"} if spec.lockstep else {},

@@ -135,6 +135,31 @@ def test_replaying_the_sample_while_recording_gives_the_same_bytes_per_topic(tmp
         assert {t: [m.data for m in replayed.messages([t])] for t in topics} == recorded
 
 
+def test_the_launch_file_graph_records_frame_0_of_every_topic_without_a_monitor(tmp_path):
+    # as `ros2 launch ... record:=DIR` runs it: every process at once, no ground-truth monitor and no
+    # wait of the launcher's own; the sim's startup_readers alone hold frame 0 for the recorder
+    out = tmp_path / "bag"
+    spec = graph.RunSpec(law="screw", record=str(out), monitor=False, overrides={"sim": {"max_frames": FRAMES}})
+    run_params = graph.write_run_params(graph.node_parameters(spec), tmp_path / "run_params.yaml")
+    processes = graph.Processes()
+    try:
+        processes.start("recorder", graph.recorder_argv(str(out)), tmp_path / "recorder.log")
+        for name in graph.NODES:
+            processes.start(name, graph.node_argv(name, run_params), tmp_path / f"{name}.log")
+        assert processes.running["sim"].wait(90) == 0
+    finally:
+        processes.stop_all()
+    sim_log = (tmp_path / "sim.log").read_text()
+    assert "startup: starting without" not in sim_log, sim_log  # nothing waited for in vain
+    by_rosbags = rosbags_messages(out)
+    published = [k * PERIOD_NS for k in range(FRAMES)]
+    for topic in (*SIM_TOPICS, *ANSWERS):  # lockstep: every frame answered, frame 0 included
+        assert [message_stamp(topic, m) for m in by_rosbags[topic]] == published, topic
+    status_stamps = [v.value for s in by_rosbags["/controller/status"] for v in s.values if v.key == "stamp"]
+    assert status_stamps == [f"{t // 1_000_000_000}.{t % 1_000_000_000:09d}" for t in published]
+    assert len(by_rosbags["/controller/task_error"]) == FRAMES
+
+
 def test_replayed_images_into_fresh_perception_nodes_give_the_recorded_poses(tmp_path):
     # config/pbvs.yaml, then the detector's reliable image subscription (a later file's section wins)
     run_params = tmp_path / "replay_params.yaml"

@@ -60,6 +60,7 @@ def test_launch_file_starts_the_graph_nodes_with_the_run_parameters():
     assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
     assert set(graph.NODES) <= set(NODES)
     assert "graph.node_parameters" in source and "graph.write_run_params" in source
+    assert "monitor=False" in source  # no ground-truth monitor there: the sim must not wait for one
 
 
 @pytest.mark.dds

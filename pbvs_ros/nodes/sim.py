@@ -244,6 +244,8 @@ class SimNode(Node):
         """
         self.spin_until(executor, deadline, self.connected)
         if not self.connected():
+            self.get_logger().warn(f"startup: starting without {', '.join(self.missing_readers())} "
+                                   f"after {self.values['startup_timeout']:g} s (startup_timeout); their readers may miss frame 0")
             return
         matched, since = self.matched(), time.monotonic()
         while rclpy.ok() and time.monotonic() < min(deadline, since + STARTUP_SETTLE_SECONDS):
@@ -254,13 +256,20 @@ class SimNode(Node):
 
     def connected(self) -> bool:
         """An image subscriber is matched, in lockstep a command publisher too, and every `startup_readers` entry."""
+        return not self.missing_readers()
+
+    def missing_readers(self) -> list[str]:
+        """What `connected` still waits for, as 'TOPIC (n of N subscribers)' or 'a command publisher'."""
+        missing = []
         if self.image_pub.get_subscription_count() == 0:
-            return False
+            missing.append("an image subscriber")
         for entry in self.values["startup_readers"]:
             topic, _, count = entry.partition("=")
-            if topic and self.count_subscribers(topic) < int(count or 1):
-                return False
-        return not self.lockstep or any(sub.get_publisher_count() > 0 for sub in self.command_subs)
+            if topic and (found := self.count_subscribers(topic)) < int(count or 1):
+                missing.append(f"{topic} ({found} of {int(count or 1)} subscribers)")
+        if self.lockstep and not any(sub.get_publisher_count() > 0 for sub in self.command_subs):
+            missing.append("a command publisher")
+        return missing
 
     def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
