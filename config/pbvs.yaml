@@ -97,4 +97,5 @@ pose_estimator:
     labelling.gate_px: 20.0              # tracking: largest distance of a blob from its predicted LED [px]
     labelling.ambiguity_ratio: 2.0       # tracking: second-nearest blob at least this many times farther [-]
     labelling.max_lost_frames: 5         # frames without a pose before the track is dropped [frames]
+    labelling.max_acquire_blobs: 5       # acquisition: most blobs whose assignments to the LEDs are tried (5: 120 fits, ~30 ms; 6: 360, ~120 ms) [-]
     log_period: 1.0               # at most one "no pose: <reason>" log line per period [s]

@@ -10,9 +10,11 @@ that fit equally well (DESIGN.md, Robot and target). The target model breaks the
    (the second-nearest blob at least `ambiguity_ratio` times farther, no blob taken twice). Extra
    blobs (reflections, noise) are ignored. The pose must then reproject within
    `max_reprojection_px` and the blob sizes must still be consistent with the labels.
-2. Acquisition (`acquire`), when there is no track or tracking failed: with exactly as many blobs
-   as LEDs, every assignment is tried; POSIT + LM fits each (a proper rotation, det +1), and those
-   that reproject within `max_reprojection_px` are scored by two cues, as chi-square terms:
+2. Acquisition (`acquire`), when there is no track or tracking failed: with at least as many
+   blobs as LEDs and at most `max_acquire_blobs`, every assignment of distinct blobs to the LEDs is
+   tried (24 for 4 blobs, 120 for 5, 360 for 6: a reflection there from the first frame is left
+   out by the fit itself); POSIT + LM fits each (a proper rotation, det +1), and those that reproject
+   within `max_reprojection_px` are scored by two cues, as chi-square terms:
    - geometry: sum of squared reprojection residuals / `pixel_sigma_px`^2. It rejects the mirror
      labelling of LEDs 2 and 3 wherever perspective shows it (not in the centred, symmetric view
      of the paper's desired pose, where both reproject exactly), and says nothing about the 12
@@ -25,7 +27,7 @@ that fit equally well (DESIGN.md, Robot and target). The target model breaks the
    The candidate of lowest total wins if its size term is at most `max_size_chi2` and the
    runner-up's total exceeds it by at least `min_evidence` (a log-likelihood ratio of
    min_evidence / 2); otherwise the frame is ambiguous.
-3. Anything else is "no pose" with the reason (too few blobs, too many to acquire from, ambiguous
+3. Anything else is "no pose" with the reason (too few blobs, more than `max_acquire_blobs`, ambiguous
    sizes or assignment, no fit), never a guess. After `max_lost_frames` frames without a pose
    the track is dropped and labels are re-derived from the cue.
 """
@@ -58,6 +60,7 @@ class LabellingConfig:
     gate_px: float = 20.0  # tracking: an LED's blob lies within this distance of its prediction
     ambiguity_ratio: float = 2.0  # tracking: second-nearest blob at least this many times farther
     max_lost_frames: int = 5  # frames without a pose before the track is dropped
+    max_acquire_blobs: int = 5  # acquisition: most blobs whose assignments are tried (120 fits, ~30 ms, for 5)
 
     def validate(self) -> None:
         positive = (self.max_reprojection_px, self.pixel_sigma_px, self.size_sigma, self.max_size_chi2, self.gate_px)
@@ -65,6 +68,8 @@ class LabellingConfig:
             raise ValueError("labelling thresholds and sigmas must be > 0 (rim_px, min_evidence >= 0)")
         if self.ambiguity_ratio < 1.0 or self.max_lost_frames < 0:
             raise ValueError("ambiguity_ratio must be >= 1 and max_lost_frames >= 0")
+        if not 1 <= self.max_acquire_blobs <= 10:
+            raise ValueError("max_acquire_blobs must be in [1, 10] (10 blobs: 5040 fits per acquisition)")
 
 
 @dataclass(frozen=True)
@@ -246,9 +251,9 @@ class LedLabeller:
     def acquire(self, points: np.ndarray, areas: np.ndarray, intrinsics: CameraIntrinsics,
                 method: str) -> LabelledPose:
         """Labels from geometry and the LED size cue alone (no history); see the module docstring."""
-        n = len(self.model.points)
-        if len(points) != n:
-            return LabelledPose(None, f"{len(points)} blobs: labelling from the size cue needs exactly {n}")
+        if len(points) > self.config.max_acquire_blobs:
+            return LabelledPose(None, f"{len(points)} blobs: labelling from the size cue tries at most "
+                                      f"{self.config.max_acquire_blobs} (labelling.max_acquire_blobs)")
         candidates = sorted(self._fitting_candidates(points, areas, intrinsics), key=lambda c: c[:3])
         if not candidates:
             return LabelledPose(None, "no labelling of the blobs fits the target model")
@@ -264,10 +269,11 @@ class LedLabeller:
     def _fitting_candidates(self, points, areas, intrinsics) -> list[tuple[float, float, tuple[int, ...], PoseEstimate]]:
         """(total chi-square, size chi-square, assignment, posit_lm fit) of every assignment that reprojects well.
 
-        Assignments are distinct, so sorting the tuples never reaches (compares) the estimates.
+        An assignment gives each LED a distinct blob. They are distinct, so sorting the tuples
+        never reaches (compares) the estimates.
         """
         candidates = []
-        for assignment in itertools.permutations(range(len(points))):
+        for assignment in itertools.permutations(range(len(points)), len(self.model.points)):
             try:
                 estimate = self.estimator.estimate(points[list(assignment)], intrinsics, "posit_lm")
             except PoseError:

@@ -119,13 +119,6 @@ def test_fewer_blobs_than_leds_is_no_pose_with_reason():
     assert result.estimate is None and "3 blobs" in result.reason
 
 
-def test_extra_blob_without_a_track_is_no_pose_with_reason():
-    points, areas, _ = blobs_of(INITIAL, np.random.default_rng(5))
-    points, areas = np.vstack([points, [100.0, 100.0]]), np.append(areas, 20.0)
-    result = LedLabeller(MODEL).update(points, areas, 0.0, CAMERA)
-    assert result.estimate is None and "exactly 4" in result.reason
-
-
 def test_sizes_contradicting_every_labelling_is_no_pose():
     points, areas, _ = blobs_of(INITIAL, np.random.default_rng(6))
     result = LedLabeller(MODEL).update(points, np.full(4, areas.max()), 0.0, CAMERA)
@@ -151,6 +144,32 @@ def test_lost_track_is_dropped_and_labels_rederived_from_the_cue():
     points, areas, truth = blobs_of(elsewhere, rng)
     result = labeller.update(points, areas, 5 * DT, CAMERA)
     assert result.acquired and list(truth[list(result.blob_of_led)]) == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("extra", [1, 2])
+def test_acquisition_leaves_out_reflections(extra):
+    # LED-sized blobs away from the target, there from the first frame: no track to ignore them by
+    rng = np.random.default_rng(11 + extra)
+    points, areas, truth = blobs_of(INITIAL, rng)
+    centre = points.mean(axis=0)
+    reflections = centre + np.array([(60.0, -45.0), (-50.0, 70.0)])[:extra]
+    points = np.vstack([points, reflections])
+    areas = np.append(areas, areas[:extra])
+    truth = np.append(truth, [-1] * extra)
+    result = LedLabeller(MODEL, LabellingConfig(max_acquire_blobs=6)).update(points, areas, 0.0, CAMERA)
+    assert result.acquired, result.reason
+    assert list(truth[list(result.blob_of_led)]) == [0, 1, 2, 3]
+    # the pose of the LEDs' own blobs, as if the reflections were not there
+    alone = LedLabeller(MODEL).update(points[:4], areas[:4], 0.0, CAMERA)
+    np.testing.assert_allclose(result.c_M_o, alone.c_M_o, rtol=0, atol=1e-12)
+
+
+def test_acquisition_refuses_more_blobs_than_it_tries():
+    rng = np.random.default_rng(14)
+    points, areas, _ = blobs_of(INITIAL, rng)
+    points, areas = np.vstack([points, points + 80.0]), np.append(areas, areas)  # 8 blobs
+    result = LedLabeller(MODEL, LabellingConfig(max_acquire_blobs=6)).update(points, areas, 0.0, CAMERA)
+    assert result.estimate is None and "labelling.max_acquire_blobs" in result.reason
 
 
 def test_tracking_survives_a_short_gap_without_reacquiring():
