@@ -1,4 +1,5 @@
-"""What every node shares: declared parameters, message <-> array conversions, the executor, a clean main()."""
+"""What every node shares: declared parameters, message <-> array conversions, the executor and
+allocator settings, a clean main()."""
 from __future__ import annotations
 
 import ctypes
