@@ -25,19 +25,21 @@ SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim
 # a recorder must subscribe to them before frame 0 (it cannot wait for them as the sim waits for it)
 PIPELINE_TOPICS = ("/leds/points", "/target/pose", "/cmd_twist", "/joint_velocity_controller/commands", "/controller/status",
                    "/controller/task_error")
-# each topic's subscribers within the graph (the ground-truth monitor and a recorder aside)
-GRAPH_READERS = {
-    "/camera/image_raw": 1,  # led_detector
-    "/camera/camera_info": 1,  # pose_estimator
-    "/joint_states": 1,  # controller
-    "/sim/target_pose_true": 0,
-    "/leds/points": 1,  # pose_estimator
-    "/target/pose": 1,  # controller
-    "/cmd_twist": 1,  # sim
-    "/joint_velocity_controller/commands": 1,  # sim
-    "/controller/status": 0,
-    "/controller/task_error": 0,
+# each topic's subscribing nodes within the graph (the ground-truth monitor and a recorder aside)
+GRAPH_READERS: dict[str, tuple[str, ...]] = {
+    "/camera/image_raw": ("led_detector",),
+    "/camera/camera_info": ("pose_estimator",),
+    "/joint_states": ("controller",),
+    "/sim/target_pose_true": (),
+    "/leds/points": ("pose_estimator",),
+    "/target/pose": ("controller",),
+    "/cmd_twist": ("sim",),
+    "/joint_velocity_controller/commands": ("sim",),
+    "/controller/status": (),
+    "/controller/task_error": (),
 }
+MONITOR_NODE = "pbvs_launch_monitor"  # `pbvs launch`'s ground-truth monitor
+RECORDER_NODE = "recorder"
 
 
 @dataclass(frozen=True)
@@ -70,16 +72,18 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 
 
 def startup_readers(spec: RunSpec) -> list[str]:
-    """The sim's `startup_readers` of a run: TOPIC=N for every subscriber frame 0 must not miss.
+    """The sim's `startup_readers` of a run: TOPIC@NODE for every subscription frame 0 must not miss.
 
     The pipeline's readers of the sim's topics, the monitor's of the truth, and with a recorder,
     its subscription to every topic, the pipeline's included (their publishers exist before frame
     0, so the recorder could subscribe after their first message; `ros2 launch` has no other wait).
+    Named by node, so that another subscriber on the domain (a Foxglove bridge) cannot stand in.
     """
-    recorder = 1 if spec.record else 0
-    counts = {topic: GRAPH_READERS[topic] + recorder for topic in (*SIM_TOPICS, *(PIPELINE_TOPICS if spec.record else ()))}
-    counts["/sim/target_pose_true"] += 1 if spec.monitor else 0
-    return [f"{topic}={count}" for topic, count in counts.items() if count]
+    topics = (*SIM_TOPICS, *(PIPELINE_TOPICS if spec.record else ()))
+    readers = {topic: list(GRAPH_READERS[topic]) + ([RECORDER_NODE] if spec.record else []) for topic in topics}
+    if spec.monitor:
+        readers["/sim/target_pose_true"].append(MONITOR_NODE)
+    return [f"{topic}@{node}" for topic, nodes in readers.items() for node in nodes]
 
 
 def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:

@@ -236,3 +236,25 @@ def test_every_sim_parameter_is_listed_in_config_pbvs_yaml():
             assert listed[p.name] == pytest.approx(p.default), p.name
         else:
             assert listed[p.name] == p.default, p.name
+
+
+@pytest.mark.parametrize("named_reader_present", [False, True])
+def test_frame_0_waits_for_a_named_reader_not_for_any_subscriber(named_reader_present, tmp_path):
+    # a stray subscriber (a Foxglove bridge, say) on the same topic must not stand in for the named one
+    log = tmp_path / "sim.log"
+    params = {"lockstep": False, "max_frames": 2, "startup_timeout": 3.0,
+              "startup_readers": ["/sim/target_pose_true@truth_reader"]}
+    with listening(name="stray_reader") as stray:
+        listen(stray)
+        named = Listener("truth_reader") if named_reader_present else None
+        if named is not None:
+            named.subscribe("/sim/target_pose_true", PoseStamped, RELIABLE)
+        try:
+            with running_node("sim", params=params, log_path=str(log)) as process:
+                assert process.wait(30.0) == 0
+        finally:
+            if named is not None:
+                named.close()
+    text = log.read_text()
+    warned = "startup: starting without /sim/target_pose_true (no subscription of node truth_reader)" in text
+    assert warned != named_reader_present, text

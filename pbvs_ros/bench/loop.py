@@ -123,8 +123,9 @@ def run(args: argparse.Namespace) -> dict:
             node.create_subscription(PolygonStamped, "/leds/points", recorder("points", lambda m: key(m.header.stamp)), qos)
             node.create_subscription(PoseStamped, "/target/pose", recorder("pose", lambda m: key(m.header.stamp)), qos)
 
-    # frame 0 also waits for this process's image subscription (the pipeline's is the other one)
-    readers = ["/camera/image_raw=2", "/camera/camera_info", "/joint_states", "/sim/target_pose_true"]
+    # frame 0 also waits for this process's own image and command subscriptions
+    monitor = [f"{topic}@{graph.MONITOR_NODE}" for topic in ("/camera/image_raw", "/cmd_twist")]
+    readers = graph.startup_readers(graph.RunSpec()) + monitor
     spec = graph.RunSpec(law=args.law, overrides={"sim": {"startup_readers": readers}})
     warmup = 10
     with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:

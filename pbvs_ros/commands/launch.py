@@ -108,7 +108,7 @@ class GraphRun:
         keep_freed_memory()  # the monitor may take images (bench loop)
         if not rclpy.ok():
             rclpy.init()
-        self.node = rclpy.create_node("pbvs_launch_monitor")
+        self.node = rclpy.create_node(graph.MONITOR_NODE)
         self.node.create_subscription(
             PoseStamped,
             "/sim/target_pose_true",
@@ -156,7 +156,7 @@ class GraphRun:
         return sorted(
             t for t in topics
             if not topic_or_service_is_hidden(t)
-            and not any(info.node_name == "recorder" for info in self.node.get_subscriptions_info_by_topic(t))
+            and not any(info.node_name == graph.RECORDER_NODE for info in self.node.get_subscriptions_info_by_topic(t))
         )
 
     def recorder_subscribed(self) -> bool:

@@ -71,7 +71,7 @@ PARAMS = [
     Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True),
     Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
-    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true for a monitor", read_only=True),
+    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true@pbvs_launch_monitor", read_only=True),
     Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
     Param("max_frames", 0, "stop after this many frames (0 = unlimited)", 0, 2**31 - 1, read_only=True),
     Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
@@ -264,6 +264,11 @@ class SimNode(Node):
         if self.image_pub.get_subscription_count() == 0:
             missing.append("an image subscriber")
         for entry in self.values["startup_readers"]:
+            if "@" in entry:
+                topic, _, node = entry.partition("@")
+                if not any(info.node_name == node for info in self.get_subscriptions_info_by_topic(topic)):
+                    missing.append(f"{topic} (no subscription of node {node})")
+                continue
             topic, _, count = entry.partition("=")
             if topic and (found := self.count_subscribers(topic)) < int(count or 1):
                 missing.append(f"{topic} ({found} of {int(count or 1)} subscribers)")
