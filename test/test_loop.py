@@ -4,6 +4,7 @@ Every figure is measured on the simulator's ground truth (/sim/target_pose_true)
 estimate the controller sees; the paper: convergence within about 200 iterations, camera speeds
 under 1 m/s and 114 deg/s.
 """
+import dataclasses
 import json
 import signal
 import subprocess
@@ -16,6 +17,7 @@ from geometry_msgs.msg import Polygon, PolygonStamped, PoseStamped, TwistStamped
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import graph, scenario
 from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
@@ -27,6 +29,15 @@ pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 TOLERANCE_M, TOLERANCE_RAD = 1e-3, np.deg2rad(0.2)
 MAX_LINEAR, MAX_ANGULAR = 1.0, np.deg2rad(114.0)
+LISTENER = "test_listener"  # the node name of rosproc's Listener
+
+
+def heard_by_listener(**fields) -> graph.RunSpec:
+    """The run of `fields` whose frame 0 also waits for the test listener's /cmd_twist subscription,
+    so that the listener hears every command, the first (fastest) ones included."""
+    spec = graph.RunSpec(**fields)
+    readers = graph.startup_readers(spec) + [f"/cmd_twist@{LISTENER}"]
+    return dataclasses.replace(spec, overrides={"sim": {"startup_readers": readers}})
 
 
 def assert_converged_within_limits(run: GraphRun, status: int, iterations: int = 200) -> dict:
@@ -53,7 +64,7 @@ def commands_within_limits(commands: list[TwistStamped]) -> None:
 def test_paper_experiment_converges(law, theta_x, tmp_path):
     with listening() as listener:
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        with GraphRun(graph.RunSpec(theta_x_deg=theta_x, law=law), tmp_path) as run:
+        with GraphRun(heard_by_listener(theta_x_deg=theta_x, law=law), tmp_path) as run:
             status = run.wait(max_iterations=200, timeout=120)
         assert_converged_within_limits(run, status)
         commands_within_limits(listener.received("/cmd_twist"))
@@ -89,7 +100,8 @@ def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
     pose_timeout, period = 0.2, 0.04
     with listening() as listener:
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
+        listener.subscribe("/controller/task_error", Float64MultiArray, RELIABLE)  # one per pose the controller takes
+        with GraphRun(heard_by_listener(law="task_function"), tmp_path) as run:
             assert run.wait_until(lambda: run.progress.frames >= 20, timeout=60)
             estimator = run.processes.running.pop("pose_estimator")
             estimator.send_signal(signal.SIGKILL)
@@ -105,10 +117,12 @@ def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
             for (_, a), (_, b) in zip(still, still[1:]):
                 np.testing.assert_allclose(a, b, atol=1e-9)
             # meanwhile the controller's zero commands answer every frame, so lockstep runs on at
-            # full speed: count the iterations to convergence from the first pose after the restart
-            listener.subscribe("/target/pose", PoseStamped, RELIABLE)
+            # full speed: count the iterations to convergence from the first pose the controller
+            # takes after the restart (not the first one published: it may discover the new
+            # estimator a few frames later)
+            taken = len(listener.received("/controller/task_error"))
             run.start_node("pose_estimator")
-            assert run.wait_until(lambda: len(listener.received("/target/pose")) > 0, timeout=60)
+            assert run.wait_until(lambda: len(listener.received("/controller/task_error")) > taken, timeout=60)
             resumed_at = run.progress.frames
             status = run.wait(max_iterations=resumed_at + 200, timeout=180)
     assert_converged_within_limits(run, status, iterations=resumed_at + 200)
@@ -119,7 +133,7 @@ def test_bad_input_never_makes_a_bad_command(tmp_path):
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
         poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
         points = listener.publisher("/leds/points", PolygonStamped, RELIABLE)
-        with GraphRun(graph.RunSpec(law="screw"), tmp_path) as run:
+        with GraphRun(heard_by_listener(law="screw"), tmp_path) as run:
             assert run.wait_until(lambda: run.progress.frames >= 5, timeout=60)
             nan_pose, behind = PoseStamped(), PoseStamped()
             nan_pose.pose.position.x = float("nan")
