@@ -237,13 +237,13 @@ class LedLabeller:
         if not estimate.reprojection_rms_px <= self.config.max_reprojection_px:
             return LabelledPose(None, f"reprojection RMS {estimate.reprojection_rms_px:.2f} px > "
                                       f"{self.config.max_reprojection_px:.2f} px")
-        chi2 = self._size_chi2(estimate.c_M_o, areas[blob_of_led], intrinsics)
+        chi2 = self._size_chi2(estimate.c_M_o, areas[blob_of_led])
         if not chi2 <= self.config.max_size_chi2:
             return LabelledPose(None, f"blob sizes do not match the labels (chi-square {chi2:.1f})")
         return LabelledPose(estimate, "", tuple(blob_of_led), acquired)
 
-    def _size_chi2(self, c_M_o: np.ndarray, areas: np.ndarray, intrinsics: CameraIntrinsics) -> float:
-        _, depths = reprojection(c_M_o, self.model.points, intrinsics)
+    def _size_chi2(self, c_M_o: np.ndarray, areas: np.ndarray) -> float:
+        depths = self.model.points @ c_M_o[2, :3] + c_M_o[2, 3]
         return size_chi2(areas, self.model.led_radii, depths, self.config.size_sigma, self.config.rim_px)
 
     # --- acquisition from the size cue ---------------------------------------------------------------
@@ -281,8 +281,9 @@ class LedLabeller:
             rms = estimate.reprojection_rms_px
             if not rms <= self.config.max_reprojection_px:
                 continue
-            geometry = len(points) * (rms / self.config.pixel_sigma_px) ** 2
-            size = self._size_chi2(estimate.c_M_o, areas[list(assignment)], intrinsics)
+            # the RMS is over the model's points, the assigned blobs: N rms^2 is their residuals' sum
+            geometry = len(self.model.points) * (rms / self.config.pixel_sigma_px) ** 2
+            size = self._size_chi2(estimate.c_M_o, areas[list(assignment)])
             if math.isfinite(size):
                 candidates.append((geometry + size, size, assignment, estimate))
         return candidates

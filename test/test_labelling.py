@@ -164,6 +164,19 @@ def test_acquisition_leaves_out_reflections(extra):
     np.testing.assert_allclose(result.c_M_o, alone.c_M_o, rtol=0, atol=1e-12)
 
 
+def test_acquisition_geometry_term_is_the_assigned_blobs_residuals():
+    # with a reflection, the chi-square of the true labelling sums the four LEDs' residuals only
+    rng = np.random.default_rng(16)
+    points, areas, truth = blobs_of(INITIAL, rng)
+    points = np.vstack([points, points.mean(axis=0) + (60.0, -45.0)])
+    areas = np.append(areas, areas[0])
+    labeller = LedLabeller(MODEL)
+    true_assignment = tuple(int(np.flatnonzero(truth == led)[0]) for led in range(4))
+    total, size, _, estimate = next(c for c in labeller._fitting_candidates(points, areas, CAMERA) if c[2] == true_assignment)
+    residuals = pinhole(estimate.c_M_o)[0] - points[list(true_assignment)]
+    assert total - size == pytest.approx(np.sum(residuals**2) / labeller.config.pixel_sigma_px**2, rel=1e-9)
+
+
 def test_acquisition_refuses_more_blobs_than_it_tries():
     rng = np.random.default_rng(14)
     points, areas, _ = blobs_of(INITIAL, rng)
