@@ -252,7 +252,7 @@ def write_metadata_file(bag_dir: str | os.PathLike, metadata: dict[str, Any]) ->
     """Write `<bag_dir>/metadata.yaml` atomically (top key rosbag2_bagfile_information)."""
     path = Path(bag_dir) / METADATA_FILE
     temporary = path.with_suffix(".yaml.tmp")
-    temporary.write_text(yaml.dump({"rosbag2_bagfile_information": metadata}, Dumper=_Dumper, sort_keys=False, default_flow_style=False))
+    temporary.write_text(dump_metadata({"rosbag2_bagfile_information": metadata}))
     temporary.replace(path)
     return path
 
@@ -438,11 +438,14 @@ class BagWriter:
             self._check_open()
             self._split()
 
-    def _close_file(self) -> None:
+    def _close_file(self) -> dict[str, Any]:
+        """Finish the current file; returns the metadata written to its rosbag2 record."""
         assert self._file is not None
-        self._file.close(bag_metadata(self.topics.values(), self.files, self.custom_data))
+        metadata = bag_metadata(self.topics.values(), self.files, self.custom_data)
+        self._file.close(metadata)
         self._closed_size += self._file.path.stat().st_size
         self._file = None
+        return metadata
 
     def _check_open(self) -> None:
         if self.closed:
@@ -467,9 +470,8 @@ class BagWriter:
         with self._lock:
             if self.closed:
                 return bag_metadata(self.topics.values(), self.files, self.custom_data)
-            self._close_file()
+            metadata = self._close_file()
             self.closed = True
-            metadata = bag_metadata(self.topics.values(), self.files, self.custom_data)
             write_metadata_file(self.path, metadata)
             return metadata
 

@@ -287,8 +287,7 @@ def truncate_in_a_chunk(path, keep_chunks):
     return kept
 
 
-def test_truncated_file_gives_an_error_naming_it(demo, tmp_path):
-    path, _ = demo
+def test_truncated_file_gives_an_error_naming_it(tmp_path):
     write_demo_bag(tmp_path / "cut", chunk_size=2048)
     truncate_in_a_chunk(tmp_path / "cut" / "cut_0.mcap", 2)
     with pytest.raises(bag.TruncatedBagError, match=str(tmp_path / "cut" / "cut_0.mcap")):

@@ -21,10 +21,10 @@ import sys
 import tempfile
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
+from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands.bag import ros_args
 from pbvs_ros.graph import stop_process
 
@@ -39,20 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compression", choices=COMPRESSIONS, default="none", help="chunk compression of both writers")
 
 
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _node_process(name: str, params: dict) -> subprocess.Popen:
     # only these parameters: graph.node_argv would add config/pbvs.yaml, whose recorder section
     # outranks -p values
     argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", *ros_args(params)]
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-
-def _stop(process: subprocess.Popen) -> None:
-    stop_process(process, timeout=20.0)
 
 
 def _image(k: int):
@@ -97,7 +88,6 @@ class _Probe:
         self.node = Node("bench_bag")
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self.arrivals: list[float] = []
         self._counts_client = None
         self._running = True
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -163,14 +153,14 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
             raise RuntimeError("the recorder did not subscribe within 20 s")
         if not probe.connect_recorder(20.0):  # before the measured window
             raise RuntimeError("the recorder's ~/counts service did not appear within 20 s")
-        cpu_start, wall_start = _cpu_seconds(recorder.pid), time.monotonic()
+        cpu_start, wall_start = cpu_seconds(recorder.pid), time.monotonic()
         for data in payloads:
             publisher.publish(data)
         published = time.monotonic() - wall_start
         probe.wait(lambda: probe.recorded(topic) >= frames, 30.0)
-        cpu, wall = _cpu_seconds(recorder.pid) - cpu_start, time.monotonic() - wall_start
+        cpu, wall = cpu_seconds(recorder.pid) - cpu_start, time.monotonic() - wall_start
     finally:
-        _stop(recorder)
+        stop_process(recorder, timeout=20.0)
     times, size = [], 0
     with bag.Bag(out) as recorded:
         for message in recorded.messages():
@@ -216,7 +206,7 @@ def _playback(probe: _Probe, frames: int, directory: str) -> dict:
     try:
         probe.wait(lambda: len(arrivals) >= frames, 30.0 + frames * 0.04)
     finally:
-        _stop(player)
+        stop_process(player, timeout=20.0)
     error = np.abs(np.diff(arrivals) - 0.040) * 1e3 if len(arrivals) > 1 else np.array([np.nan])
     return {
         "playback_frames_sent": frames,

@@ -256,10 +256,6 @@ class Player(Node):
             if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 publisher.wait_for_all_acked(Duration(nanoseconds=max(0, int((linger - time.monotonic()) * 1e9))))
 
-    def done(self) -> bool:
-        """True once the bag has been played and the node should exit."""
-        return self.finished
-
     def destroy_node(self) -> None:
         self._stop.set()
         with self._wake:
@@ -272,7 +268,7 @@ class Player(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    return run(Player, args, finished=lambda node: node.done())
+    return run(Player, args, finished=lambda node: node.finished)
 
 
 if __name__ == "__main__":

@@ -166,9 +166,8 @@ class Recorder(Node):
             self.get_logger().error(f"lost a message on {topic}: {error}")
 
     def _on_counts(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        counts = self.writer.counts()
         response.success = True
-        response.message = json.dumps({topic: counts.get(topic, 0) for topic in self.subscribed})
+        response.message = json.dumps(self.writer.counts())  # the writer has exactly the subscribed topics
         return response
 
     def _on_split(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
