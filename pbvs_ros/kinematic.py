@@ -106,6 +106,7 @@ def run_loop(
     config.validate()
     rng = np.random.default_rng(seed)
     signals, errors, twists, poses = [], [], [], [c_M_o]
+    S_desired = se3.signal_from_pose(cd_M_o)
     converged = False
     for k in range(iterations + 1):
         translation, rotation = se3.pose_error(c_M_o, cd_M_o)
@@ -115,7 +116,7 @@ def run_loop(
         if k == iterations or (converged and stop_at_convergence):
             break
         measured = se3.pose_from_signal(noisy_signal(signals[-1], noise, rng)) if noise else c_M_o
-        c_T = camera_twist(measured, cd_M_o, config, dt)
+        c_T = camera_twist(measured, cd_M_o, config, dt, S_desired)
         twists.append(c_T)
         c_M_o = move_camera(c_M_o, c_T, dt)
         poses.append(c_M_o)

@@ -162,12 +162,16 @@ class LawConfig:
                 raise ValueError(f"{name} must be positive, got {value}")
 
 
-def camera_twist(c_M_o: np.ndarray, cd_M_o: np.ndarray, config: LawConfig, dt: float) -> np.ndarray:
-    """The saturated camera twist (6,) that the configured law commands for the pose c_M_o."""
+def camera_twist(c_M_o: np.ndarray, cd_M_o: np.ndarray, config: LawConfig, dt: float,
+                 S_desired: np.ndarray | None = None) -> np.ndarray:
+    """The saturated camera twist (6,) that the configured law commands for the pose c_M_o.
+
+    `S_desired`: signal_from_pose(cd_M_o), for a caller that keeps it while the goal stays.
+    """
     if config.law == "task_function":
         c_T = task_function_twist(
             se3.signal_from_pose(c_M_o),
-            se3.signal_from_pose(cd_M_o),
+            se3.signal_from_pose(cd_M_o) if S_desired is None else S_desired,
             config.gain,
             config.interaction,
             config.interaction_model,

@@ -61,7 +61,8 @@ class Controller(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         self.values = declare(self, PARAMS)
-        self.config, self.cd_M_o, self.robot = self._build(self.values)
+        self._apply(self._build(self.values))
+        self._pending: tuple | None = None  # the set of parameters validated, to apply after the set
         self.q: np.ndarray | None = None
         self.last_pose_time = None
         self.stale = True
@@ -105,18 +106,23 @@ class Controller(Node):
             robot = RobotModel(values["robot"], hand_eye(values))
         return config, cd_M_o, robot
 
+    def _apply(self, built: tuple[laws.LawConfig, np.ndarray, RobotModel | None]) -> None:
+        """Take a _build result, with the goal's signal S* (it changes only with the goal)."""
+        self.config, self.cd_M_o, self.robot = built
+        self.S_desired = se3.signal_from_pose(self.cd_M_o)
+
     def on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         candidate = dict(self.values)
         candidate.update({p.name: p.value for p in parameters})
         try:
-            self._build(candidate)
+            self._pending = self._build(candidate)
         except (ValueError, KeyError, FileNotFoundError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
 
     def after_set_parameters(self, parameters: list[Parameter]) -> None:
         self.values.update({p.name: p.value for p in parameters})
-        self.config, self.cd_M_o, self.robot = self._build(self.values)
+        self._apply(self._pending)  # built from exactly these values by on_set_parameters
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
 
     def on_learn_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -154,7 +160,7 @@ class Controller(Node):
         self.last_c_M_o = c_M_o
         self.stale = False
         self.iteration += 1
-        c_T = laws.camera_twist(c_M_o, self.cd_M_o, self.config, float(self.values["sample_period"]))
+        c_T = laws.camera_twist(c_M_o, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired)
         self.publish_command(c_T, msg.header.stamp)
         self.publish_status(c_M_o, msg.header.stamp)
 
@@ -188,8 +194,7 @@ class Controller(Node):
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
 
     def publish_status(self, c_M_o: np.ndarray, stamp) -> None:
-        S, S_desired = se3.signal_from_pose(c_M_o), se3.signal_from_pose(self.cd_M_o)
-        e = laws.task_error(S, S_desired)
+        e = laws.task_error(se3.signal_from_pose(c_M_o), self.S_desired)
         translation, rotation = se3.pose_error(c_M_o, self.cd_M_o)
         converged = translation <= self.values["converged.translation"] and rotation <= self.values["converged.rotation"]
         self.error_pub.publish(Float64MultiArray(data=[float(v) for v in e]))
