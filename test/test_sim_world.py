@@ -145,7 +145,8 @@ def test_constant_camera_twist_for_one_second_moves_camera_by_se3_exp(robot):
     translation, rotation = se3.pose_error(world.w_M_c(), w_M_c0 @ se3.se3_exp(c_T * 1.0))
     world.close()
     assert world.time == pytest.approx(1.0)
-    assert translation < 1e-3 and np.rad2deg(rotation) < 0.1
+    # RK4 over 250 substeps: measured <= 7e-15 m, 6e-14 rad; explicit Euler would be 9e-5 m, 3e-4 rad
+    assert translation < 1e-9 and rotation < 1e-9
 
 
 def test_constant_joint_velocities_move_robot_as_forward_kinematics_says():
@@ -158,7 +159,8 @@ def test_constant_joint_velocities_move_robot_as_forward_kinematics_says():
     expected = world.model.forward(q0 + qdot * 1.0)
     translation, rotation = se3.pose_error(world.w_M_c(), expected)
     world.close()
-    assert translation < 1e-3 and np.rad2deg(rotation) < 0.1
+    # exact up to rounding: measured 6e-15 m, 2e-15 rad; one substep fewer per frame would be 2e-2 m
+    assert translation < 1e-9 and rotation < 1e-9
     assert np.allclose(world.robot.qdot, qdot)
 
 
@@ -173,7 +175,7 @@ def test_joint_velocity_limits_clamp_each_axis():
 
 def test_joint_position_limits_stop_the_axis():
     world = World(WorldConfig(), PAPER)
-    for _ in range(25):  # joint_1 from -0.5 at 1.5 m/s for 1 s would reach 1.0; limit 1.5 holds
+    for _ in range(25):  # joint_5 from 0 at 2.5 rad/s (its velocity limit) for 1 s would reach 2.5; limit 1.4 holds
         world.command_joint_velocities(np.array([0.0, 0.0, 0.0, 0.0, 2.5, 0.0]))
         world.step_frame()
     q, qdot, upper = world.robot.q, world.robot.qdot, world.model.upper
