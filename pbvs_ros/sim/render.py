@@ -34,6 +34,8 @@ FAR = 100.0
 WINDOW_MARGIN = 2  # pixels around each LED's projected bounding box
 # optical frame -> OpenGL eye frame: pi about x
 GL_M_C = np.diag([1.0, -1.0, -1.0, 1.0])
+# the 8 corners of the cube [-1, 1]^3, (8, 3): scaled by an LED's radius, they bound its sphere
+UNIT_CUBE_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
 
 
 def opengl_projection(intrinsics: CameraIntrinsics, near: float = NEAR, far: float = FAR) -> np.ndarray:
@@ -86,7 +88,7 @@ def led_window(intrinsics: CameraIntrinsics, c_centre: np.ndarray, radius: float
     The sphere lies inside its bounding cube; the cube's 8 corners project around the image of the
     sphere whenever the cube is in front of the near plane.
     """
-    corners = c_centre + radius * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    corners = c_centre + radius * UNIT_CUBE_CORNERS
     if np.any(corners[:, 2] <= NEAR):
         return None
     u, v = project(intrinsics, corners).T

@@ -2,8 +2,10 @@
 
 The paper's convergence proofs assume a perfect robot; so does this one. Joint positions are
 integrated kinematically at each physics substep with the commanded velocity after the URDF
-limits (no motor dynamics), and mirrored into a PyBullet body (resetJointState) so that the
-PyBullet world always holds the robot where it is. Commands:
+limits (no motor dynamics), and mirrored into a PyBullet body (resetJointState) once per frame
+(`mirror`, called by World.step_frame), so that the PyBullet world holds the robot where it is
+at every frame. Nothing reads the body between substeps: rendering and ground truth use the
+model's FK of q, and the LEDs live in the renderer's own PyBullet client. Commands:
 
 - joint velocities (N,) in `joint_names` order: each axis saturates at its velocity limit, as
   a drive does; a joint at a position limit stops there.
@@ -50,7 +52,7 @@ class SimulatedRobot:
             for j in range(pybullet.getNumJoints(self._body, physicsClientId=client))
         }
         self._indices = [names[name] for name in model.joint_names]
-        self._mirror()
+        self.mirror()
 
     @property
     def joint_names(self) -> list[str]:
@@ -78,7 +80,10 @@ class SimulatedRobot:
         return self.model.joint_velocities(q, command.values)
 
     def step(self, command: Command | None, h: float) -> None:
-        """Advance by one physics substep of h [s] under `command` (None: hold still)."""
+        """Advance by one physics substep of h [s] under `command` (None: hold still).
+
+        The PyBullet body is not updated: call `mirror` once the substeps of a frame are done.
+        """
         if command is None or command.kind == "joint":
             q_new = self.q + h * self.joint_rates(command, self.q)
         else:
@@ -90,8 +95,8 @@ class SimulatedRobot:
         q_new = self.model.clamp_positions(q_new)
         self.qdot = (q_new - self.q) / h
         self.q = q_new
-        self._mirror()
 
-    def _mirror(self) -> None:
+    def mirror(self) -> None:
+        """Put the PyBullet body at the current joint state (q, qdot)."""
         for index, q, qdot in zip(self._indices, self.q, self.qdot):
             pybullet.resetJointState(self._body, index, float(q), float(qdot), physicsClientId=self._client)

@@ -20,9 +20,6 @@ from pbvs_ros.sim.render import LedScene, expose
 from pbvs_ros.sim.robot import Command, SimulatedRobot
 from pbvs_ros.target import TargetModel
 
-# how far the robot's start may be from the scenario's initial pose (FK check of the IK) [m, rad]
-PLACEMENT_TOLERANCE = 1e-6
-
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -45,15 +42,13 @@ def initial_placement(model: RobotModel, c_M_o: np.ndarray, w_M_o: np.ndarray | 
     """(w_M_o, q0): the target pose in the world and joint positions that see it at c_M_o (4, 4).
 
     With no w_M_o the target is put where the camera at the robot's home sees it at c_M_o;
-    otherwise inverse kinematics finds q0 with forward(q0) = w_M_o c_M_o^-1.
+    otherwise inverse kinematics finds q0 with forward(q0) = w_M_o c_M_o^-1 (it raises ValueError
+    unless its residual twist is below 1e-9, so q0 sees the target at c_M_o to ~1e-9 m and rad).
     """
     if w_M_o is None:
         return model.forward(model.home) @ c_M_o, model.home.copy()
     w_M_c = w_M_o @ se3.inverse(c_M_o)
     q0 = inverse_kinematics(model, w_M_c, model.home, tolerance=1e-12)
-    translation, rotation = se3.pose_error(model.forward(q0), w_M_c)
-    if translation > PLACEMENT_TOLERANCE or rotation > PLACEMENT_TOLERANCE:
-        raise ValueError(f"IK placement off by {translation:.3g} m, {rotation:.3g} rad")
     return np.array(w_M_o, float), q0
 
 
@@ -131,4 +126,5 @@ class World:
             if command is not None and t - command.received >= self.command_timeout - 1e-12:
                 command = self.command = None
             self.robot.step(command, h)
+        self.robot.mirror()  # the PyBullet body holds the state of the new frame
         self.frame += 1
