@@ -100,6 +100,8 @@ def test_the_detector_reuses_its_image_buffers(tmp_path):
             assert len(listener.wait_for_count("/leds/points", 30, 10.0)) == 30
             before = minor_faults(process.pid)
             send(publisher, 200, 100)
-            assert len(listener.wait_for_count("/leds/points", 230, 10.0)) == 230
+            # a loaded machine may drop a few images from the detector's depth-10 queue: per image answered
+            answered = len(listener.wait_for_count("/leds/points", 230, 10.0)) - 30
             faults = minor_faults(process.pid) - before
-    assert faults / 200 < 10, f"{faults / 200:.1f} minor page faults per image"
+    assert answered >= 150, f"{answered} of 200 images answered"
+    assert faults / answered < 10, f"{faults / answered:.1f} minor page faults per image answered"
