@@ -20,11 +20,6 @@ def skew(w: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def vee(W: np.ndarray) -> np.ndarray:
-    """Inverse of skew: the vector of a skew-symmetric (3, 3) matrix."""
-    return np.array([W[2, 1], W[0, 2], W[1, 0]])
-
-
 def transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """The (4, 4) homogeneous matrix [[R, t], [0, 1]]."""
     M = np.eye(4)

@@ -19,7 +19,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import graph, scenario
+from pbvs_ros import graph, laws, scenario
 from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
 from pbvs_ros.nodes._ros import twist_to_array
 
@@ -56,7 +56,7 @@ def commands_within_limits(commands: list[TwistStamped]) -> None:
     for msg in commands:
         c_T = twist_to_array(msg.twist)
         assert np.all(np.isfinite(c_T))
-        assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= 1.99 + 1e-9
+        assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= laws.DEFAULT_MAX_ANGULAR_SPEED + 1e-9
 
 
 @pytest.mark.parametrize("theta_x", scenario.load("paper-exp").theta_x_deg)

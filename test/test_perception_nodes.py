@@ -11,9 +11,10 @@ from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rosproc import listening, running_node
 from sensor_msgs.msg import CameraInfo, Image
+from test_labelling import pinhole
 from test_leds import render_discs
 
-from pbvs_ros import camera, scenario, se3
+from pbvs_ros import scenario, se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.leds import detect
 from pbvs_ros.nodes._ros import pose_to_matrix
@@ -26,12 +27,6 @@ MODEL = TargetModel.default()
 FRAME = "camera_optical_frame"
 INITIAL = scenario.load("paper-exp").c_M_o  # the paper's initial pose
 
-
-def pinhole(c_M_o, points=None):
-    """Pixels (N, 2) and depths (N,) of model points at c_M_o: the camera model, not posit.reprojection."""
-    points = MODEL.points if points is None else points
-    c_points = points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
-    return camera.project(CAMERA, c_points), c_points[:, 2]
 
 
 def stamp(k: int) -> Time:

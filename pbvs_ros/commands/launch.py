@@ -83,9 +83,10 @@ class GraphRun:
     def __init__(self, spec: graph.RunSpec, log_dir: Path, *,
                  translation_tolerance: float = 1e-3, rotation_tolerance: float = np.deg2rad(0.2),
                  on_node=None) -> None:
+        from pbvs_ros.nodes._ros import transform_param  # rclpy: imported when a run starts, not with the CLI
+
         self.params = graph.node_parameters(spec)
-        controller = self.params["controller"]
-        cd_M_o = se3.transform(se3.so3_exp(controller["desired.rotation"]), controller["desired.translation"])
+        cd_M_o = transform_param(self.params["controller"], "desired")
         self.progress = Progress(cd_M_o, translation_tolerance, rotation_tolerance)
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)

@@ -80,6 +80,9 @@ def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
     return {p.name: node.get_parameter(p.name).value for p in params}
 
 
+# the frame of the camera's images, poses and twists (DESIGN.md)
+CAMERA_FRAME = "camera_optical_frame"
+
 EXECUTORS = ("events", "single_threaded")
 # the longest a spin_once waits before the loop looks at rclpy.ok() again [s]
 SPIN_SLICE = 0.5

@@ -23,6 +23,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros import laws, se3
 from pbvs_ros.kinematics import RobotModel
 from pbvs_ros.nodes._ros import (
+    CAMERA_FRAME,
     Param,
     array_to_twist,
     declare,
@@ -34,7 +35,6 @@ from pbvs_ros.nodes._ros import (
 )
 
 OUTPUTS = ("twist", "joint_velocity")
-CAMERA_FRAME = "camera_optical_frame"
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS),

@@ -26,11 +26,10 @@ from sensor_msgs.msg import CameraInfo
 
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.labelling import LabellingConfig, LedLabeller
-from pbvs_ros.nodes._ros import Param, declare, main_for, matrix_to_pose
+from pbvs_ros.nodes._ros import CAMERA_FRAME, Param, declare, main_for, matrix_to_pose
 from pbvs_ros.posit import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, METHODS, PoseEstimator
 from pbvs_ros.target import TargetModel
 
-CAMERA_FRAME = "camera_optical_frame"
 _TARGET = TargetModel.default()
 _LABELLING = LabellingConfig()
 PARAMS = [

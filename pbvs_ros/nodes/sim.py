@@ -43,6 +43,7 @@ from pbvs_ros import se3
 from pbvs_ros.camera import CameraIntrinsics
 from pbvs_ros.kinematics import ROBOTS
 from pbvs_ros.nodes._ros import (
+    CAMERA_FRAME,
     Param,
     declare,
     finite_vector,
@@ -56,7 +57,6 @@ from pbvs_ros.nodes._ros import (
 from pbvs_ros.sim.world import World, WorldConfig
 from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
-CAMERA_FRAME = "camera_optical_frame"
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
@@ -100,7 +100,7 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
     w_M_o = None
     if values["target.placement"] == "world_pose":
         pose = finite_vector(values["target.world_pose"], 6, "target.world_pose")
-        w_M_o = se3.transform(se3.so3_exp(pose[3:]), pose[:3])
+        w_M_o = se3.pose_from_signal(pose)  # x y z, rotation vector: the signal's layout
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
     return WorldConfig(
