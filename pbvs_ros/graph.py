@@ -55,6 +55,7 @@ class RunSpec:
     record: str | None = None  # bag directory: a recorder of every topic runs too
     record_compression: str = "none"  # MCAP chunk compression of that bag: none | zstd
     monitor: bool = True  # `pbvs launch`'s ground-truth monitor reads /sim/target_pose_true (ros2 launch has none)
+    extra_readers: tuple[str, ...] = ()  # TOPIC@NODE subscriptions frame 0 also waits for (a test's, a bench's)
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -83,7 +84,7 @@ def startup_readers(spec: RunSpec) -> list[str]:
     readers = {topic: list(GRAPH_READERS[topic]) + ([RECORDER_NODE] if spec.record else []) for topic in topics}
     if spec.monitor:
         readers["/sim/target_pose_true"].append(MONITOR_NODE)
-    return [f"{topic}@{node}" for topic, nodes in readers.items() for node in nodes]
+    return [f"{topic}@{node}" for topic, nodes in readers.items() for node in nodes] + list(spec.extra_readers)
 
 
 def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:

@@ -82,9 +82,9 @@ def test_launch_record_holds_every_message_of_every_frame(tmp_path):
     # pipeline and waits until the recorder's counts settle before stopping it. A long lockstep
     # timeout: on a loaded machine a late answer still answers its frame.
     sim = {"max_frames": FRAMES, "lockstep_timeout": 10.0}
-    spec = graph.RunSpec(law="screw", theta_x_deg=15.0, record=str(out), overrides={"sim": sim})
     # frame 0 also waits for the monitor node's own subscriptions to the answers
-    sim["startup_readers"] = graph.startup_readers(spec) + [f"{topic}@{graph.MONITOR_NODE}" for topic in ANSWERS]
+    monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in ANSWERS)
+    spec = graph.RunSpec(law="screw", theta_x_deg=15.0, record=str(out), overrides={"sim": sim}, extra_readers=monitor)
     with GraphRun(spec, tmp_path / "logs", on_node=listen) as run:
         process = run.processes.running["sim"]
         assert run.wait_until(lambda: process.poll() is not None, timeout=90), "the sim did not finish its frames"

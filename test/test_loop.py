@@ -4,7 +4,6 @@ Every figure is measured on the simulator's ground truth (/sim/target_pose_true)
 estimate the controller sees; the paper: convergence within about 200 iterations, camera speeds
 under 1 m/s and 114 deg/s.
 """
-import dataclasses
 import json
 import signal
 import subprocess
@@ -35,9 +34,7 @@ LISTENER = "test_listener"  # the node name of rosproc's Listener
 def heard_by_listener(**fields) -> graph.RunSpec:
     """The run of `fields` whose frame 0 also waits for the test listener's /cmd_twist subscription,
     so that the listener hears every command, the first (fastest) ones included."""
-    spec = graph.RunSpec(**fields)
-    readers = graph.startup_readers(spec) + [f"/cmd_twist@{LISTENER}"]
-    return dataclasses.replace(spec, overrides={"sim": {"startup_readers": readers}})
+    return graph.RunSpec(**fields, extra_readers=(f"/cmd_twist@{LISTENER}",))
 
 
 def assert_converged_within_limits(run: GraphRun, status: int, iterations: int = 200) -> dict:

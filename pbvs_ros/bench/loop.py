@@ -124,9 +124,8 @@ def run(args: argparse.Namespace) -> dict:
             node.create_subscription(PoseStamped, "/target/pose", recorder("pose", lambda m: key(m.header.stamp)), qos)
 
     # frame 0 also waits for this process's own image and command subscriptions
-    monitor = [f"{topic}@{graph.MONITOR_NODE}" for topic in ("/camera/image_raw", "/cmd_twist")]
-    readers = graph.startup_readers(graph.RunSpec()) + monitor
-    spec = graph.RunSpec(law=args.law, overrides={"sim": {"startup_readers": readers}})
+    monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in ("/camera/image_raw", "/cmd_twist"))
+    spec = graph.RunSpec(law=args.law, extra_readers=monitor)
     warmup = 10
     with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
         assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
