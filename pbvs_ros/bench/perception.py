@@ -92,8 +92,8 @@ def run(args: argparse.Namespace) -> dict:
         times["posit_lm"] += time_call(lambda: estimator.estimate(uv, camera, "posit_lm"), args.repeats)
         # the bare OpenCV call (no reprojection RMS, which POSIT's time includes)
         times["sqpnp"] += time_call(lambda: cv2.solvePnP(model.points, uv, K, None, flags=cv2.SOLVEPNP_SQPNP), args.repeats)
-        try:
-            sqpnp(model.points, uv, camera)
+        try:  # a failure: no pose, or one off the truth (the noise-free image has one exact pose)
+            sqpnp_failures += se3.pose_error(c_M_o, sqpnp(model.points, uv, camera).c_M_o)[1] > 1e-6
         except PoseError:
             sqpnp_failures += 1
         iterations.append(posit.estimate(uv, camera).iterations)
