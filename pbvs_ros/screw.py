@@ -36,15 +36,21 @@ class Screw:
 
 def screw_from_transform(M: np.ndarray) -> Screw:
     """The screw of a (4, 4) rigid transform, theta in [0, pi] (Figure 7)."""
-    xi = se3.se3_log(M)
+    return screw_of_twist(se3.se3_log(M))
+
+
+def screw_of_twist(xi: np.ndarray) -> Screw:
+    """The screw of the twist xi = log(M), (6,) linear first."""
     v, w = xi[:3], xi[3:]
     theta = float(np.linalg.norm(w))
     if theta < _TINY_ANGLE:
-        mu = float(np.linalg.norm(v))
         largest = float(np.abs(v).max())
-        # scaled first: a subnormal v would lose digits in v / |v|
-        direction = v / largest / np.linalg.norm(v / largest) if largest > 0.0 else np.array([0.0, 0.0, 1.0])
-        return Screw(direction, np.zeros(3), 0.0, mu)
+        if not largest > 0.0:
+            return Screw(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0, 0.0)
+        # scaled first: a subnormal v would lose digits in v / |v|, and |v| itself would underflow
+        scaled = v / largest
+        length = float(np.linalg.norm(scaled))
+        return Screw(scaled / length, np.zeros(3), 0.0, largest * length)
     direction = w / theta
     # twist (v, w) of a screw: v = -w x p + (mu/theta) w, with p on the axis and p . w = 0
     return Screw(direction, np.cross(w, v) / theta**2, theta, float(direction @ v))
@@ -67,7 +73,8 @@ def transform_from_screw(screw: Screw) -> np.ndarray:
 
 def screw_power(M: np.ndarray, lam: float) -> np.ndarray:
     """M^lambda through the screw representation: same axis, lambda theta and lambda mu (Figure 7)."""
-    screw = screw_from_transform(M)
+    xi = se3.se3_log(M)
+    screw = screw_of_twist(xi)
     if screw.theta < _SMALL_ANGLE:
-        return se3.se3_exp(lam * se3.se3_log(M))
+        return se3.se3_exp(lam * xi)
     return transform_from_screw(Screw(screw.direction, screw.point, lam * screw.theta, lam * screw.mu))

@@ -103,3 +103,11 @@ def test_screw_of_tiny_translation_has_a_unit_axis(scale):
     screw = screw_from_transform(se3.transform(np.eye(3), t))
     assert abs(np.linalg.norm(screw.direction) - 1.0) < 1e-15
     assert screw.theta == 0.0
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-9])
+def test_screw_of_tiny_translation_keeps_its_length(scale):
+    # |t| below ~1e-154 underflows when squared: mu must still be |t|
+    t = np.array([3.0, 1.0, -2.0]) * scale
+    screw = screw_from_transform(se3.transform(np.eye(3), t))
+    np.testing.assert_allclose(screw.mu * screw.direction, t, rtol=1e-12, atol=0)
