@@ -20,10 +20,13 @@ The paper's low-level processing is "a simple barycenter computation for each of
    `pixels` is the count above threshold, which the area limits use.
 6. Flags: `touches_border` (the barycenter of a cut LED is biased), `saturated` (a plateau at the
    maximum value), `merged` (the blob's second moments are elongated beyond a disc's, so probably
-   two LEDs touching). A consumer should not use flagged blobs as LED centres.
+   two LEDs touching). A consumer should not use flagged blobs (`flagged`: touching the border or
+   merged) as LED centres; `saturated` is reported, not filtered (a saturated disc's barycenter
+   stays its centre, only its equivalent area is low).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -139,6 +142,12 @@ def elongation(mu20: float, mu11: float, mu02: float) -> float:
     return math.sqrt((mean + spread) / max(mean - spread, 1e-12))
 
 
+@functools.lru_cache(maxsize=None)
+def _square_kernel(margin: int) -> np.ndarray:
+    """The (2 margin + 1)^2 dilation kernel of the ring, built once per margin."""
+    return np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
+
+
 def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box: tuple[int, int, int, int],
                  background: float, config: DetectorConfig) -> Blob | None:
     """The Blob of one contour, or None if its area is outside the limits."""
@@ -156,11 +165,10 @@ def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box:
     if not config.min_area <= pixels <= config.max_area:
         return None
     window = gray[y0:y1, x0:x1]
-    ring = cv2.dilate(own, np.ones((2 * m + 1, 2 * m + 1), np.uint8)) if m else own
+    ring = cv2.dilate(own, _square_kernel(m)) if m else own
     is_own = own > 0
     others = in_blobs & ~is_own
-    weights = np.where((ring > 0) & ~others, np.maximum(window - np.float32(background), 0.0), 0.0)
-    weights = weights.astype(np.float32)
+    weights = np.where((ring > 0) & ~others, np.maximum(window - np.float32(background), 0.0), 0.0)  # float32
     if not weights.sum() > 0.0:
         return None
     u, v, moments, total = barycenter(weights)
