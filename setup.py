@@ -20,7 +20,6 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
         (f"share/{PACKAGE}/urdf", glob("urdf/*")),
     ],
-    package_data={PACKAGE: ["data/*"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="pbvs_ros developers",

@@ -18,6 +18,8 @@ import yaml
 from pbvs_ros import scenario as scenarios
 
 NODES = ("sim", "led_detector", "pose_estimator", "controller")
+# the nodes but the sim, in the order a run starts them before it (the last reader of a hop first)
+PIPELINE_NODES = tuple(reversed(NODES[1:]))
 
 
 SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim/target_pose_true")
@@ -170,10 +172,9 @@ class Processes:
         process = self.running.pop(name, None)
         return None if process is None else stop_process(process, timeout)
 
-    def stop_all(self, order: list[str] | None = None) -> None:
-        for name in order or list(reversed(list(self.running))):
-            self.stop(name)
-        for name in list(self.running):
+    def stop_all(self) -> None:
+        """Every process, the last started first (a recorder started before the graph stops last)."""
+        for name in reversed(list(self.running)):
             self.stop(name)
 
 

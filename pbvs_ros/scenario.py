@@ -1,9 +1,8 @@
 """Scenarios (config/scenarios/*.yaml): initial and desired c_M_o of the paper's runs."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import yaml
@@ -31,7 +30,6 @@ class Scenario:
     initial_signal: np.ndarray
     desired_signal: np.ndarray
     theta_x_deg: tuple[float, ...] = ()
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def c_M_o(self) -> np.ndarray:
@@ -61,7 +59,6 @@ def load(name_or_path: str) -> Scenario:
         raise ValueError(f"unknown scenario {name_or_path!r}: choose one of {available()} or give a YAML path")
     data = yaml.safe_load(path.read_text())
     signal = lambda pose: np.array([*pose["translation"], *pose["rotation"]], dtype=float)  # noqa: E731
-    known = {"name", "description", "dt", "max_iterations", "initial", "desired", "theta_x_deg"}
     return Scenario(
         name=data.get("name", path.stem),
         dt=float(data["dt"]),
@@ -69,5 +66,4 @@ def load(name_or_path: str) -> Scenario:
         initial_signal=signal(data["initial"]),
         desired_signal=signal(data["desired"]),
         theta_x_deg=tuple(data.get("theta_x_deg", ())),
-        extra={k: v for k, v in data.items() if k not in known},
     )

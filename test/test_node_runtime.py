@@ -18,7 +18,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 
 from pbvs_ros import graph
-from pbvs_ros.bench.loop import cpu_seconds
+from pbvs_ros.bench.loop import cpu_seconds, proc_stat
 from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
 from pbvs_ros.nodes._ros import make_executor
 
@@ -74,7 +74,7 @@ def test_loop_converges_on_the_single_threaded_executor(tmp_path, monkeypatch):
 
 def minor_faults(pid: int) -> int:
     """Minor page faults of a process so far, from /proc (field 10 of stat)."""
-    return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[7])
+    return int(proc_stat(pid)[7])
 
 
 @pytest.mark.dds

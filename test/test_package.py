@@ -49,8 +49,9 @@ def test_installed_pbvs_command_runs(colcon_install: Path):
     assert "kinematic" in result.stdout
 
 
-def test_launch_file_starts_the_graph_nodes_with_the_run_parameters():
-    # `launch` is not installable here: check the file compiles and names only installed nodes
+def test_launch_file_parses_and_takes_its_parameters_from_the_graph_module():
+    # `launch` is not installable here: only the file's structure is checked; what the processes
+    # do with those parameters is test_bag_loop's launch-file test
     import ast
 
     from pbvs_ros import graph

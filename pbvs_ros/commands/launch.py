@@ -129,7 +129,7 @@ class GraphRun:
         if self.record:
             self.processes.start("recorder", graph.recorder_argv(self.record, self.record_compression), self.log_dir / "recorder.log")
         # the sim last, so that the pipeline is listening when frame 0 is rendered
-        for name in ("controller", "pose_estimator", "led_detector"):
+        for name in graph.PIPELINE_NODES:
             self.start_node(name, run_params)
         if self.record and not self.wait_until(self.recorder_subscribed, timeout=RECORDER_TIMEOUT):
             print(f"pbvs launch: the recorder has not subscribed to {', '.join(self.unrecorded())} yet; "
@@ -149,7 +149,7 @@ class GraphRun:
         from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
         topics = set(graph.PIPELINE_TOPICS)
-        for name in ("controller", "pose_estimator", "led_detector"):
+        for name in graph.PIPELINE_NODES:
             try:
                 topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, "/"))
             except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
@@ -256,13 +256,13 @@ class GraphRun:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            for name in ("sim", "led_detector", "pose_estimator", "controller"):
+            for name in graph.NODES:  # the sim first: no frame is left unanswered
                 self.processes.stop(name)
             if "recorder" in self.processes.running:
                 self.drain_recorder()
         finally:
             # whatever failed above, no process of the run outlives it
-            self.processes.stop_all(["recorder"])
+            self.processes.stop_all()
         self._spinning = False
         self._thread.join(2.0)
         self._executor.remove_node(self.node)
