@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pbvs_ros import se3
+from pbvs_ros.control import se3
 
 
 def config_dir() -> Path:

@@ -24,8 +24,8 @@ from rosbags.typesys import Stores, get_typestore
 import rosproc
 from test_recorder_player import wait_recorded
 from pbvs_ros import bag, exit_status, graph
-from pbvs_ros.commands.launch import GraphRun
-from pbvs_ros.nodes._ros import pose_to_matrix
+from pbvs_ros.msgconv import pose_to_matrix
+from pbvs_ros.run import GraphRun
 
 pytestmark = pytest.mark.dds
 JAZZY = get_typestore(Stores.ROS2_JAZZY)

@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pbvs_ros.camera import CameraIntrinsics, camera_matrix_intrinsics, lens_distortion, undistort_points
+from pbvs_ros.perception.camera import CameraIntrinsics, camera_matrix_intrinsics, lens_distortion, undistort_points
 
 CAMERA = CameraIntrinsics()
 PINHOLE_MODELS = ("plumb_bob", "rational_polynomial")

@@ -17,9 +17,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from pbvs_ros import exit_status, laws, se3
-from pbvs_ros.kinematics import RobotModel
-from pbvs_ros.nodes._ros import matrix_to_pose, twist_to_array
+from pbvs_ros import exit_status
+
+from pbvs_ros.control import laws, se3
+from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
+from pbvs_ros.robot.kinematics import RobotModel
 
 from rosproc import listening, running_node, ROOT
 

@@ -21,8 +21,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros.kinematics import RobotModel
-from pbvs_ros.nodes._ros import twist_to_array
+from pbvs_ros.msgconv import twist_to_array
+from pbvs_ros.robot.kinematics import RobotModel
 from rosproc import ROOT, Listener, listening, running_node, stop
 from test_controller_node import C_M_O, RELIABLE, expected_twist, pose_msg, stamp_ns
 

@@ -1,7 +1,7 @@
 """The controller's freshness rules on a pose's stamp and frame, without DDS."""
 import pytest
 
-from pbvs_ros.freshness import Freshness
+from pbvs_ros.control.freshness import Freshness
 
 FRAME = "camera_optical_frame"
 S = 1_000_000_000

@@ -24,9 +24,10 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from pbvs_ros import se3
-from pbvs_ros.kinematics import ROBOTS, RobotModel
-from pbvs_ros.nodes._ros import array_to_twist, matrix_to_pose, pose_to_matrix, twist_to_array
+from pbvs_ros.control import se3
+from pbvs_ros.msgconv import array_to_twist, matrix_to_pose, pose_to_matrix, twist_to_array
+from pbvs_ros.robot.kinematics import RobotModel
+from pbvs_ros.robot.urdf import ROBOTS
 from rosproc import listening, running_node
 from test_perception_nodes import CAMERA, INITIAL, MODEL, camera_info
 from test_labelling import pinhole

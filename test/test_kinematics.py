@@ -3,18 +3,9 @@ import numpy as np
 import pybullet
 import pytest
 
-from pbvs_ros import se3
-from pbvs_ros.kinematics import (
-    ROBOTS,
-    RobotModel,
-    condition_number,
-    damped_least_squares,
-    inverse_kinematics,
-    position_limit_scale,
-    robot_spec,
-    scale_to_limits,
-    singularity_scale,
-)
+from pbvs_ros.control import se3
+from pbvs_ros.robot.kinematics import RobotModel, condition_number, damped_least_squares, inverse_kinematics, position_limit_scale, scale_to_limits, singularity_scale
+from pbvs_ros.robot.urdf import ROBOTS, robot_spec
 
 ROBOT_NAMES = sorted(ROBOTS)
 

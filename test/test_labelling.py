@@ -3,11 +3,15 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from pbvs_ros import camera, scenario, se3
-from pbvs_ros.camera import CameraIntrinsics
-from pbvs_ros.labelling import (LabellingConfig, LedLabeller, nearest_assignment, predicted_pose,
+from pbvs_ros import scenario
+
+from pbvs_ros.control import se3
+
+from pbvs_ros.perception import camera
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception.labelling import (LabellingConfig, LedLabeller, nearest_assignment, predicted_pose,
                                 size_chi2)
-from pbvs_ros.target import TargetModel
+from pbvs_ros.perception.target import TargetModel
 
 CAMERA = CameraIntrinsics()
 MODEL = TargetModel.default()
@@ -264,7 +268,7 @@ def led_scene():
 @pytest.mark.parametrize("axis, degrees", [((1, 0, 0), 15.0), ((1, 0, 0), -20.0), ((1, 1, 0), 60.0)])
 def test_labels_never_flip_on_simulator_images_detected_by_leds(led_scene, axis, degrees):
     # the simulator's renderer (camera at the world origin) -> leds.detect -> labelling, with noise
-    from pbvs_ros.leds import detect
+    from pbvs_ros.perception.leds import detect
     from pbvs_ros.sim.render import expose
 
     rng = np.random.default_rng(12)

@@ -4,9 +4,11 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from pbvs_ros import laws, scenario, se3
-from pbvs_ros.kinematic import move_camera, run_loop
-from pbvs_ros.screw import screw_from_transform, screw_power
+from pbvs_ros import scenario
+
+from pbvs_ros.control import laws, se3
+from pbvs_ros.control.closed_loop import move_camera, run_loop
+from pbvs_ros.control.screw import screw_from_transform, screw_power
 
 UNLIMITED = laws.SpeedLimits(linear=1e9, angular=1e9)
 PAPER_EXP = scenario.load("paper-exp")

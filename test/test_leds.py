@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pbvs_ros.leds import DetectorConfig, detect, detect_image, gray_image
+from pbvs_ros.perception.leds import DetectorConfig, detect, detect_image, gray_image
 
 SHAPE = (480, 640)
 

@@ -20,10 +20,12 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import exit_status, graph, laws, scenario
-from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
+from pbvs_ros import exit_status, graph, scenario
+
+from pbvs_ros.control import laws
 from pbvs_ros.graph import stop_process
-from pbvs_ros.nodes._ros import twist_to_array
+from pbvs_ros.msgconv import twist_to_array
+from pbvs_ros.run import EXIT_CONVERGED, GraphRun
 
 from rosproc import ROOT, child_processes, listening, stop
 

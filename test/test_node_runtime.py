@@ -22,8 +22,8 @@ from rclpy.experimental import EventsExecutor
 
 from pbvs_ros import graph
 from pbvs_ros.bench.loop import cpu_seconds, proc_stat
-from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
 from pbvs_ros.nodes._ros import make_executor
+from pbvs_ros.run import EXIT_CONVERGED, GraphRun
 
 from rosproc import ROOT, listening, node_command, running_node, stop
 

@@ -14,11 +14,13 @@ from sensor_msgs.msg import CameraInfo, Image
 from test_labelling import pinhole
 from test_leds import render_discs
 
-from pbvs_ros import scenario, se3
-from pbvs_ros.camera import CameraIntrinsics
-from pbvs_ros.leds import detect
-from pbvs_ros.nodes._ros import pose_to_matrix
-from pbvs_ros.target import TargetModel
+from pbvs_ros import scenario
+
+from pbvs_ros.control import se3
+from pbvs_ros.msgconv import pose_to_matrix
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception.leds import detect
+from pbvs_ros.perception.target import TargetModel
 
 pytestmark = pytest.mark.dds
 

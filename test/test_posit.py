@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics, project
-from pbvs_ros.posit import Posit, PoseError, PoseEstimator, object_matrix, object_vectors
-from pbvs_ros.target import TargetModel, regular_tetrahedron
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics, project
+from pbvs_ros.perception.posit import Posit, PoseError, PoseEstimator, object_matrix, object_vectors
+from pbvs_ros.perception.target import TargetModel, regular_tetrahedron
 
 CAMERA = CameraIntrinsics()
 MODEL = regular_tetrahedron()

@@ -5,8 +5,8 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 from scipy.linalg import expm, logm
 
-from pbvs_ros import se3
-from pbvs_ros.screw import Screw, screw_from_transform, screw_power, screw_translation, transform_from_screw
+from pbvs_ros.control import se3
+from pbvs_ros.control.screw import Screw, screw_from_transform, screw_power, screw_translation, transform_from_screw
 
 unit = st.floats(-1.0, 1.0, allow_nan=False)
 vectors = st.tuples(unit, unit, unit).map(np.array)

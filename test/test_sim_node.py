@@ -9,10 +9,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import scenario, se3
-from pbvs_ros.camera import CameraIntrinsics, project
-from pbvs_ros.nodes._ros import array_to_twist, pose_to_matrix
-from pbvs_ros.target import TargetModel
+from pbvs_ros import scenario
+
+from pbvs_ros.control import se3
+from pbvs_ros.msgconv import array_to_twist, pose_to_matrix
+from pbvs_ros.perception.camera import CameraIntrinsics, project
+from pbvs_ros.perception.target import TargetModel
 from rosproc import Listener, listening, running_node
 
 pytestmark = pytest.mark.dds

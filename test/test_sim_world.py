@@ -3,12 +3,14 @@ import numpy as np
 import pybullet
 import pytest
 
-from pbvs_ros import scenario, se3
-from pbvs_ros.camera import CameraIntrinsics, project
-from pbvs_ros.kinematics import RobotModel
+from pbvs_ros import scenario
+
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics, project
+from pbvs_ros.perception.target import TargetModel
+from pbvs_ros.robot.kinematics import RobotModel
 from pbvs_ros.sim.render import LedScene, expose, opengl_projection
 from pbvs_ros.sim.world import World, WorldConfig, initial_placement
-from pbvs_ros.target import TargetModel
 
 PAPER = scenario.load("paper-exp")
 FAR_AWAY = [[50.0, 50.0, 50.0], [51.0, 50.0, 50.0], [50.0, 51.0, 50.0]]  # out of view

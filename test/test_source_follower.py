@@ -1,5 +1,5 @@
 """Following one publisher of a topic, without DDS."""
-from pbvs_ros.source_follower import SourceFollower
+from pbvs_ros.control.source_follower import SourceFollower
 
 A, B, C = b"a" * 16, b"b" * 16, b"c" * 16
 MS = 1_000_000

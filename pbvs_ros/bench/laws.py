@@ -7,9 +7,11 @@ from typing import Callable
 
 import numpy as np
 
-from pbvs_ros import laws, scenario, se3
+from pbvs_ros import scenario
+
 from pbvs_ros.commands._arguments import positive_int
-from pbvs_ros.screw import screw_power
+from pbvs_ros.control import laws, se3
+from pbvs_ros.control.screw import screw_power
 
 HELP = "time per control-law evaluation and per screw power (median over many calls)"
 

@@ -19,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import graph, laws
+from pbvs_ros import graph
+
 from pbvs_ros.commands._arguments import int_at_least
+from pbvs_ros.control import laws
 
 WARMUP_FRAMES = 10  # not measured: discovery and first allocations
 
@@ -104,7 +106,7 @@ def run(args: argparse.Namespace) -> dict:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
-    from pbvs_ros.commands.launch import GraphRun
+    from pbvs_ros.run import GraphRun
 
     from geometry_msgs.msg import PolygonStamped, PoseStamped
 

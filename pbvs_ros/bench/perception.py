@@ -19,13 +19,15 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from pbvs_ros import scenario, se3
-from pbvs_ros.camera import CameraIntrinsics
+from pbvs_ros import scenario
+
 from pbvs_ros.commands._arguments import non_negative_int, positive_int
-from pbvs_ros.labelling import LedLabeller
-from pbvs_ros.leds import detect_image
-from pbvs_ros.posit import PoseError, PoseEstimator, reprojection, sqpnp
-from pbvs_ros.target import TargetModel
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception.labelling import LedLabeller
+from pbvs_ros.perception.leds import detect_image
+from pbvs_ros.perception.posit import PoseError, PoseEstimator, reprojection, sqpnp
+from pbvs_ros.perception.target import TargetModel
 
 HELP = "LED detection, POSIT, posit_lm and OpenCV SQPnP timings (medians)"
 

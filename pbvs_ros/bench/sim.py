@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from pbvs_ros.commands._arguments import positive_float, positive_int
-from pbvs_ros.kinematics import ROBOTS
+from pbvs_ros.robot.urdf import ROBOTS
 
 HELP = "simulator speed: render time per 640x480 frame, physics step time, free-run images/s"
 

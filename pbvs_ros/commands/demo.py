@@ -13,10 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import exit_status, graph, laws
+from pbvs_ros import exit_status, graph
+
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands.kinematic import add_law_arguments, law_config, load_scenario
-from pbvs_ros.kinematic import run_loop
+from pbvs_ros.control import laws
+from pbvs_ros.control.closed_loop import run_loop
 from pbvs_ros.stopping import StopSignals
 
 HELP = "the paper's experiment (theta_x = 15 deg) with both laws: node graph and perfect robot, as tables"
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
-        from pbvs_ros.commands.launch import EXIT_CONVERGED, GraphRun
+        from pbvs_ros.run import EXIT_CONVERGED, GraphRun
 
         log_root = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-demo-"))
         summaries = []

@@ -4,11 +4,13 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from pbvs_ros import exit_status, laws, scenario
+from pbvs_ros import exit_status, scenario
+
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import finite_float, non_negative_float, non_negative_int, positive_int
 from pbvs_ros.commands._report import print_summary
-from pbvs_ros.kinematic import run_loop
+from pbvs_ros.control import laws
+from pbvs_ros.control.closed_loop import run_loop
 
 HELP = "run a control law in the kinematic closed-loop simulator (the paper's experiment or simulation)"
 

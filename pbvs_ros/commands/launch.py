@@ -9,26 +9,24 @@ SIGINT / SIGTERM (the nodes are stopped in order first; the summary is printed e
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from pbvs_ros import exit_status, graph, laws, se3
+from pbvs_ros import exit_status, graph
+
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import finite_float, non_negative_float, positive_float, positive_int
 from pbvs_ros.commands._report import print_summary
+from pbvs_ros.control import laws
+from pbvs_ros.run import GraphRun, Progress
 from pbvs_ros.stopping import StopSignals
 
 HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
 
-EXIT_CONVERGED, EXIT_NODE_DIED, EXIT_NOT_CONVERGED = exit_status.OK, exit_status.FAILURE, exit_status.NOT_CONVERGED
-RECORDER_TIMEOUT = 30.0  # [s, wall] longest wait for the recorder's subscriptions before the sim starts
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,290 +49,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-p", dest="overrides", action="append", default=[], metavar="NODE.PARAM:=VALUE", help="set a node parameter")
 
 
-class Progress:
-    """Ground-truth bookkeeping of one run: the true poses, errors, camera speeds between frames."""
-
-    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float) -> None:
-        self.cd_M_o = cd_M_o
-        self.tolerances = (translation_tolerance, rotation_tolerance)
-        self.converged_at: int | None = None
-        self.errors = (float("nan"), float("nan"))
-        self.max_linear = 0.0
-        self.max_angular = 0.0
-        self.history: list[tuple[float, np.ndarray]] = []  # (stamp [s], c_M_o) per frame received
-
-    @property
-    def frames(self) -> int:
-        return len(self.history)
-
-    def add(self, stamp: float, c_M_o: np.ndarray) -> None:
-        if self.history and stamp > self.history[-1][0]:
-            last_stamp, last_c_M_o = self.history[-1]
-            # the camera motion between frames: c_M_o' = exp(-T dt) c_M_o
-            c_T = -se3.se3_log(c_M_o @ se3.inverse(last_c_M_o)) / (stamp - last_stamp)
-            self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
-            self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
-        self.errors = se3.pose_error(c_M_o, self.cd_M_o)
-        if self.converged_at is None and self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
-            self.converged_at = self.frames
-        self.history.append((stamp, c_M_o))
-
-
-class GraphRun:
-    """One run of the graph: the node processes and a monitor of the ground truth.
-
-    The monitor node spins in a thread of its own; `progress` is updated as frames arrive.
-    Use as a context manager: the processes stop (SIGINT, then SIGKILL) when the block ends.
-    With `stop_signals` (the launcher's), a SIGINT or SIGTERM ends the start-up and `wait`.
-    """
-
-    def __init__(self, spec: graph.RunSpec, log_dir: Path, *,
-                 translation_tolerance: float = 1e-3, rotation_tolerance: float = np.deg2rad(0.2),
-                 on_node=None, stop_signals: StopSignals | None = None,
-                 before_sim: Callable[[], bool] | None = None) -> None:
-        from pbvs_ros.nodes._ros import transform_param  # rclpy: imported when a run starts, not with the CLI
-
-        self.params = graph.node_parameters(spec)
-        cd_M_o = transform_param(self.params["controller"], "desired")
-        self.progress = Progress(cd_M_o, translation_tolerance, rotation_tolerance)
-        self.log_dir = Path(log_dir)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.record = spec.record
-        self.processes = graph.Processes()
-        self.started = time.monotonic()
-        self.on_node = on_node  # called with the monitor node before any process starts
-        # waited for (at most RECORDER_TIMEOUT) before the sim starts: a caller's own reader matched, say
-        self.before_sim = before_sim
-        self.stop_signals = stop_signals
-        self.recording: dict | None = None  # {"ok", "lost", "bag"} once the recorder has stopped
-
-    def interrupted(self) -> bool:
-        return self.stop_signals is not None and self.stop_signals.received is not None
-
-    def __enter__(self) -> "GraphRun":
-        import threading
-
-        import rclpy
-        from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
-
-        from pbvs_ros.nodes._ros import keep_freed_memory, pose_to_matrix
-
-        keep_freed_memory()  # the monitor may take images (bench loop)
-        if not rclpy.ok():
-            # without rclpy's signal handlers: a Ctrl-C is a KeyboardInterrupt (or the launcher's
-            # StopSignals), and rclpy stays up for the stop, the recorder's drain included
-            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(graph.MONITOR_NODE)
-        self.node.create_subscription(
-            PoseStamped,
-            "/sim/target_pose_true",
-            lambda msg: self.progress.add(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, pose_to_matrix(msg.pose)),
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
-        )
-        if self.on_node is not None:
-            self.on_node(self.node)
-        # not the nodes' EventsExecutor: callbacks of `on_node` may take MessageInfo (bench loop),
-        # which rclpy 7.1.6's EventsExecutor refuses with a SystemError
-        self._executor = SingleThreadedExecutor()
-        self._executor.add_node(self.node)
-        self._spinning = True
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-        try:
-            self._start_processes()
-        except BaseException:
-            self.__exit__()  # no process started so far outlives a failed start
-            raise
-        self.started = time.monotonic()
-        return self
-
-    def _start_processes(self) -> None:
-        run_params = graph.write_run_params(self.params, self.log_dir / "run_params.yaml")
-        if self.record:
-            self.start_node(graph.RECORDER_NODE, run_params)
-        # the sim last, so that the pipeline is listening when frame 0 is rendered
-        for name in graph.PIPELINE_NODES:
-            self.start_node(name, run_params)
-        if self.record and not self.wait_until(self.recorder_subscribed, timeout=RECORDER_TIMEOUT) and not self.interrupted():
-            print(f"pbvs launch: the recorder has not subscribed to {', '.join(self.unrecorded())} yet; "
-                  "their first messages may be missing from the bag", file=sys.stderr)
-        if self.before_sim is not None and not self.wait_until(self.before_sim, timeout=RECORDER_TIMEOUT) and not self.interrupted():
-            print("pbvs launch: starting the sim before the caller's condition held", file=sys.stderr)
-        if not self.interrupted():
-            self.start_node("sim", run_params)
-
-    def unrecorded(self) -> list[str]:
-        """Topics of the pipeline nodes' publishers without a recorder subscription, in the graph.
-
-        The sim waits before frame 0 for the recorder on its own topics; the pipeline's
-        publishers exist before, so the run waits here, before starting the sim, until the graph
-        shows the recorder subscribed to each of them (DESIGN.md's and any further ones).
-        """
-        from rclpy.node import NodeNameNonExistentError
-        from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
-
-        topics = set(graph.PIPELINE_TOPICS)
-        for name in graph.PIPELINE_NODES:
-            try:
-                topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, "/"))
-            except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
-                pass
-        return sorted(
-            t for t in topics
-            if not topic_or_service_is_hidden(t)
-            and not any(info.node_name == graph.RECORDER_NODE for info in self.node.get_subscriptions_info_by_topic(t))
-        )
-
-    def recorder_subscribed(self) -> bool:
-        return not self.unrecorded()
-
-    def start_node(self, name: str, run_params: Path | None = None) -> None:
-        """(Re)start one node of the graph with the run's parameters."""
-        run_params = run_params or self.log_dir / "run_params.yaml"
-        self.processes.start(name, graph.node_argv(name, run_params), self.log_dir / f"{name}.log")
-
-    def _spin(self) -> None:
-        import rclpy
-
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            while self._spinning and rclpy.ok():
-                self._executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:  # rclpy was shut down under the monitor: it stops
-            pass
-
-    def wait(self, max_iterations: int, timeout: float, show_progress: bool = False) -> int:
-        """Block until converged (0), a node died (1), the iteration or wall-time limit (3), or a
-        SIGINT / SIGTERM of the launcher (130 / 143)."""
-        while True:
-            if self.interrupted():
-                return self.stop_signals.status()
-            dead = self.processes.dead()
-            if dead:
-                name, code = next(iter(dead.items()))
-                print(f"\npbvs launch: node {name} exited with {code}; see {self.log_dir / (name + '.log')}", file=sys.stderr)
-                return EXIT_NODE_DIED
-            if self.progress.converged_at is not None:
-                return EXIT_CONVERGED
-            if self.progress.frames > max_iterations or time.monotonic() - self.started > timeout:
-                return EXIT_NOT_CONVERGED
-            if show_progress:
-                translation, rotation = self.progress.errors
-                print(
-                    f"\riteration {max(self.progress.frames - 1, 0):4d}  translation error {translation * 1e3:9.3f} mm  "
-                    f"rotation error {np.degrees(rotation):7.3f} deg",
-                    end="",
-                    file=sys.stderr,
-                    flush=True,
-                )
-            time.sleep(0.05)
-
-    def wait_until(self, condition, timeout: float) -> bool:
-        """Poll `condition()` until it holds, a node dies, or `timeout` [s, wall] passes."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not self.processes.dead() and not self.interrupted():
-            if condition():
-                return True
-            time.sleep(0.01)
-        return bool(condition())
-
-    def summary(self) -> dict:
-        progress = self.progress
-        return {
-            "law": self.params["controller"]["law"],
-            "output": self.params["controller"]["output"],
-            "robot": self.params["sim"]["robot"],
-            "scenario": self.params["sim"]["scenario"],
-            "iterations": progress.converged_at if progress.converged_at is not None else max(progress.frames - 1, 0),
-            "converged": progress.converged_at is not None,
-            "final_translation_error_m": progress.errors[0],
-            "final_rotation_error_rad": progress.errors[1],
-            "max_linear_speed": progress.max_linear,
-            "max_angular_speed": progress.max_angular,
-            "wall_time_s": time.monotonic() - self.started,
-            "log_dir": str(self.log_dir),
-        }
-
-    def drain_recorder(self, settle: float = 0.3, timeout: float = 5.0) -> dict[str, int] | None:
-        """Wait until the recorder's /recorder/counts stay unchanged `settle` [s]: the messages
-        still in DDS when the nodes stopped are then in the bag before it is closed."""
-        import rclpy
-        from std_srvs.srv import Trigger
-
-        if not rclpy.ok():
-            return None
-        client = self.node.create_client(Trigger, "recorder/counts")
-        deadline = time.monotonic() + timeout
-        counts, since = None, time.monotonic()
-        try:
-            while time.monotonic() < deadline and self.processes.running["recorder"].poll() is None:
-                if not client.service_is_ready():
-                    time.sleep(0.05)
-                    continue
-                future = client.call_async(Trigger.Request())
-                while not future.done() and time.monotonic() < deadline:
-                    time.sleep(0.01)
-                if not future.done():
-                    break
-                now = json.loads(future.result().message)
-                if now != counts:
-                    counts, since = now, time.monotonic()
-                elif time.monotonic() - since >= settle:
-                    break
-                time.sleep(0.05)
-        finally:
-            self.node.destroy_client(client)
-        return counts
-
-    def recorder_status(self, timeout: float = 5.0) -> dict | None:
-        """The recorder's /recorder/status: {"ok", "lost": {topic: n}, "error"}; None without an answer."""
-        import rclpy
-        from std_srvs.srv import Trigger
-
-        if not rclpy.ok():
-            return None
-        client = self.node.create_client(Trigger, "recorder/status")
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                return None
-            future = client.call_async(Trigger.Request())
-            deadline = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            return json.loads(future.result().message) if future.done() else None
-        finally:
-            self.node.destroy_client(client)
-
-    def stop_recorder(self) -> None:
-        """Drain and stop the recorder; `recording` says whether the bag holds every message."""
-        self.drain_recorder()
-        status = self.recorder_status() if self.processes.running["recorder"].poll() is None else None
-        code = self.processes.stop("recorder")
-        lost = sum(status["lost"].values()) if status else None
-        # stopped by our SIGINT, the recorder exits 130 (pbvs_ros.exit_status); its own failure gives 1
-        stopped_cleanly = code in (exit_status.OK, exit_status.SIGINT)
-        self.recording = {"ok": bool(status and status["ok"]) and stopped_cleanly, "lost": lost, "bag": self.record}
-        if not self.recording["ok"]:
-            reason = status["error"] if status and status["error"] else f"the recorder exited with {code}"
-            print(f"\npbvs launch: recording failed: {reason}; see {self.log_dir / 'recorder.log'}", file=sys.stderr)
-
-    def __exit__(self, *exc: object) -> None:
-        try:
-            for name in graph.NODES:  # the sim first: no frame is left unanswered
-                self.processes.stop(name)
-            if "recorder" in self.processes.running:
-                self.stop_recorder()
-        finally:
-            # whatever failed above, no process of the run outlives it
-            self.processes.stop_all()
-        self._spinning = False
-        self._thread.join(2.0)
-        self._executor.remove_node(self.node)
-        self.node.destroy_node()
+def print_progress(progress: Progress) -> None:
+    """The run's current iteration and true errors, on one line of stderr rewritten in place."""
+    translation, rotation = progress.errors
+    print(
+        f"\riteration {max(progress.frames - 1, 0):4d}  translation error {translation * 1e3:9.3f} mm  "
+        f"rotation error {np.degrees(rotation):7.3f} deg",
+        end="",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
@@ -378,12 +102,13 @@ def run(args: argparse.Namespace) -> int:
     # rclpy's own handlers would shut down the monitor that the recorder's drain still needs
     with StopSignals() as stop_signals:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        status = EXIT_NOT_CONVERGED
+        status = exit_status.NOT_CONVERGED
         run = GraphRun(spec, log_dir, translation_tolerance=args.translation_tolerance,
                        rotation_tolerance=np.deg2rad(args.rotation_tolerance_deg), stop_signals=stop_signals)
         try:
             with run:
-                status = run.wait(args.max_iterations, args.timeout, show_progress=not args.json or sys.stderr.isatty())
+                status = run.wait(args.max_iterations, args.timeout,
+                                  on_progress=print_progress if not args.json or sys.stderr.isatty() else None)
         finally:
             rclpy.try_shutdown()
     print(file=sys.stderr)
@@ -391,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     if run.recording is not None:
         summary["recording"] = run.recording
         if not run.recording["ok"]:
-            status = EXIT_NODE_DIED  # a recording failed: a runtime failure whatever the loop did
+            status = exit_status.FAILURE  # a recording failed: a runtime failure whatever the loop did
     print_summary(summary, args.json)
     # a signal during the stop itself still says the run was interrupted
     return stop_signals.status(otherwise=status)

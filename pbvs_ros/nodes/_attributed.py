@@ -1,6 +1,6 @@
 """A subscription whose callback is told which publisher sent each message, and when it arrived.
 
-Why this module exists: following one publisher of a topic (pbvs_ros.source_follower) needs the
+Why this module exists: following one publisher of a topic (pbvs_ros.control.source_follower) needs the
 publisher of every message, and rclpy 7.1 (Jazzy) does not give it: its MessageInfo holds
 timestamps and sequence numbers only (the publisher gid came to rclpy later, ros2/rclpy#1465),
 and its EventsExecutor raises SystemError for callbacks that take a MessageInfo at all. rcl

@@ -1,5 +1,5 @@
-"""What every node shares: declared parameters, message <-> array conversions, the executor and
-allocator settings, a clean main()."""
+"""What every node shares: declared parameters, guarded callbacks, the executor and allocator
+settings, a clean main(). Message <-> array conversions are in `pbvs_ros.msgconv`."""
 from __future__ import annotations
 
 import ctypes
@@ -15,7 +15,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
-from geometry_msgs.msg import Pose, Twist
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.exceptions import (
@@ -28,7 +27,9 @@ from rclpy.exceptions import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from pbvs_ros import exit_status, se3
+from pbvs_ros import exit_status
+
+from pbvs_ros.control import se3
 from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.stopping import StopSignals, watch_parent
 
@@ -352,38 +353,3 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin)
         return stopped.node_status()
 
     return main
-
-
-def pose_to_matrix(pose: Pose) -> np.ndarray:
-    """(4, 4) transform of a geometry_msgs/Pose (quaternion x, y, z, w).
-
-    ValueError naming the orientation if its quaternion is far from unit norm (se3.checked_quaternion).
-    """
-    p, q = pose.position, pose.orientation
-    try:
-        quaternion = se3.checked_quaternion([q.x, q.y, q.z, q.w])
-    except ValueError as error:
-        raise ValueError(f"orientation: {error}") from None
-    return se3.transform(se3.quaternion_to_matrix(quaternion), [p.x, p.y, p.z])
-
-
-def matrix_to_pose(M: np.ndarray) -> Pose:
-    """geometry_msgs/Pose of a (4, 4) transform."""
-    pose = Pose()
-    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in M[:3, 3])
-    x, y, z, w = se3.matrix_to_quaternion(M[:3, :3])
-    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = float(x), float(y), float(z), float(w)
-    return pose
-
-
-def twist_to_array(twist: Twist) -> np.ndarray:
-    """(6,) array (vx, vy, vz, wx, wy, wz) of a geometry_msgs/Twist."""
-    return np.array([twist.linear.x, twist.linear.y, twist.linear.z, twist.angular.x, twist.angular.y, twist.angular.z])
-
-
-def array_to_twist(xi: np.ndarray) -> Twist:
-    """geometry_msgs/Twist of a (6,) array (linear first)."""
-    twist = Twist()
-    twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in xi[:3])
-    twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in xi[3:])
-    return twist

@@ -3,7 +3,7 @@
 The law (task_function | screw), its gains and the output can be changed at run time with
 `ros2 param set /controller ...`; a refused value keeps the old one and says why. Safety: one
 source (the first publisher of /target/pose heard; another only once it has sent no pose acted on
-for `pose_timeout`, pbvs_ros.source_follower); a pose that is not fresh (pbvs_ros.freshness), is
+for `pose_timeout`, pbvs_ros.control.source_follower); a pose that is not fresh (pbvs_ros.control.freshness), is
 non-finite, has a quaternion far from unit norm or is behind the camera -> zero command and a
 warning; no pose for `pose_timeout` -> zero command; a /joint_states with too few or non-finite
 positions -> zero joint command and a warning; nothing non-finite is ever published.
@@ -22,22 +22,21 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
-from pbvs_ros import laws, se3
-from pbvs_ros.freshness import Freshness
-from pbvs_ros.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
-from pbvs_ros.source_follower import SourceFollower
+from pbvs_ros.control import laws, se3
+from pbvs_ros.control.freshness import Freshness
+from pbvs_ros.control.source_follower import SourceFollower
+from pbvs_ros.robot.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
 from pbvs_ros.nodes._ros import (
     CAMERA_FRAME,
     GuardedNode,
     Param,
-    array_to_twist,
     declare,
     hand_eye,
     hand_eye_params,
     main_for,
-    pose_to_matrix,
     transform_param,
 )
+from pbvs_ros.msgconv import array_to_twist, pose_to_matrix
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 
 OUTPUTS = ("twist", "joint_velocity")

@@ -25,8 +25,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
-from pbvs_ros.leds import ENCODINGS, DetectorConfig, detect_image
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare, main_for
+from pbvs_ros.perception.leds import ENCODINGS, DetectorConfig, detect_image
 
 _DEFAULT = DetectorConfig()
 PARAMS = [

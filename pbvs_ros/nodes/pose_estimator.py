@@ -24,11 +24,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
-from pbvs_ros.camera import CameraIntrinsics, Distortion, camera_matrix_intrinsics, lens_distortion, undistort_points
-from pbvs_ros.labelling import LabellingConfig, LedLabeller
-from pbvs_ros.nodes._ros import CAMERA_FRAME, GuardedNode, Param, declare, main_for, matrix_to_pose
-from pbvs_ros.posit import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, METHODS, PoseEstimator
-from pbvs_ros.target import TargetModel
+from pbvs_ros.msgconv import matrix_to_pose
+from pbvs_ros.nodes._ros import CAMERA_FRAME, GuardedNode, Param, declare, main_for
+from pbvs_ros.perception.camera import CameraIntrinsics, Distortion, camera_matrix_intrinsics, lens_distortion, undistort_points
+from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
+from pbvs_ros.perception.posit import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, METHODS, PoseEstimator
+from pbvs_ros.perception.target import TargetModel
 
 _TARGET = TargetModel.default()
 _LABELLING = LabellingConfig()

@@ -13,7 +13,7 @@ Executes /cmd_twist (camera twist in camera_optical_frame) and /joint_velocity_c
 (joint velocities in /joint_states order); a bad command (a wrong length or frame, a non-finite
 value, or one beyond sim.world.COMMAND_BOUND) is refused with a warning and the robot holds still;
 no command for `command_timeout` of sim time stops the robot. One source per command topic
-(pbvs_ros.source_follower): the first publisher heard is followed, and commands from any other are
+(pbvs_ros.control.source_follower): the first publisher heard is followed, and commands from any other are
 ignored (with a warning naming it) until the followed one has been silent for `command_timeout`
 of sim time and of arrival time; in lockstep a twist that answers no frame is not heard.
 
@@ -42,9 +42,9 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import scenario as scenarios
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics
-from pbvs_ros.kinematics import ROBOTS
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.robot.urdf import ROBOTS
 from pbvs_ros.nodes._ros import (
     CAMERA_FRAME,
     GuardedNode,
@@ -55,14 +55,13 @@ from pbvs_ros.nodes._ros import (
     hand_eye_params,
     main_for,
     make_executor,
-    matrix_to_pose,
-    twist_to_array,
 )
+from pbvs_ros.control.source_follower import SourceFollower
+from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.nodes._throttle import ThrottledWarnings
+from pbvs_ros.perception.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 from pbvs_ros.sim.world import World, WorldConfig
-from pbvs_ros.source_follower import SourceFollower
-from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out

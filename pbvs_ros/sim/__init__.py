@@ -4,5 +4,5 @@
 - `robot`: the kinematic ("perfect") robot executing joint-velocity or camera-twist commands.
 - `world`: robot + camera + target advanced frame by frame in sim time, placed from a scenario.
 
-The robot's kinematic model itself is `pbvs_ros.kinematics`, shared with the controller.
+The robot's kinematic model itself is `pbvs_ros.robot.kinematics`, shared with the controller.
 """

@@ -25,9 +25,9 @@ from __future__ import annotations
 import numpy as np
 import pybullet
 
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics, project
-from pbvs_ros.target import TargetModel
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics, project
+from pbvs_ros.perception.target import TargetModel
 
 NEAR = 0.01  # clipping planes [m]
 FAR = 100.0

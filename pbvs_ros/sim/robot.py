@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from pbvs_ros.kinematics import RobotModel
+from pbvs_ros.robot.kinematics import RobotModel
 
 
 @dataclass(frozen=True)

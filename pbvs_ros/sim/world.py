@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet
 
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics
-from pbvs_ros.kinematics import RobotModel, inverse_kinematics
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception.target import TargetModel
+from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
 from pbvs_ros.sim.render import LedScene, expose
 from pbvs_ros.sim.robot import Command, SimulatedRobot
-from pbvs_ros.target import TargetModel
 
 # The largest command component the sim takes, in m/s and rad/s: a hundred times any catalogue
 # robot's joint limits (at most 2.5), so no real command is refused, while 1e308 is refused before

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pbvs_ros import se3
-from pbvs_ros.screw import screw_power
+from pbvs_ros.control import se3
+from pbvs_ros.control.screw import screw_power
 
 LAWS = ("task_function", "screw")
 INTERACTION_AT = ("desired", "current")

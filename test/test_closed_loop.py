@@ -6,8 +6,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from pbvs_ros import cli, exit_status, laws, scenario, se3
-from pbvs_ros.kinematic import move_camera, noisy_signal, run_loop, translation_closed_form
+from pbvs_ros import cli, exit_status, scenario
+
+from pbvs_ros.control import laws, se3
+from pbvs_ros.control.closed_loop import move_camera, noisy_signal, run_loop, translation_closed_form
 
 unit = st.floats(-2.0, 2.0, allow_nan=False)
 vectors = st.tuples(unit, unit, unit).map(np.array)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pbvs_ros import se3
+from pbvs_ros.control import se3
 
 # The axis point p = (w x v)/|w|^2 is ill-conditioned at small angles: rebuilding the translation
 # from it costs |v| eps / angle. Below _TINY_ANGLE there is no axis to speak of (a translation);

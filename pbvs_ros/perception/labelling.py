@@ -39,10 +39,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics
-from pbvs_ros.posit import METHODS, PoseError, PoseEstimate, PoseEstimator, reprojection
-from pbvs_ros.target import TargetModel
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception.posit import METHODS, PoseError, PoseEstimate, PoseEstimator, reprojection
+from pbvs_ros.perception.target import TargetModel
 
 
 @dataclass(frozen=True)

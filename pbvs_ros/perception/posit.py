@@ -29,8 +29,8 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from pbvs_ros import se3
-from pbvs_ros.camera import CameraIntrinsics, project
+from pbvs_ros.control import se3
+from pbvs_ros.perception.camera import CameraIntrinsics, project
 
 METHODS = ("posit", "posit_lm", "sqpnp")
 

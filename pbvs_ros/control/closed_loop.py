@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pbvs_ros import se3
-from pbvs_ros.laws import LawConfig, camera_twist
+from pbvs_ros.control import se3
+from pbvs_ros.control.laws import LawConfig, camera_twist
 
 
 def move_camera(c_M_o: np.ndarray, c_T: np.ndarray, dt: float) -> np.ndarray:
