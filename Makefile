@@ -38,3 +38,8 @@ sample-bag: setup
 	rm -rf bags/sample_demo
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$$$ % 200 + 1 ))} $(VENV)/bin/pbvs launch --law task_function --theta-x 15 \
 		--record bags/sample_demo --record-compression zstd
+
+# config/pbvs.yaml from every node's declared parameters (PARAMS); test_params.py checks they agree
+.PHONY: params-file
+params-file: setup
+	$(VENV)/bin/pbvs param defaults -o config/pbvs.yaml

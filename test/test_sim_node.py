@@ -225,9 +225,9 @@ def test_every_sim_parameter_is_listed_in_config_pbvs_yaml():
 
     with open(f"{ROOT}/config/pbvs.yaml") as f:
         text = f.read()
-    listed = yaml.safe_load(text)["sim"]["ros__parameters"]
+    listed = yaml.safe_load(text)["/**/sim"]["ros__parameters"]
     # the per-run ones are listed as comments ("# name: default  # unit"): a node section outranks -p
-    section = text.split("\nsim:\n", 1)[1].split("\n\n", 1)[0]
+    section = text.split("\n/**/sim:\n", 1)[1].split("\n\n", 1)[0]
     for name, value in re.findall(r"^\s*#\s*([\w.]+):\s*(\S+)\s+#", section, re.MULTILINE):
         listed[name] = yaml.safe_load(value)
     assert set(listed) == {p.name for p in PARAMS}

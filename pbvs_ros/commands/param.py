@@ -1,4 +1,8 @@
-"""`pbvs param list|get|set|describe NODE [NAME [VALUE]]`: the parameter services, like `ros2 param`."""
+"""`pbvs param list|get|set|describe NODE [NAME [VALUE]]`: the parameter services, like `ros2 param`.
+
+`pbvs param defaults [NODE] [-o FILE]`: the params file of every node's declared defaults
+(config/pbvs.yaml is its output, `make params-file`), or one node's section; no node need run.
+"""
 from __future__ import annotations
 
 import argparse
@@ -11,7 +15,7 @@ import yaml
 from pbvs_ros import exit_status
 from pbvs_ros.commands import UsageError
 
-HELP = "list, get, set or describe a running node's parameters (like `ros2 param`)"
+HELP = "list, get, set or describe a running node's parameters (like `ros2 param`); print the defaults file"
 
 TYPE_NAMES = {1: "boolean", 2: "integer", 3: "double", 4: "string", 5: "byte array", 6: "boolean array",
               7: "integer array", 8: "double array", 9: "string array"}
@@ -19,11 +23,13 @@ SCALARS = (bool, int, float, str)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("verb", choices=("list", "get", "set", "describe"))
-    parser.add_argument("node", help="node name, e.g. /controller")
+    parser.add_argument("verb", choices=("list", "get", "set", "describe", "defaults"),
+                        help="defaults: the params file of the nodes' declared defaults (config/pbvs.yaml), no node running")
+    parser.add_argument("node", nargs="?", help="node name, e.g. /controller (defaults: that node's section only)")
     parser.add_argument("name", nargs="?", help="parameter name")
     parser.add_argument("value", nargs="?", help="new value, in YAML (as `ros2 param set`): screw, 0.5, [0, 0, 0.75], true")
     parser.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the node's services")
+    parser.add_argument("-o", "--output", metavar="FILE", help="defaults: write the file there instead of printing it")
 
 
 def parse_value(text: str, name: str) -> Any:
@@ -62,7 +68,34 @@ def typed_parameter(name: str, value: Any, declared_type: int) -> Any:
     return Parameter(name, kind, value)
 
 
+def write_defaults(args: argparse.Namespace) -> int:
+    """`pbvs param defaults [NODE] [-o FILE]`."""
+    if args.name is not None:
+        raise UsageError("defaults takes at most a node name")
+    from pbvs_ros.nodes import _params_file
+
+    nodes = _params_file.NODES
+    if args.node is not None:
+        node = args.node.rsplit("/", 1)[-1]
+        if node not in nodes:
+            raise UsageError(f"defaults: unknown node {args.node!r}: one of {', '.join(nodes)}")
+        nodes = (node,)
+    text = _params_file.render(nodes)
+    if args.output is None:
+        sys.stdout.write(text)
+    else:
+        with open(args.output, "w") as stream:
+            stream.write(text)
+    return exit_status.OK
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.verb == "defaults":
+        return write_defaults(args)
+    if args.node is None:
+        raise UsageError(f"{args.verb}: a node name is required")
+    if args.output is not None:
+        raise UsageError("-o/--output is for defaults only")
     import rclpy
     from rclpy.parameter import parameter_value_to_python
     from rclpy.parameter_client import AsyncParameterClient

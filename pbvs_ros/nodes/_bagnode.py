@@ -1,5 +1,5 @@
 """What the recorder and player nodes share: a main() that finishes the bag on SIGINT and SIGTERM,
-string-array parameters, the refusal of read-only parameters, and message classes from type names.
+the refusal of read-only parameters, and message classes from type names.
 
 rclpy's own signal handling shuts the context down from inside the handler; here the handlers only
 set a flag, the executor spins in short slices, and the node is destroyed (bag finalized) in the
@@ -14,11 +14,10 @@ from typing import Callable, Sequence
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import bag, exit_status, msgdefs
@@ -35,16 +34,6 @@ def explain_read_only(result: SetParametersResult) -> SetParametersResult:
         name = result.reason[len(_RCLPY_READ_ONLY):].rstrip(".")
         result.reason = f"{name}: {READ_ONLY} to change it"
     return result
-
-
-def declare_string_array(node: Node, name: str, description: str, read_only: bool = False) -> list[str]:
-    """Declare a string-array parameter whose default is empty (rclpy cannot infer [] 's type)."""
-    descriptor = ParameterDescriptor(description=description, type=ParameterType.PARAMETER_STRING_ARRAY, read_only=read_only)
-    node.declare_parameter(name, Parameter.Type.STRING_ARRAY, descriptor)
-    try:
-        return [str(v) for v in (node.get_parameter(name).value or [])]
-    except ParameterUninitializedException:
-        return []
 
 
 def message_class(type_name: str) -> type:

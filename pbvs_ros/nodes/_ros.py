@@ -24,6 +24,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     NameValidationException,
     ParameterNotDeclaredException,
+    ParameterUninitializedException,
 )
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -35,7 +36,16 @@ from pbvs_ros.stopping import StopSignals, watch_parent
 
 @dataclass(frozen=True)
 class Param:
-    """One declared parameter: `ros2 param describe` shows `description`, its unit and range."""
+    """One declared parameter: `ros2 param describe` shows `description`, its unit and range.
+
+    [low, high] is the descriptor's range. A FloatingPointRange is closed: `open_low` / `open_high`
+    say that the node's validation refuses that end all the same (screw.lambda in ]0, 2[), and
+    the description says so. `off`: a value outside [low, high] that the node also takes, to turn
+    the feature off (max_bag_size 0: never split); the descriptor's range then reaches it.
+    `array_of`: the element type of an array whose default is empty (rclpy cannot infer it).
+    `per_run`: a value chosen per run (`pbvs launch` sets it, a user gives it with -p), so the
+    params file lists it as a comment: a node's section there would outrank a `-p`.
+    """
 
     name: str
     default: Any
@@ -44,20 +54,61 @@ class Param:
     high: float | None = None
     read_only: bool = False
     choices: Sequence[str] = field(default_factory=tuple)
+    open_low: bool = False
+    open_high: bool = False
+    off: float | None = None
+    array_of: type | None = None
+    per_run: bool = False
 
-    def descriptor(self) -> ParameterDescriptor:
+    @property
+    def ranged(self) -> bool:
+        """Whether the descriptor has a range (a number with low and high)."""
+        return self.low is not None and self.high is not None and type(self.default) in (int, float)
+
+    def interval(self) -> str:
+        """The values the node takes, in words: "[0, 255]", "]0, 2[", "0 or [1024, 100]"."""
+        if not self.ranged:
+            return ""
+        opening, closing = "]" if self.open_low else "[", "[" if self.open_high else "]"
+        text = f"{opening}{_number(self.low)}, {_number(self.high)}{closing}"
+        return text if self.off is None else f"{_number(self.off)} or {text}"
+
+    def full_description(self) -> str:
+        """The descriptor's description: the text, the choices, and the range where the descriptor's cannot say it."""
         text = self.description
         if self.choices:
-            text += f" (one of: {', '.join(self.choices)})"
-        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
-        if self.low is not None and self.high is not None:
-            if isinstance(self.default, bool):
-                pass
-            elif isinstance(self.default, int):
-                descriptor.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
-            elif isinstance(self.default, float):
-                descriptor.floating_point_range = [FloatingPointRange(from_value=self.low, to_value=self.high, step=0.0)]
+            text += f" (one of: {', '.join(c or repr(c) for c in self.choices)})"
+        if self.ranged and (self.open_low or self.open_high or self.off is not None):
+            refused = [_number(v) for v, is_open in ((self.low, self.open_low), (self.high, self.open_high)) if is_open]
+            text += f" (within {self.interval()}" + (f": {' and '.join(refused)} refused" if refused else "") + ")"
+        return text
+
+    def descriptor_range(self) -> tuple[float, float]:
+        """The descriptor's closed range: [low, high], reaching `off`."""
+        if self.off is None:
+            return self.low, self.high
+        return min(self.low, self.off), max(self.high, self.off)
+
+    def descriptor(self) -> ParameterDescriptor:
+        descriptor = ParameterDescriptor(description=self.full_description(), read_only=self.read_only)
+        if self.array_of is not None:
+            descriptor.type = ARRAY_TYPES[self.array_of].value
+        if self.ranged:
+            low, high = self.descriptor_range()
+            if isinstance(self.default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+            else:
+                descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
         return descriptor
+
+
+def _number(value: float) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
+# the parameter type of an array of each element type
+ARRAY_TYPES = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY, float: Parameter.Type.DOUBLE_ARRAY,
+               str: Parameter.Type.STRING_ARRAY}
 
 
 def interface_name(interface: type) -> str:
@@ -197,9 +248,18 @@ def hand_eye(values: dict[str, Any]) -> np.ndarray | None:
 
 
 def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
-    """Declare every parameter with its descriptor; return name -> value (overrides applied)."""
-    node.declare_parameters("", [(p.name, p.default, p.descriptor()) for p in params])
-    return {p.name: node.get_parameter(p.name).value for p in params}
+    """Declare every parameter with its descriptor; return name -> value (overrides applied).
+
+    An array with an empty default (`array_of`) is declared by its type and reads [] unless set."""
+    typed = [(p.name, ARRAY_TYPES[p.array_of] if p.array_of is not None else p.default, p.descriptor()) for p in params]
+    node.declare_parameters("", typed)
+    values = {}
+    for p in params:
+        try:
+            values[p.name] = node.get_parameter(p.name).value
+        except ParameterUninitializedException:
+            values[p.name] = list(p.default)
+    return values
 
 
 # the frame of the camera's images, poses and twists (DESIGN.md)

@@ -22,10 +22,11 @@ TYPE_NAMES = {bool: "a boolean (true or false)", int: "an integer", float: "a nu
 LIST_NAMES = {bool: "booleans", int: "integers", float: "numbers", str: "strings"}
 
 
-def element_type(default: Any) -> type:
+def element_type(param: Param) -> type:
     """The ROS type of a parameter's default, or of its elements for an array."""
-    sample = default[0] if isinstance(default, (list, tuple)) else default
-    return type(sample)
+    if param.array_of is not None:
+        return param.array_of
+    return type(param.default[0] if isinstance(param.default, (list, tuple)) else param.default)
 
 
 def checked_scalar(kind: type, value: Any, name: str) -> Any:
@@ -40,8 +41,11 @@ def checked_scalar(kind: type, value: Any, name: str) -> Any:
 
 
 def checked_value(param: Param, value: Any) -> Any:
-    """`value` as the node takes `param` at start: its type, range and choices, or ValueError naming it."""
-    kind = element_type(param.default)
+    """`value` as the node takes `param` at start: its type, range and choices, or ValueError naming it.
+
+    The range is the descriptor's (rclpy's check at declaration): open ends are the node's own
+    check's to refuse, with its reason."""
+    kind = element_type(param)
     if isinstance(param.default, (list, tuple)):
         if not isinstance(value, list):
             raise ValueError(f"{param.name} must be a list of {LIST_NAMES[kind]}, got {value!r}")
@@ -49,8 +53,10 @@ def checked_value(param: Param, value: Any) -> Any:
             raise ValueError(f"{param.name} must not be an empty list (a ROS params file cannot type it)")
         return [checked_scalar(kind, v, param.name) for v in value]
     value = checked_scalar(kind, value, param.name)
-    if param.low is not None and param.high is not None and kind in (int, float) and not param.low <= value <= param.high:
-        raise ValueError(f"{param.name} must be within [{param.low:g}, {param.high:g}], got {value!r}")
+    if param.ranged:
+        low, high = param.descriptor_range()
+        if not low <= value <= high:
+            raise ValueError(f"{param.name} must be within [{low:g}, {high:g}], got {value!r}")
     if param.choices and value not in param.choices:
         raise ValueError(f"{param.name} must be one of {', '.join(param.choices)}, got {value!r}")
     return value
@@ -73,7 +79,9 @@ def checked_values(node: str, params: Sequence[Param], values: dict[str, Any]) -
 
 
 def config_values(config: dict, node: str) -> dict[str, Any]:
-    """A node's values in a ROS params file's contents (nested keys joined by dots)."""
+    """A node's values in a ROS params file's contents (nested keys joined by dots).
+
+    Its sections keyed NODE, /NODE or /**/NODE (any namespace), in file order (a later one wins)."""
     def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
         flat = {}
         for key, value in tree.items():
@@ -83,13 +91,17 @@ def config_values(config: dict, node: str) -> dict[str, Any]:
                 flat[f"{prefix}{key}"] = value
         return flat
 
-    return flatten(((config or {}).get(node) or {}).get("ros__parameters") or {})
+    values: dict[str, Any] = {}
+    for key, section in (config or {}).items():
+        if key in (node, f"/{node}", f"/**/{node}"):
+            values.update(flatten((section or {}).get("ros__parameters") or {}))
+    return values
 
 
 def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]], Any] | None]]:
     """Per node of a run: its declared parameters and the check its constructor makes of them."""
     from pbvs_ros import bag, scenario
-    from pbvs_ros.nodes import controller, led_detector, pose_estimator, recorder, sim
+    from pbvs_ros.nodes import controller, led_detector, player, pose_estimator, recorder, sim
 
     def sim_check(values: dict[str, Any]) -> None:
         scenario.load(values["scenario"])
@@ -101,14 +113,13 @@ def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]],
         bag.check_writer_options(values["compression"], values["chunk_size"], values["max_bag_size"],
                                  int(values["max_bag_duration"] * 1e9))
 
-    # recorder: `topics` is declared apart (an empty string array has no default to type it)
-    recorder_params = [*recorder.PARAMS, Param("topics", [""], "topics to record")]
     return {
         "sim": (sim.PARAMS, sim_check),
         "led_detector": (led_detector.PARAMS, led_detector.detector_config),
         "pose_estimator": (pose_estimator.PARAMS, pose_estimator.build_labeller),
         "controller": (controller.PARAMS, controller.Controller._build),  # a staticmethod: no node needed
-        "recorder": (recorder_params, recorder_check),
+        "recorder": (recorder.PARAMS, recorder_check),
+        "player": (player.PARAMS, None),  # its constructor checks nothing but the bag
     }
 
 

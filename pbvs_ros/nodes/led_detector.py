@@ -42,7 +42,7 @@ PARAMS = [
     Param("max_pixels", 4096 * 4096, "larger images (width * height) are refused unread: one would hold the node "
           "for seconds and gigabytes [px]", 1, 2**62),
     Param("image_qos", "sensor_data", "image subscription: sensor_data (best effort, any camera) or reliable "
-          "(no frame lost; needs a reliable publisher); read at start", read_only=True, choices=("sensor_data", "reliable")),
+          "(no frame lost; needs a reliable publisher); read at start", read_only=True, choices=("sensor_data", "reliable"), per_run=True),
 ]
 
 IMAGE_QOS = {

@@ -22,6 +22,7 @@ paused). The node exits at the end of the bag unless `loop` (or `exit_on_end:=fa
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -33,27 +34,28 @@ from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from pbvs_ros import bag, exit_status
-from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
+from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 
 _PARAMS = [
-    Param("bag", "", "bag directory or .mcap file to play"),
-    Param("rate", 1.0, "playback speed factor (2: twice as fast)", 0.001, 1000.0),
-    Param("loop", False, "play the bag again and again"),
-    Param("start_offset", 0.0, "skip this much of the bag's beginning [s]", 0.0, 1e9),
-    Param("delay", 0.0, "wait this long after creating the publishers before playing [s]", 0.0, 3600.0),
-    Param("clock", 0.0, "publish /clock at this rate [Hz] from the bag time; 0: do not", 0.0, 10000.0),
-    Param("qos_reliability", "", "override every topic's reliability; empty: as recorded", choices=("", "reliable", "best_effort")),
-    Param("qos_durability", "", "override every topic's durability; empty: as recorded", choices=("", "volatile", "transient_local")),
+    Param("bag", "", "bag directory or .mcap file to play", per_run=True),
+    Param("topics", [], "topics to play (recorded names); empty: all", array_of=str, per_run=True),
+    Param("rate", 1.0, "playback speed factor (2: twice as fast) [-]", 0.001, 1000.0, per_run=True),
+    Param("loop", False, "play the bag again and again", per_run=True),
+    Param("start_offset", 0.0, "skip this much of the bag's beginning [s]", 0.0, 1e9, per_run=True),
+    Param("delay", 0.0, "wait this long after creating the publishers before playing [s]", 0.0, 3600.0, per_run=True),
+    Param("clock", 0.0, "publish /clock at this rate [Hz] from the bag time; 0: do not", 0.0, 10000.0, per_run=True),
+    Param("qos_reliability", "", "override every topic's reliability; empty: as recorded", choices=("", "reliable", "best_effort"), per_run=True),
+    Param("qos_durability", "", "override every topic's durability; empty: as recorded", choices=("", "volatile", "transient_local"), per_run=True),
     Param("qos_depth", 10, "history depth of the playback publishers [messages]", 1, 100000),
-    Param("wait_for_subscribers", 0, "before playing, wait until every publisher has this many subscribers", 0, 1000),
+    Param("wait_for_subscribers", 0, "before playing, wait until every publisher has this many subscribers [-]", 0, 1000, per_run=True),
     Param("wait_for_subscribers_timeout", 10.0, "give up waiting for subscribers after this long [s]", 0.0, 3600.0),
-    Param("start_paused", False, "start paused (resume with the ~/resume service)"),
+    Param("start_paused", False, "start paused (resume with the ~/resume service)", per_run=True),
     Param("exit_on_end", True, "exit when the bag has been played (no effect with loop)"),
-    Param("skip_damaged", False, "play the intact chunks of a damaged or truncated bag instead of refusing it"),
+    Param("skip_damaged", False, "play the intact chunks of a damaged or truncated bag instead of refusing it", per_run=True),
 ]
 # applied once, when the bag is opened and the publishers created
-PARAMS = [Param(p.name, p.default, p.description, p.low, p.high, True, p.choices) for p in _PARAMS]
+PARAMS = [dataclasses.replace(p, read_only=True) for p in _PARAMS]
 
 RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
 DURABILITY = {"volatile": DurabilityPolicy.VOLATILE, "transient_local": DurabilityPolicy.TRANSIENT_LOCAL}
@@ -80,7 +82,7 @@ class Player(GuardedNode):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("player", **node_kwargs)
         self.p = declare(self, PARAMS)
-        wanted = declare_string_array(self, "topics", "topics to play (recorded names); empty: all", read_only=True)
+        wanted = self.p["topics"]
         if not self.p["bag"]:
             raise ValueError("no bag to play: set the parameter bag:=<directory or .mcap>")
         self.bag = bag.Bag(self.p["bag"], skip_damaged=self.p["skip_damaged"])

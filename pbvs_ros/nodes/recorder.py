@@ -27,6 +27,7 @@ messages published before the subscription}} (success = ok).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -43,26 +44,29 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from std_srvs.srv import Trigger
 
 from pbvs_ros import bag, exit_status
-from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
+from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 
 _PARAMS = [
-    Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>"),
-    Param("all_topics", False, "record every topic (hidden ones only with include_hidden_topics)"),
-    Param("regex", "", "also record the topics whose full name matches this regular expression"),
-    Param("exclude_regex", "", "do not record the topics whose full name matches this regular expression"),
+    Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>", per_run=True),
+    Param("topics", [], "topics to record (full names); empty: see all_topics and regex", array_of=str, per_run=True),
+    Param("all_topics", False, "record every topic (hidden ones only with include_hidden_topics)", per_run=True),
+    Param("regex", "", "also record the topics whose full name matches this regular expression", per_run=True),
+    Param("exclude_regex", "", "do not record the topics whose full name matches this regular expression", per_run=True),
     Param("include_hidden_topics", False, "with all_topics or regex, also record hidden topics (a name part starting with _)"),
-    Param("compression", "none", "MCAP chunk compression", choices=bag.COMPRESSIONS),
+    Param("compression", "none", "MCAP chunk compression", choices=bag.COMPRESSIONS, per_run=True),
     Param("chunk_size", bag.DEFAULT_CHUNK_SIZE, "MCAP chunk size [bytes]; a SIGKILL loses at most the chunk being built", 1, 2**31),
     Param("max_chunk_interval", 1.0, "close the chunk being built at least this often [s, wall]: what a SIGKILL can lose", 0.01, 3600.0),
-    Param("max_bag_size", 0, "start the next .mcap file beyond this size [bytes]; 0: never split by size", 0, 2**62),
-    Param("max_bag_duration", 0.0, "start the next .mcap file beyond this span of log time [s]; 0: never", 0.0, 1e9),
-    Param("overwrite", False, "replace an existing bag at output instead of refusing"),
+    # rosbag2 refuses a split size below the storage's minimum, so 0 (never) stands apart from the range
+    Param("max_bag_size", 0, "start the next .mcap file beyond this size [bytes]; 0: never split by size",
+          bag.MIN_SPLIT_SIZE, 2**62, off=0, per_run=True),
+    Param("max_bag_duration", 0.0, "start the next .mcap file beyond this span of log time [s]; 0: never", 0.0, 1e9, per_run=True),
+    Param("overwrite", False, "replace an existing bag at output instead of refusing", per_run=True),
     Param("qos_depth", 100, "history depth of the recording subscriptions [messages]", 1, 100000),
     Param("discovery_period", 0.1, "period of the graph polling for new topics and publishers [s]", 0.01, 60.0),
 ]
 # applied once, when the bag is opened and the graph first polled
-PARAMS = [Param(p.name, p.default, p.description, p.low, p.high, True, p.choices) for p in _PARAMS]
+PARAMS = [dataclasses.replace(p, read_only=True) for p in _PARAMS]
 
 
 def default_output() -> str:
@@ -104,8 +108,7 @@ class Recorder(GuardedNode):
         super().__init__("recorder", **node_kwargs)
         self.writer: bag.BagWriter | None = None
         self.p = declare(self, PARAMS)
-        topics = declare_string_array(self, "topics", "topics to record (full names); empty: see all_topics and regex", read_only=True)
-        self.topics = {self._topic_name(t) for t in topics}
+        self.topics = {self._topic_name(t) for t in self.p["topics"]}
         self.regex = pattern(self.p["regex"], "regex")
         self.exclude = pattern(self.p["exclude_regex"], "exclude_regex")
         if not (self.topics or self.p["all_topics"] or self.regex):

@@ -60,7 +60,7 @@ from pbvs_ros.nodes._ros import (
 )
 from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.nodes._throttle import ThrottledWarnings
-from pbvs_ros.sim.world import World, WorldConfig
+from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate
 from pbvs_ros.source_follower import SourceFollower
 from pbvs_ros.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 
@@ -71,25 +71,25 @@ DRAIN_SECONDS = 0.5
 STARTUP_SETTLE_SECONDS = 0.5
 
 PARAMS = [
-    Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True),
-    Param("scenario", "paper-exp", "scenario name (config/scenarios) or YAML path: the initial c_M_o", read_only=True),
-    Param("rate_hz", 25.0, "camera frame rate [Hz]; one frame = one command period", 0.1, 1000.0, read_only=True),
-    Param("physics_substeps", 10, "physics substeps per frame; rate_hz * physics_substeps >= 240 Hz", 1, 1000, read_only=True),
-    Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True),
+    Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True, per_run=True),
+    Param("scenario", "paper-exp", "scenario name (config/scenarios) or YAML path: the initial c_M_o", read_only=True, per_run=True),
+    Param("rate_hz", 25.0, "camera frame rate [Hz]; one frame = one command period", 0.1, 1000.0, read_only=True, per_run=True),
+    Param("physics_substeps", 10, "physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz", 1, 2400, read_only=True),
+    Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True, per_run=True),
     Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
-    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true@pbvs_launch_monitor", read_only=True),
+    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true@pbvs_launch_monitor", read_only=True, per_run=True),
     Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
-    Param("max_frames", 0, "stop after this many frames (0 = unlimited)", 0, 2**31 - 1, read_only=True),
+    Param("max_frames", 0, "stop after this many frames [frames]; 0 = unlimited", 0, 2**31 - 1, read_only=True),
     Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
     Param("camera.fy", 800.0, "focal length fy [px]", 1.0, 1e5, read_only=True),
     Param("camera.cx", 319.5, "principal point cx [px] (centre of column 0 at u = 0)", -1e5, 1e5, read_only=True),
     Param("camera.cy", 239.5, "principal point cy [px] (centre of row 0 at v = 0)", -1e5, 1e5, read_only=True),
     Param("camera.width", 640, "image width [px]", 1, 10000, read_only=True),
     Param("camera.height", 480, "image height [px]", 1, 10000, read_only=True),
-    Param("camera.supersampling", 4, "anti-aliasing: sub-pixels per pixel side", 1, 16, read_only=True),
+    Param("camera.supersampling", 4, "anti-aliasing: sub-pixels per pixel side [-]", 1, 16, read_only=True),
     Param("noise_stddev", 0.0, "Gaussian pixel noise standard deviation [grey levels]", 0.0, 255.0, read_only=True),
-    Param("seed", 0, "seed of the pixel noise", 0, 2**31 - 1, read_only=True),
+    Param("seed", 0, "seed of the pixel noise [-]", 0, 2**31 - 1, read_only=True),
     Param("target.points", [float(v) for v in regular_tetrahedron().reshape(-1)], "LED centres in the target frame, x y z per LED [m]", read_only=True),
     Param("target.led_radii", [float(v) for v in DEFAULT_LED_RADII], "LED sphere radii [m], one per point", read_only=True),
     Param("target.placement", "home", "home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot)", choices=PLACEMENTS, read_only=True),
@@ -100,6 +100,7 @@ PARAMS = [
 
 def world_config(values: dict[str, Any]) -> WorldConfig:
     """The WorldConfig of the node's parameter values; ValueError with the reason."""
+    check_physics_rate(float(values["rate_hz"]), int(values["physics_substeps"]))
     intrinsics = CameraIntrinsics(
         fx=values["camera.fx"], fy=values["camera.fy"], cx=values["camera.cx"], cy=values["camera.cy"],
         width=values["camera.width"], height=values["camera.height"],

@@ -24,6 +24,8 @@ from pbvs_ros.target import TargetModel
 # robot's joint limits (at most 2.5), so no real command is refused, while 1e308 is refused before
 # the Jacobian's SVD (which does not converge on it) or an overflow can turn it into a wrong motion.
 COMMAND_BOUND = 1000.0
+# the slowest physics stepping a world takes [Hz] (PyBullet's default time step, 1/240 s)
+MIN_PHYSICS_RATE_HZ = 240.0
 
 
 @dataclass(frozen=True)
@@ -64,12 +66,17 @@ def check_bound(values: np.ndarray, what: str) -> None:
         raise ValueError(f"{what} {beyond[0]} = {values[beyond[0]]:.6g} is beyond the bound of {COMMAND_BOUND:g} (m/s, rad/s)")
 
 
+def check_physics_rate(rate_hz: float, substeps: int) -> None:
+    """ValueError unless the physics steps at least MIN_PHYSICS_RATE_HZ (PyBullet's default 240 Hz)."""
+    if rate_hz * substeps < MIN_PHYSICS_RATE_HZ:
+        raise ValueError(f"physics at {rate_hz * substeps:g} Hz: need rate_hz * substeps >= {MIN_PHYSICS_RATE_HZ:g}")
+
+
 class World:
     """The robot, its camera and the target, advanced frame by frame in sim time."""
 
     def __init__(self, config: WorldConfig, scenario: Scenario) -> None:
-        if config.rate_hz * config.substeps < 240.0:
-            raise ValueError(f"physics at {config.rate_hz * config.substeps:g} Hz: need rate_hz * substeps >= 240")
+        check_physics_rate(config.rate_hz, config.substeps)
         self.config = config
         self.model = RobotModel(config.robot, config.f_M_c)
         self.w_M_o, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
