@@ -20,7 +20,7 @@ import pbvs_ros.nodes
 from pbvs_ros import graph
 from pbvs_ros.nodes._params_file import EVERY_NODE, NODES, node_params
 from pbvs_ros.nodes._ros import Param
-from pbvs_ros.nodes._start_checks import node_checks
+from pbvs_ros.nodes._start_checks import check_run_parameters, node_checks
 
 from rosproc import ROOT, listening, stop
 
@@ -92,6 +92,22 @@ def test_what_pbvs_launch_sets_per_run_is_a_comment_in_the_file():
     for spec in specs:
         for node, values in graph.node_parameters(spec).items():
             assert set(values) <= per_run[node], node
+
+
+def test_pbvs_launch_checks_a_run_on_top_of_the_files_any_namespace_sections(tmp_path):
+    config = tmp_path / "pbvs.yaml"
+    # valid alone, refused with the file's /**/controller section (lower must stay below hard_stop)
+    config.write_text(yaml.safe_dump({"/**/controller": {"ros__parameters": {"lower_singularity_threshold": 300.0}}}))
+    with pytest.raises(ValueError, match="lower_singularity_threshold must be below"):
+        check_run_parameters(graph.node_parameters(graph.RunSpec()), str(config))
+    check_run_parameters(graph.node_parameters(graph.RunSpec()), str(CONFIG))
+
+
+def test_pbvs_launch_refuses_physics_below_240_hz_before_the_sim_starts():
+    # the sim's world refuses it at construction: a launch would start the graph and lose the sim
+    spec = graph.RunSpec(overrides={"sim": {"physics_substeps": 2}})
+    with pytest.raises(ValueError, match="sim: physics at 50 Hz"):
+        check_run_parameters(graph.node_parameters(spec), str(CONFIG))
 
 
 # --- sections apply under any namespace ------------------------------------------------------
