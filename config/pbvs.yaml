@@ -81,7 +81,7 @@
     task_function.gain: 1.5       # task-function gain lambda [1/s]: e decays as exp(-lambda t); range [1e-06, 100]
     task_function.interaction: desired # signal the interaction matrix L is taken at (one of: desired, current)
     task_function.interaction_model: paper # paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian (one of: paper, exact)
-    screw.lambda: 0.5             # fraction of the screw motion commanded per sample [-]: the paper's convergence condition, 0 stands still, 2 oscillates; ]0, 1[: monotone (within ]0, 2[: 0 and 2 refused)
+    screw.lambda: 0.5             # fraction of the screw motion commanded per sample [-] (eq. 24: 0 stands still, 2 oscillates; ]0, 1[ decreases monotonically) (within ]0, 2[: 0 and 2 refused)
     hand_eye.use_default: true    # use the robot's default camera mount (ignore hand_eye.translation/rotation)
     hand_eye.translation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link [m]
     hand_eye.rotation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link, rotation vector [rad]

@@ -47,7 +47,9 @@ PARAMS = [
     Param("task_function.gain", 1.5, "task-function gain lambda [1/s]: e decays as exp(-lambda t)", 1e-6, 100.0),
     Param("task_function.interaction", "desired", "signal the interaction matrix L is taken at", choices=laws.INTERACTION_AT),
     Param("task_function.interaction_model", "paper", "paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian", choices=laws.INTERACTION_MODELS),
-    Param("screw.lambda", 0.5, "fraction of the screw motion commanded per sample [-]: the paper's convergence condition, 0 stands still, 2 oscillates; ]0, 1[: monotone", 0.0, 2.0, open_low=True, open_high=True),
+    # open ends: eq. 24 converges for lambda in ]0, 2[ only (the paper's condition), laws.check_screw_lambda refuses 0 and 2
+    Param("screw.lambda", 0.5, "fraction of the screw motion commanded per sample [-] (eq. 24: 0 stands still, 2 oscillates; "
+          "]0, 1[ decreases monotonically)", 0.0, 2.0, open_low=True, open_high=True),
     Param("sample_period", 0.04, "sampling period dt [s]: the screw twist is log(C)/dt", 1e-4, 10.0, per_run=True),
     Param("output", "twist", "twist: /cmd_twist; joint_velocity: /joint_velocity_controller/commands", choices=OUTPUTS, per_run=True),
     Param("robot", "cartesian6", "robot kinematic model for the camera Jacobian (joint_velocity output)", per_run=True),
