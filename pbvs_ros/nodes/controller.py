@@ -42,19 +42,21 @@ from pbvs_ros.nodes._throttle import ThrottledWarnings
 OUTPUTS = ("twist", "joint_velocity")
 
 PARAMS = [
-    Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS),
+    Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
     Param("task_function.gain", 1.5, "task-function gain lambda [1/s]: e decays as exp(-lambda t)", 1e-6, 100.0),
     Param("task_function.interaction", "desired", "signal the interaction matrix L is taken at", choices=laws.INTERACTION_AT),
     Param("task_function.interaction_model", "paper", "paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian", choices=laws.INTERACTION_MODELS),
-    Param("screw.lambda", 0.5, "fraction of the screw motion commanded per sample, in ]0, 2[ (]0, 1[: monotone)", 0.0, 2.0),
-    Param("sample_period", 0.04, "sampling period dt [s]: the screw twist is log(C)/dt", 1e-4, 10.0),
-    Param("output", "twist", "twist: /cmd_twist; joint_velocity: /joint_velocity_controller/commands", choices=OUTPUTS),
-    Param("robot", "cartesian6", "robot kinematic model for the camera Jacobian (joint_velocity output)"),
+    # open ends: eq. 24 converges for lambda in ]0, 2[ only (the paper's condition), laws.check_screw_lambda refuses 0 and 2
+    Param("screw.lambda", 0.5, "fraction of the screw motion commanded per sample [-] (eq. 24: 0 stands still, 2 oscillates; "
+          "]0, 1[ decreases monotonically)", 0.0, 2.0, open_low=True, open_high=True),
+    Param("sample_period", 0.04, "sampling period dt [s]: the screw twist is log(C)/dt", 1e-4, 10.0, per_run=True),
+    Param("output", "twist", "twist: /cmd_twist; joint_velocity: /joint_velocity_controller/commands", choices=OUTPUTS, per_run=True),
+    Param("robot", "cartesian6", "robot kinematic model for the camera Jacobian (joint_velocity output)", per_run=True),
     *hand_eye_params(read_only=False),
-    Param("lower_singularity_threshold", LOWER_SINGULARITY_THRESHOLD, "joint_velocity: above this condition number of the camera Jacobian, motion that raises it slows down linearly (MoveIt Servo's parameter) [-]", 1.0, 1e12),
-    Param("hard_stop_singularity_threshold", HARD_STOP_SINGULARITY_THRESHOLD, "joint_velocity: at this condition number, motion that raises it stops [-]", 1.0, 1e12),
-    Param("desired.translation", [0.0, 0.0, 0.75], "desired target position in the camera frame, c*_t_o [m]"),
-    Param("desired.rotation", [0.2617993877991494, 0.0, 0.0], "desired target orientation in the camera frame, rotation vector [rad]"),
+    Param("lower_singularity_threshold", LOWER_SINGULARITY_THRESHOLD, "joint_velocity: above this condition number of the camera Jacobian, motion that raises it slows down linearly (MoveIt Servo's parameter) [-]; below hard_stop_singularity_threshold", 1.0, 1e12, open_high=True),
+    Param("hard_stop_singularity_threshold", HARD_STOP_SINGULARITY_THRESHOLD, "joint_velocity: at this condition number, motion that raises it stops [-]; above lower_singularity_threshold", 1.0, 1e12, open_low=True),
+    Param("desired.translation", [0.0, 0.0, 0.75], "desired target position in the camera frame, c*_t_o [m]", per_run=True),
+    Param("desired.rotation", [0.2617993877991494, 0.0, 0.0], "desired target orientation in the camera frame, rotation vector [rad]", per_run=True),
     Param("max_linear_speed", laws.DEFAULT_MAX_LINEAR_SPEED, "camera linear speed limit [m/s]", 1e-6, 100.0),
     Param("max_angular_speed", laws.DEFAULT_MAX_ANGULAR_SPEED, "camera angular speed limit [rad/s] (1.99 = 114 deg/s)", 1e-6, 100.0),
     Param("pose_timeout", 0.2, "no pose for this long [s] -> zero command; the followed pose publisher silent this long -> the next one heard is followed", 1e-3, 60.0),
