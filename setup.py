@@ -5,7 +5,7 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 PACKAGE = "pbvs_ros"
-# Every public module in pbvs_ros/nodes/ is a node executable of the same name (DESIGN.md).
+# Every public module in pbvs_ros/nodes/ is a node executable of the same name (docs/design.md, Executables).
 NODES = sorted(p.stem for p in Path(PACKAGE, "nodes").glob("*.py") if not p.stem.startswith("_"))
 
 setup(

@@ -4,7 +4,7 @@ This is "the robot model" that a controller holds: it knows the URDF and the han
 and computes from joint positions alone (the `/joint_states` it receives), never from a simulator's
 private state. Forward kinematics is the URDF's joint chain, computed in numpy (no simulator).
 
-Frames (STYLE.md): `w_M_c` is camera_optical_frame in the world (= the robot base frame),
+Frames (docs/design.md, Frames and units): `w_M_c` is camera_optical_frame in the world (= the robot base frame),
 `f_M_c` the hand-eye transform (camera in the flange link), and `c_T` a camera twist in
 camera_optical_frame: linear = velocity of the camera origin, angular = angular velocity, both
 expressed in the camera frame, so that a twist held for dt moves the camera to

@@ -1,7 +1,7 @@
 """Which blob is which LED: labelling from the size cue, then tracking, so labels never flip.
 
 A regular tetrahedron of identical LEDs has 12 rotational symmetries, so one image gives 12 poses
-that fit equally well (DESIGN.md, Robot and target). The target model breaks them by LED size
+that fit equally well (docs/design.md, The target). The target model breaks them by LED size
 (target.py: LED 0 largest, LED 1 medium, LEDs 2 and 3 small). Per frame, `LedLabeller.update`:
 
 1. Tracking (`track`): when the last frame had a pose, the model is projected at the pose

@@ -1,6 +1,6 @@
 """The paper's two control laws: the task function (first approach) and the screw power (second).
 
-Conventions (DESIGN.md). `c_M_o` is the current pose of the target frame o in the camera frame c
+Conventions (docs/design.md, The two control laws). `c_M_o` is the current pose of the target frame o in the camera frame c
 (the paper's M_t, `/target/pose`); `cd_M_o` the desired one (M_*). The camera twist
 `c_T = (V, Omega)`, shape (6,), is the camera's body velocity in `camera_optical_frame`: V is the
 velocity of the camera origin and Omega its angular velocity, both expressed in the camera frame.
@@ -11,7 +11,7 @@ Sensor signal of the first approach: S = (X, theta) with X = c_t_o, the position
 origin in the camera frame, and theta = log(c_R_o), the rotation vector of the target frame in the
 camera frame: both read straight off `/target/pose`.
 
-Its exact kinematics (derived here; the paper's eq. 8-11 approximate them, see DESIGN.md):
+Its exact kinematics (derived here; the paper's eq. 8-11 approximate them, see docs/design.md):
     dX/dt     = -V - Omega x X          = [-I, AS(X)] T
     dtheta/dt = -J(theta)^-1 Omega                       (c_R_o' = -AS(Omega) c_R_o)
 with J the left Jacobian of SO(3). The paper's eq. 10 reads [I, -AS(X)] for its own sign of X, and
@@ -30,7 +30,8 @@ from pbvs_ros.screw import screw_power
 LAWS = ("task_function", "screw")
 INTERACTION_AT = ("desired", "current")
 INTERACTION_MODELS = ("paper", "exact")
-# The paper's platform limits: 1 m/s and 114 deg/s (RESULTS, second approach).
+# The paper's platform limits: 1 m/s and 114 deg/s (RESULTS, second approach). 114 deg/s is
+# 1.9897 rad/s, rounded to 1.99 rad/s: the one value of the default, the docs and the tests.
 DEFAULT_MAX_LINEAR_SPEED = 1.0
 DEFAULT_MAX_ANGULAR_SPEED = 1.99
 

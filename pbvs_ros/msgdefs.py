@@ -3,7 +3,7 @@
 The text of a type is its installed `.msg` file verbatim, followed, for every dependency found
 recursively and once each (in sorted order, depth first), by a separator line of 80 `=`,
 `MSG: pkg/Type` and that type's `.msg` text. This is what rosbag2_storage_mcap's
-message_definition_cache.cpp writes (BAGS.md item 2); the `.msg` files are found through the ament
+message_definition_cache.cpp writes (docs/bags.md, Schemas); the `.msg` files are found through the ament
 index (`share/<pkg>/msg/<Type>.msg` under a prefix of AMENT_PREFIX_PATH). When a type has no
 `.msg` file, the same is done with its `.idl` files (`IDL: pkg/msg/Type`), as rosbag2 falls back.
 

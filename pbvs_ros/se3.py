@@ -1,6 +1,6 @@
 """Rigid transforms as plain 4x4 numpy arrays: SO(3)/SE(3) exponentials, logarithms, quaternions.
 
-Names carry frames (STYLE.md): `c_M_o` is the pose of frame o in frame c, so that
+Names carry frames (docs/design.md, Frames and units): `c_M_o` is the pose of frame o in frame c, so that
 `c_M_o = c_M_w @ w_M_o` chains visibly. A twist `xi = (v, w)`, shape (6,), is linear part first,
 as in geometry_msgs/Twist and the paper's T = (V, Omega). Every function is accurate near angle 0
 (Taylor branches) and near pi (the logarithm goes through a quaternion).

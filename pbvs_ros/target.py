@@ -1,4 +1,4 @@
-"""The LED target: a regular tetrahedron with one LED at each vertex (DESIGN.md, Robot and target).
+"""The LED target: a regular tetrahedron with one LED at each vertex (docs/design.md, The target).
 
 The model frame `target` has its origin at the tetrahedron's centroid and its apex (LED 0) on -z,
 so that at the paper's desired pose (target straight ahead, axes parallel to the camera's) the apex

@@ -1,4 +1,4 @@
-"""bag.py against independent readers (rosbags, mcap + mcap_ros2), BAGS.md item by item, and recovery."""
+"""bag.py against independent readers (rosbags, mcap + mcap_ros2), docs/bags.md item by item, and recovery."""
 from __future__ import annotations
 
 import io
@@ -66,7 +66,7 @@ TOPICS = {
 
 
 def write_demo_bag(path, n=20, **writer_kwargs):
-    """A bag of the DESIGN.md types at 25 Hz; returns {topic: [(log_time, bytes), ...]}."""
+    """A bag of the graph's message types (docs/design.md) at 25 Hz; returns {topic: [(log_time, bytes), ...]}."""
     written = {topic: [] for topic in TOPICS}
     with bag.BagWriter(path, **writer_kwargs) as writer:
         for topic, (type_name, _, qos) in TOPICS.items():

@@ -30,7 +30,7 @@ from rosproc import ROOT, child_processes, listening, stop
 pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 TOLERANCE_M, TOLERANCE_RAD = 1e-3, np.deg2rad(0.2)
-MAX_LINEAR, MAX_ANGULAR = 1.0, np.deg2rad(114.0)
+MAX_LINEAR, MAX_ANGULAR = laws.DEFAULT_MAX_LINEAR_SPEED, laws.DEFAULT_MAX_ANGULAR_SPEED  # the controller's limits
 LISTENER = "test_listener"  # the node name of rosproc's Listener
 
 
@@ -59,7 +59,7 @@ def commands_within_limits(commands: list[TwistStamped]) -> None:
     for msg in commands:
         c_T = twist_to_array(msg.twist)
         assert np.all(np.isfinite(c_T))
-        assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= laws.DEFAULT_MAX_ANGULAR_SPEED + 1e-9
+        assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= MAX_ANGULAR + 1e-9
 
 
 @pytest.mark.parametrize("theta_x", scenario.load("paper-exp").theta_x_deg)

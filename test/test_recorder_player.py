@@ -209,7 +209,7 @@ def test_playback_intervals_follow_the_recorded_ones_divided_by_rate(tmp_path, r
 
 
 def publish_demo(listener: rosproc.Listener, frames: int = 20) -> dict[str, int]:
-    """The DESIGN.md topics at 25 Hz from the test process (plus one latched message); counts."""
+    """The graph's topics (docs/design.md) at 25 Hz from the test process (plus one latched message); counts."""
     publishers = {t: listener.publisher(t, message_class, RELIABLE if t != "/latched" else LATCHED)
                   for t, message_class in (("/camera/image_raw", Image), ("/camera/camera_info", CameraInfo),
                                            ("/target/pose", PoseStamped), ("/latched", String))}

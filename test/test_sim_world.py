@@ -145,7 +145,8 @@ def test_constant_camera_twist_for_one_second_moves_camera_by_se3_exp(robot):
     translation, rotation = se3.pose_error(world.w_M_c(), w_M_c0 @ se3.se3_exp(c_T * 1.0))
     world.close()
     assert world.time == pytest.approx(1.0)
-    # RK4 over 250 substeps: measured <= 7e-15 m, 6e-14 rad; explicit Euler would be 9e-5 m, 3e-4 rad
+    # the documented accuracy, 1e-9 m and rad over a second: RK4 over 250 substeps is at rounding
+    # level here, where explicit Euler would be off by 9e-5 m and 3e-4 rad
     assert translation < 1e-9 and rotation < 1e-9
 
 

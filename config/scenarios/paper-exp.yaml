@@ -1,4 +1,4 @@
-# The paper's experiment (RESULTS, "Experimental results: both approaches"; DESIGN.md).
+# The paper's experiment (RESULTS, "Experimental results: both approaches"; docs/design.md).
 # Poses are the target frame in the camera optical frame, c_M_o: translation [m], rotation vector [rad].
 name: paper-exp
 description: "Martinet et al. experiment: target from (-0.253, -0.101, 1.5) m to (0, 0, 0.75) m rotated theta_x about x"

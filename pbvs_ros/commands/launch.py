@@ -171,7 +171,7 @@ class GraphRun:
 
         The sim waits before frame 0 for the recorder on its own topics; the pipeline's
         publishers exist before, so the run waits here, before starting the sim, until the graph
-        shows the recorder subscribed to each of them (DESIGN.md's and any further ones).
+        shows the recorder subscribed to each of them (those of docs/design.md and any further ones).
         """
         from rclpy.node import NodeNameNonExistentError
         from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -180,7 +180,7 @@ class GraphRun:
         for name in graph.PIPELINE_NODES:
             try:
                 topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, "/"))
-            except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
+            except NodeNameNonExistentError:  # not in the graph yet: its topics (docs/design.md) are waited for
                 pass
         return sorted(
             t for t in topics

@@ -202,7 +202,7 @@ def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
     return {p.name: node.get_parameter(p.name).value for p in params}
 
 
-# the frame of the camera's images, poses and twists (DESIGN.md)
+# the frame of the camera's images, poses and twists (docs/design.md)
 CAMERA_FRAME = "camera_optical_frame"
 
 EXECUTORS = ("events", "single_threaded")

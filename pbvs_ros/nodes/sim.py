@@ -1,4 +1,4 @@
-"""`sim`: the PyBullet robot + camera simulator on DDS (DESIGN.md topics), owning sim time.
+"""`sim`: the PyBullet robot + camera simulator on DDS (topics of docs/design.md), owning sim time.
 
 Publishes, per frame k (stamp t_k = k / rate_hz of sim time, starting at 0), in this order:
 /clock, /joint_states, /camera/camera_info, /sim/target_pose_true (the true c_M_o,

@@ -13,7 +13,7 @@ model's FK of q, and the LEDs live in the renderer's own PyBullet client. Comman
   Jacobian (damped least squares near singularities, then scaled down uniformly to the velocity
   limits so the direction of motion is kept), integrated with a Runge-Kutta 4 step, like a robot
   controller's Cartesian velocity interface. Away from limits and singularities the camera then
-  moves by w_M_c @ se3_exp(c_T * t) to integration accuracy (~1e-9 m over a second).
+  moves by w_M_c @ se3_exp(c_T * t) within 1e-9 m and 1e-9 rad over a second (test_sim_world).
 """
 from __future__ import annotations
 

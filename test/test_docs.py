@@ -1,0 +1,112 @@
+"""The repository documents itself: no machine's paths or outside briefs named, links that resolve,
+and every executable and `pbvs` command described in README.md or docs/design.md."""
+import argparse
+import re
+import runpy
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import setuptools
+
+from pbvs_ros.cli import build_parser
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), ROOT / "bags" / "README.md"]
+# Built from pieces so that this file does not match its own patterns.
+MACHINE_PATH = re.compile("|".join(re.escape("/" + part + "/") for part in ("work", "tmp", "root", "home")) + "|" + re.escape(".." + "/shared"))
+OUTSIDE_BRIEFS = re.compile(r"\b(?:" + "|".join(name + r"\.md" for name in ("DESIGN", "BAGS", "STYLE")) + r")\b")
+# [text](target) of Markdown, not images' or references' syntax variants: all this repo uses
+LINK = re.compile(r"\[[^\]\n]*\]\(([^)\s]+)\)")
+
+
+def tracked_text_files() -> list[Path]:
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout.split(b"\0")
+    files = []
+    for name in filter(None, names):
+        path = ROOT / name.decode()
+        if not path.is_file():
+            continue  # deleted in the work tree, not yet in the index
+        data = path.read_bytes()
+        if b"\0" in data[:8192]:
+            continue  # binary (the sample bag's .mcap)
+        files.append(path)
+    return files
+
+
+def offending_lines(pattern: re.Pattern) -> list[str]:
+    hits = []
+    for path in tracked_text_files():
+        for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if pattern.search(line):
+                hits.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()[:120]}")
+    return hits
+
+
+def test_no_tracked_file_names_an_absolute_path_of_a_machine():
+    assert offending_lines(MACHINE_PATH) == []
+
+
+def test_no_tracked_file_points_at_briefs_outside_the_repository():
+    assert offending_lines(OUTSIDE_BRIEFS) == []
+
+
+def test_the_patterns_catch_what_they_are_for():
+    assert MACHINE_PATH.search("see " + "/" + "tmp/x") and MACHINE_PATH.search("../" + "shared/y")
+    assert OUTSIDE_BRIEFS.search("as " + "BAGS" + ".md says") and not OUTSIDE_BRIEFS.search("docs/bags.md")
+
+
+@pytest.mark.parametrize("document", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_relative_link_points_at_a_file_that_exists(document: Path):
+    missing = []
+    for target in LINK.findall(document.read_text()):
+        if re.match(r"[a-z][a-z0-9+.-]*:", target) or target.startswith("#"):
+            continue  # a URL or an anchor of the same page
+        if not (document.parent / target.split("#")[0]).exists():
+            missing.append(target)
+    assert missing == []
+
+
+def test_readme_links_the_design_bags_and_benchmarks_pages():
+    links = set(LINK.findall((ROOT / "README.md").read_text()))
+    assert {"docs/design.md", "docs/bags.md", "docs/benchmarks.md"} <= links
+
+
+def console_scripts(monkeypatch) -> list[str]:
+    """The console_scripts of setup.py, as setuptools would be given them."""
+    given: dict = {}
+    monkeypatch.setattr(setuptools, "setup", lambda **kwargs: given.update(kwargs))
+    monkeypatch.chdir(ROOT)
+    runpy.run_path(str(ROOT / "setup.py"))
+    return [entry.split("=")[0].strip() for entry in given["entry_points"]["console_scripts"]]
+
+
+def pbvs_commands(parser: argparse.ArgumentParser, prefix: str = "pbvs") -> list[str]:
+    """Every command line of the `pbvs` argparse tree: `pbvs bag`, `pbvs bag record`, ..."""
+    found = []
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                found += [f"{prefix} {name}", *pbvs_commands(child, f"{prefix} {name}")]
+    return found
+
+
+def documentation() -> str:
+    return (ROOT / "README.md").read_text() + (ROOT / "docs" / "design.md").read_text()
+
+
+def test_every_executable_is_described(monkeypatch):
+    scripts = console_scripts(monkeypatch)
+    assert {"sim", "controller", "pbvs"} <= set(scripts)
+    text = documentation()
+    assert [name for name in scripts if f"`{name}`" not in text] == []
+
+
+def test_every_pbvs_command_is_described():
+    commands = pbvs_commands(build_parser())
+    assert {"pbvs launch", "pbvs bag record", "pbvs bench laws"} <= set(commands)
+    text = documentation()
+    assert [command for command in commands if not re.search(re.escape(command) + r"\b", text)] == []
