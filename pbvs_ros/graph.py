@@ -2,10 +2,12 @@
 
 `pbvs launch` and `launch/pbvs.launch.py` both take their parameters from here, so that a run
 started either way is the same run: config/pbvs.yaml first, then what the scenario and the
-command line say.
+command line say. Topic names are pbvs_ros.names' relative ones: a run in a namespace
+(`RunSpec.namespace`) puts every node there, its sim time on `NS/clock`.
 """
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -15,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from pbvs_ros import scenario as scenarios
+from pbvs_ros import names, scenario as scenarios
 from pbvs_ros.stopping import child_environment
 
 NODES = ("sim", "led_detector", "pose_estimator", "controller")
@@ -23,23 +25,24 @@ NODES = ("sim", "led_detector", "pose_estimator", "controller")
 PIPELINE_NODES = tuple(reversed(NODES[1:]))
 
 
-SIM_TOPICS = ("/camera/image_raw", "/camera/camera_info", "/joint_states", "/sim/target_pose_true")
+# relative (pbvs_ros.names): in the run's namespace
+SIM_TOPICS = (names.IMAGE, names.CAMERA_INFO, names.JOINT_STATES, names.TRUE_POSE)
 # published by led_detector, pose_estimator and controller, whose publishers exist before the sim:
 # a recorder must subscribe to them before frame 0 (it cannot wait for them as the sim waits for it)
-PIPELINE_TOPICS = ("/leds/points", "/target/pose", "/cmd_twist", "/joint_velocity_controller/commands", "/controller/status",
-                   "/controller/task_error")
+PIPELINE_TOPICS = (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST, names.JOINT_COMMANDS, names.CONTROLLER_STATUS,
+                   names.TASK_ERROR)
 # each topic's subscribing nodes within the graph (the ground-truth monitor and a recorder aside)
 GRAPH_READERS: dict[str, tuple[str, ...]] = {
-    "/camera/image_raw": ("led_detector",),
-    "/camera/camera_info": ("pose_estimator",),
-    "/joint_states": ("controller",),
-    "/sim/target_pose_true": (),
-    "/leds/points": ("pose_estimator",),
-    "/target/pose": ("controller",),
-    "/cmd_twist": ("sim",),
-    "/joint_velocity_controller/commands": ("sim",),
-    "/controller/status": (),
-    "/controller/task_error": (),
+    names.IMAGE: ("led_detector",),
+    names.CAMERA_INFO: ("pose_estimator",),
+    names.JOINT_STATES: ("controller",),
+    names.TRUE_POSE: (),
+    names.LED_POINTS: ("pose_estimator",),
+    names.TARGET_POSE: ("controller",),
+    names.CMD_TWIST: ("sim",),
+    names.JOINT_COMMANDS: ("sim",),
+    names.CONTROLLER_STATUS: (),
+    names.TASK_ERROR: (),
 }
 MONITOR_NODE = "pbvs_launch_monitor"  # `pbvs launch`'s ground-truth monitor
 RECORDER_NODE = "recorder"
@@ -60,6 +63,10 @@ class RunSpec:
     monitor: bool = True  # `pbvs launch`'s ground-truth monitor reads /sim/target_pose_true (ros2 launch has none)
     extra_readers: tuple[str, ...] = ()  # TOPIC@NODE subscriptions frame 0 also waits for (a test's, a bench's)
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    namespace: str = names.ROOT  # every node in it, its clock NS/clock (pbvs_ros.names.node_ros_args)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "namespace", names.namespace(self.namespace))  # ValueError saying what is wrong
 
 
 def params_file() -> Path:
@@ -78,6 +85,8 @@ def parse_override(text: str) -> tuple[str, str, Any]:
 def startup_readers(spec: RunSpec) -> list[str]:
     """The sim's `startup_readers` of a run: TOPIC@NODE for every subscription frame 0 must not miss.
 
+    Relative topics and nodes, which the sim resolves in its namespace (pbvs_ros.sim.schedule).
+
     The pipeline's readers of the sim's topics, the monitor's of the truth, and with a recorder,
     its subscription to every topic, the pipeline's included (their publishers exist before frame
     0, so the recorder could subscribe after their first message; `ros2 launch` has no other wait).
@@ -86,7 +95,7 @@ def startup_readers(spec: RunSpec) -> list[str]:
     topics = (*SIM_TOPICS, *(PIPELINE_TOPICS if spec.record else ()))
     readers = {topic: list(GRAPH_READERS[topic]) + ([RECORDER_NODE] if spec.record else []) for topic in topics}
     if spec.monitor:
-        readers["/sim/target_pose_true"].append(MONITOR_NODE)
+        readers[names.TRUE_POSE].append(MONITOR_NODE)
     return [f"{topic}@{node}" for topic, nodes in readers.items() for node in nodes] + list(spec.extra_readers)
 
 
@@ -117,8 +126,10 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
         },
     }
     if spec.record:
-        # in the run's file, not as -p: config/pbvs.yaml's recorder section would outrank a -p
-        params[RECORDER_NODE] = {"output": spec.record, "all_topics": True, "compression": spec.record_compression}
+        # in the run's file, not as -p: config/pbvs.yaml's recorder section would outrank a -p;
+        # in a namespace, the recorder records that namespace's topics (its clock included) only
+        topics = {"all_topics": True} if spec.namespace == names.ROOT else {"regex": f"^{re.escape(spec.namespace)}/"}
+        params[RECORDER_NODE] = {"output": spec.record, **topics, "compression": spec.record_compression}
     for node, values in spec.overrides.items():
         if node not in params:
             recorder = f"; {RECORDER_NODE} only with a recording (--record)" if node == RECORDER_NODE else ""
@@ -133,19 +144,24 @@ def run_nodes(spec: RunSpec) -> tuple[str, ...]:
 
 
 def write_run_params(params: dict[str, dict[str, Any]], path: Path) -> Path:
-    """The run's parameters as a ROS 2 params file with one section per node.
+    """The run's parameters as a ROS 2 params file with one section per node, keyed `/**/NODE`.
 
-    It is given after config/pbvs.yaml: a node's own section in a params file outranks
-    `-p name:=value` (a `/**` override), but a later file's section outranks an earlier one's.
+    `/**/NODE` applies to NODE in any namespace (a plain `NODE:` only to `/NODE`). It is given
+    after config/pbvs.yaml: rcl applies the sections of a node in the order their keys first
+    appear across the files (`-p name:=value` joins the `/**` key), and a key repeated in a later
+    file has that file's values, so the run's values win.
     """
-    sections = {node: {"ros__parameters": values} for node, values in params.items() if values}
+    sections = {f"/**/{node}": {"ros__parameters": values} for node, values in params.items() if values}
     path.write_text(yaml.safe_dump(sections, sort_keys=True))
     return path
 
 
-def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] | None = None) -> list[str]:
-    """argv of one node process: its module with --ros-args, config/pbvs.yaml, then the run's file."""
-    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{node}", "--ros-args", "--params-file", str(params_file())]
+def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] | None = None,
+              namespace: str = names.ROOT) -> list[str]:
+    """argv of one node process: its module with --ros-args, in `namespace` with its clock there,
+    config/pbvs.yaml, then the run's file."""
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{node}", "--ros-args", *names.node_ros_args(namespace),
+            "--params-file", str(params_file())]
     if run_params is not None:
         argv += ["--params-file", str(run_params)]
     return argv + list(extra_args or [])

@@ -4,6 +4,8 @@
 the simulator's ground truth (`sim/target_pose_true`) in a `Progress`, and stops everything in
 order. `pbvs launch`, `pbvs demo`, the benchmarks and the tests run graphs through it; printing
 stays with the commands (warnings go to the `warn` callable, progress to `on_progress`).
+In a namespace (`RunSpec.namespace`) the monitor is a node of that namespace too, so that its
+names (the truth, the recorder's services, a caller's `on_node` subscriptions) resolve there.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from typing import Callable
 
 import numpy as np
 
-from pbvs_ros import exit_status, graph
+from pbvs_ros import exit_status, graph, names
 from pbvs_ros.control import se3
 from pbvs_ros.stopping import StopSignals
 
@@ -77,6 +79,7 @@ class GraphRun:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.record = spec.record
+        self.namespace = spec.namespace
         self.processes = graph.Processes()
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
@@ -106,10 +109,12 @@ class GraphRun:
             # without rclpy's signal handlers: a Ctrl-C is a KeyboardInterrupt (or the launcher's
             # StopSignals), and rclpy stays up for the stop, the recorder's drain included
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node(graph.MONITOR_NODE)
+        # in the run's namespace, its clock remapped as the nodes' are (pbvs_ros.names.node_ros_args)
+        remap = ["--ros-args", "-r", f"{names.CLOCK}:={names.clock_topic(self.namespace)}"] if self.namespace != names.ROOT else None
+        self.node = rclpy.create_node(graph.MONITOR_NODE, namespace=self.namespace, cli_args=remap)
         self.node.create_subscription(
             PoseStamped,
-            "/sim/target_pose_true",
+            names.TRUE_POSE,
             lambda msg: self.progress.add(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, pose_to_matrix(msg.pose)),
             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
         )
@@ -155,16 +160,17 @@ class GraphRun:
         from rclpy.node import NodeNameNonExistentError
         from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
-        topics = set(graph.PIPELINE_TOPICS)
+        topics = {names.resolve(t, self.namespace) for t in graph.PIPELINE_TOPICS}
         for name in graph.PIPELINE_NODES:
             try:
-                topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, "/"))
+                topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, self.namespace))
             except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
                 pass
         return sorted(
             t for t in topics
             if not topic_or_service_is_hidden(t)
-            and not any(info.node_name == graph.RECORDER_NODE for info in self.node.get_subscriptions_info_by_topic(t))
+            and not any((info.node_name, info.node_namespace) == (graph.RECORDER_NODE, self.namespace)
+                        for info in self.node.get_subscriptions_info_by_topic(t))
         )
 
     def recorder_subscribed(self) -> bool:
@@ -173,7 +179,7 @@ class GraphRun:
     def start_node(self, name: str, run_params: Path | None = None) -> None:
         """(Re)start one node of the graph with the run's parameters."""
         run_params = run_params or self.log_dir / "run_params.yaml"
-        self.processes.start(name, graph.node_argv(name, run_params), self.log_dir / f"{name}.log")
+        self.processes.start(name, graph.node_argv(name, run_params, namespace=self.namespace), self.log_dir / f"{name}.log")
 
     def _spin(self) -> None:
         import rclpy
@@ -221,6 +227,7 @@ class GraphRun:
             "output": self.params["controller"]["output"],
             "robot": self.params["sim"]["robot"],
             "scenario": self.params["sim"]["scenario"],
+            "namespace": self.namespace,
             "iterations": progress.converged_at if progress.converged_at is not None else max(progress.frames - 1, 0),
             "converged": progress.converged_at is not None,
             "final_translation_error_m": progress.errors[0],
@@ -232,14 +239,14 @@ class GraphRun:
         }
 
     def drain_recorder(self, settle: float = 0.3, timeout: float = 5.0) -> dict[str, int] | None:
-        """Wait until the recorder's /recorder/counts stay unchanged `settle` [s]: the messages
+        """Wait until the recorder's recorder/counts stay unchanged `settle` [s]: the messages
         still in DDS when the nodes stopped are then in the bag before it is closed."""
         import rclpy
         from std_srvs.srv import Trigger
 
         if not rclpy.ok():
             return None
-        client = self.node.create_client(Trigger, "recorder/counts")
+        client = self.node.create_client(Trigger, names.resolve(names.RECORDER_COUNTS, self.namespace, graph.RECORDER_NODE))
         deadline = time.monotonic() + timeout
         counts, since = None, time.monotonic()
         try:
@@ -263,13 +270,13 @@ class GraphRun:
         return counts
 
     def recorder_status(self, timeout: float = 5.0) -> dict | None:
-        """The recorder's /recorder/status: {"ok", "lost": {topic: n}, "error"}; None without an answer."""
+        """The recorder's recorder/status: {"ok", "lost": {topic: n}, "error"}; None without an answer."""
         import rclpy
         from std_srvs.srv import Trigger
 
         if not rclpy.ok():
             return None
-        client = self.node.create_client(Trigger, "recorder/status")
+        client = self.node.create_client(Trigger, names.resolve(names.RECORDER_STATUS, self.namespace, graph.RECORDER_NODE))
         try:
             if not client.wait_for_service(timeout_sec=timeout):
                 return None

@@ -25,6 +25,7 @@ import rosproc
 from test_recorder_player import wait_recorded
 from pbvs_ros import bag, exit_status, graph
 from pbvs_ros.msgconv import pose_to_matrix
+from pbvs_ros.names import CLOCK, resolve
 from pbvs_ros.run import GraphRun
 
 pytestmark = pytest.mark.dds
@@ -33,7 +34,7 @@ SAMPLE = Path(rosproc.ROOT) / "bags" / "sample_demo"
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 FRAMES = 30
 PERIOD_NS = 40_000_000  # 25 Hz
-SIM_TOPICS = (*graph.SIM_TOPICS, "/clock")
+SIM_TOPICS = (*(resolve(t) for t in graph.SIM_TOPICS), CLOCK)  # outside a namespace: as before
 ANSWERS = {"/leds/points": PolygonStamped, "/target/pose": PoseStamped, "/cmd_twist": TwistStamped}
 # published by the nodes about themselves (the recorder and player included): not the run's data
 NODE_TOPICS = ("/rosout", "/parameter_events")

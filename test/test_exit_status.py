@@ -63,6 +63,8 @@ ROWS: list[Row] = [
     row("launch-record-bad-regex", "launch --record {tmp}/fresh -p", USAGE, "regex", "recorder.exclude_regex:=(*"),
     row("launch-record-small-split", "launch --record {tmp}/fresh -p recorder.max_bag_size:=100", USAGE, "max_bag_size"),
     row("launch-record-output-override", "launch --record {tmp}/fresh -p recorder.output:={tmp}/other", USAGE, "recorder.output"),
+    row("launch-bad-namespace", "launch --namespace robot/1x", USAGE, "--namespace"),
+    row("launch-namespace-trailing-slash", "launch --namespace robot1/", USAGE, "--namespace"),
     row("launch-unknown-scenario", "launch --scenario nope", USAGE, "nope"),
     row("launch-binary-scenario", "launch --scenario {tmp}/binary.yaml", USAGE, "binary.yaml"),
     row("launch-scenario-without-initial", "launch --scenario {tmp}/no_initial.yaml", USAGE, "initial"),

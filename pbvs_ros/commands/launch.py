@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import exit_status, graph
+from pbvs_ros import exit_status, graph, names
 
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import finite_float, non_negative_float, positive_float, positive_int
@@ -38,6 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="sim waits for each command (default)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
+    parser.add_argument("--namespace", default="/", metavar="NS",
+                        help="run every node in namespace NS, its sim time on NS/clock (two robots can share a domain)")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--max-iterations", type=positive_int, default=200, help="stop after this many frames")
@@ -70,11 +72,16 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
 
     overrides: dict[str, dict] = {}
     try:
+        namespace = names.namespace(args.namespace)
+    except ValueError as error:
+        raise UsageError(f"--namespace: {error}") from error
+    try:
         for text in args.overrides:
             node, name, value = graph.parse_override(text)
             overrides.setdefault(node, {})[name] = value
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
-                             record=args.record, record_compression=args.record_compression, overrides=overrides)
+                             record=args.record, record_compression=args.record_compression, overrides=overrides,
+                             namespace=namespace)
         checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()))
     except ValueError as error:
         raise UsageError(str(error)) from error

@@ -90,10 +90,12 @@ def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]],
     """Per node of a run: its declared parameters and the check its constructor makes of them."""
     from pbvs_ros import bag, scenario
     from pbvs_ros.nodes import controller, led_detector, pose_estimator, recorder, sim
+    from pbvs_ros.sim import schedule
 
     def sim_check(values: dict[str, Any]) -> None:
         scenario.load(values["scenario"])
         sim.world_config(values)
+        schedule.parse_readers(values["startup_readers"])
 
     def recorder_check(values: dict[str, Any]) -> None:
         recorder.pattern(values["regex"], "regex")

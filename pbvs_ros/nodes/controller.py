@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from pbvs_ros import names
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.freshness import Freshness
 from pbvs_ros.control.source_follower import SourceFollower
@@ -80,17 +81,17 @@ class Controller(GuardedNode):
         self.source = SourceFollower(float(self.values["pose_timeout"]))
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.twist_pub = self.create_publisher(TwistStamped, "cmd_twist", reliable)
-        self.joint_pub = self.create_publisher(Float64MultiArray, "joint_velocity_controller/commands", reliable)
-        self.status_pub = self.create_publisher(DiagnosticStatus, "controller/status", 10)
-        self.error_pub = self.create_publisher(Float64MultiArray, "controller/task_error", 10)
+        self.twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, reliable)
+        self.joint_pub = self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, reliable)
+        self.status_pub = self.create_publisher(DiagnosticStatus, names.CONTROLLER_STATUS, 10)
+        self.error_pub = self.create_publisher(Float64MultiArray, names.TASK_ERROR, 10)
         # best effort accepts both reliable and best-effort pose publishers
         # attributed: on_pose is told each pose's publisher, to follow one source only
         self.pose_sub = self.create_attributed_subscription(
-            PoseStamped, "target/pose", self.on_pose, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+            PoseStamped, names.TARGET_POSE, self.on_pose, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         )
-        self.create_subscription(JointState, "joint_states", self.on_joint_state, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
-        self.create_service(Trigger, "~/learn_reference", self.on_learn_reference)
+        self.create_subscription(JointState, names.JOINT_STATES, self.on_joint_state, QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.create_service(Trigger, names.LEARN_REFERENCE, self.on_learn_reference)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)

@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
+from pbvs_ros import names
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare, main_for
 from pbvs_ros.perception.leds import ENCODINGS, DetectorConfig, detect_image
 
@@ -101,10 +102,10 @@ class LedDetector(GuardedNode):
         super().__init__("led_detector")
         self.values = declare(self, PARAMS)
         self.config = detector_config(self.values)
-        self.points_pub = self.create_publisher(PolygonStamped, "leds/points", POINTS_QOS)
+        self.points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, POINTS_QOS)
         if self.values["image_qos"] not in IMAGE_QOS:
             raise ValueError(f"image_qos must be one of {', '.join(IMAGE_QOS)}, got {self.values['image_qos']!r}")
-        self.create_subscription(Image, "camera/image_raw", self.on_image, IMAGE_QOS[self.values["image_qos"]])
+        self.create_subscription(Image, names.IMAGE, self.on_image, IMAGE_QOS[self.values["image_qos"]])
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
 

@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros import bag, exit_status
 from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
+from pbvs_ros import names
 
 _PARAMS = [
     Param("bag", "", "bag directory or .mcap file to play"),
@@ -110,7 +111,7 @@ class Player(GuardedNode):
         self.clock_publisher = None
         self._clock_period: int | None = None  # ns between /clock messages
         if self.p["clock"] > 0:
-            self.clock_publisher = self.create_publisher(Clock, "/clock", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            self.clock_publisher = self.create_publisher(Clock, names.CLOCK, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
             self._clock_period = max(1, int(1e9 / self.p["clock"]))
         self._next_tick = 0  # monotonic time [ns] of the next /clock message; set when playing starts
         self.played = 0
@@ -124,10 +125,10 @@ class Player(GuardedNode):
         self._shift = 0  # ns of pause to add to the schedule
         self._progress = sys.stderr.isatty()
         for name, callback in (
-            ("~/pause", self._on_pause),
-            ("~/resume", self._on_resume),
-            ("~/toggle_paused", self._on_toggle),
-            ("~/is_paused", self._on_is_paused),
+            (names.PLAYER_PAUSE, self._on_pause),
+            (names.PLAYER_RESUME, self._on_resume),
+            (names.PLAYER_TOGGLE_PAUSED, self._on_toggle),
+            (names.PLAYER_IS_PAUSED, self._on_is_paused),
         ):
             self.create_service(Trigger, name, callback)
         self.get_logger().info(

@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 
+from pbvs_ros import names
 from pbvs_ros.msgconv import matrix_to_pose
 from pbvs_ros.nodes._ros import CAMERA_FRAME, GuardedNode, Param, declare, main_for
 from pbvs_ros.perception.camera import CameraIntrinsics, Distortion, camera_matrix_intrinsics, lens_distortion, undistort_points
@@ -107,9 +108,9 @@ class PoseEstimatorNode(GuardedNode):
             history=HistoryPolicy.KEEP_LAST, depth=10,
             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
         )
-        self.pose_pub = self.create_publisher(PoseStamped, "target/pose", reliable)
-        self.create_subscription(CameraInfo, "camera/camera_info", self.on_camera_info, best_effort)
-        self.create_subscription(PolygonStamped, "leds/points", self.on_points, best_effort)
+        self.pose_pub = self.create_publisher(PoseStamped, names.TARGET_POSE, reliable)
+        self.create_subscription(CameraInfo, names.CAMERA_INFO, self.on_camera_info, best_effort)
+        self.create_subscription(PolygonStamped, names.LED_POINTS, self.on_points, best_effort)
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         self.get_logger().info(f"method {self.values['method']}")

@@ -45,6 +45,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros import bag, exit_status
 from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
+from pbvs_ros import names
 
 _PARAMS = [
     Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>"),
@@ -126,9 +127,9 @@ class Recorder(GuardedNode):
         self.exit_code = exit_status.OK
         self._progress = sys.stderr.isatty()
         self._started = time.monotonic()
-        self.create_service(Trigger, "~/counts", self._on_counts)
-        self.create_service(Trigger, "~/split", self._on_split)
-        self.create_service(Trigger, "~/status", self._on_status)
+        self.create_service(Trigger, names.RECORDER_COUNTS, self._on_counts)
+        self.create_service(Trigger, names.RECORDER_SPLIT, self._on_split)
+        self.create_service(Trigger, names.RECORDER_STATUS, self._on_status)
         # graph polling, chunk closing and progress run on wall time: with use_sim_time, /clock
         # may not tick yet
         steady = Clock(clock_type=ClockType.STEADY_TIME)

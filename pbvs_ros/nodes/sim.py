@@ -23,7 +23,8 @@ was published - then execute the command for one period and render frame k + 1. 
 otherwise do not answer and are ignored in lockstep (so runs are reproducible). `lockstep: false`:
 frames at `rate_hz` of wall time, every command applied as it arrives. Before frame 0, both wait
 (at most `startup_timeout`) for an image subscriber - in lockstep also a command publisher - and
-then for discovery to settle, so that no reader misses frame 0.
+`startup_readers`, then for discovery to settle, so that no reader misses frame 0. The rules are
+pbvs_ros.sim.schedule's; this node only wires them to DDS.
 """
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import scenario as scenarios
+from pbvs_ros import names, scenario as scenarios
 from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.robot.urdf import ROBOTS
@@ -61,13 +62,12 @@ from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
+from pbvs_ros.sim import schedule
 from pbvs_ros.sim.world import World, WorldConfig
 
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
-# before frame 0: the matched endpoints must have stayed the same this long [s] (discovery is done)
-STARTUP_SETTLE_SECONDS = 0.5
 
 PARAMS = [
     Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True),
@@ -77,7 +77,7 @@ PARAMS = [
     Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True),
     Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
-    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true@pbvs_launch_monitor", read_only=True),
+    Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), relative names in the sim's namespace, e.g. sim/target_pose_true@pbvs_launch_monitor", read_only=True),
     Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
     Param("max_frames", 0, "stop after this many frames (0 = unlimited)", 0, 2**31 - 1, read_only=True),
     Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
@@ -154,22 +154,23 @@ class SimNode(GuardedNode):
         self.lockstep = bool(self.values["lockstep"])
         # the intrinsics are read-only: the message is built once, its stamp set per frame
         self.info = camera_info(self.world.config.intrinsics, stamp_of(0))
-        self.awaiting: Time | None = None  # stamp of the frame whose answer lockstep waits for
-        self.answered = False
+        self.schedule = schedule.Lockstep(self.lockstep)
+        # relative names in the node's namespace, as its topics; a bad entry is refused at start
+        self.readers = schedule.parse_readers(self.values["startup_readers"], self.get_namespace())
 
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10,
             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
         )
-        self.clock_pub = self.create_publisher(Clock, "/clock", qos)
-        self.joint_pub = self.create_publisher(JointState, "joint_states", qos)
-        self.info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos)
-        self.image_pub = self.create_publisher(Image, "camera/image_raw", qos)
-        self.truth_pub = self.create_publisher(PoseStamped, "sim/target_pose_true", qos)
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, qos)
+        self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, qos)
+        self.info_pub = self.create_publisher(CameraInfo, names.CAMERA_INFO, qos)
+        self.image_pub = self.create_publisher(Image, names.IMAGE, qos)
+        self.truth_pub = self.create_publisher(PoseStamped, names.TRUE_POSE, qos)
         # attributed: each command's publisher is known, to follow one source per topic
         self.command_subs = [
-            self.create_attributed_subscription(TwistStamped, "cmd_twist", self.on_twist, qos),
-            self.create_attributed_subscription(Float64MultiArray, "joint_velocity_controller/commands", self.on_joint_command, qos),
+            self.create_attributed_subscription(TwistStamped, names.CMD_TWIST, self.on_twist, qos),
+            self.create_attributed_subscription(Float64MultiArray, names.JOINT_COMMANDS, self.on_joint_command, qos),
         ]
         self.sources = {sub.topic: SourceFollower(self.world.command_timeout) for sub in self.command_subs}
         self.warnings = ThrottledWarnings(self.get_logger())
@@ -218,8 +219,8 @@ class SimNode(GuardedNode):
     def on_twist(self, msg: TwistStamped, publisher: bytes, arrival_ns: int) -> None:
         if not self.followed(self.command_subs[0], publisher, arrival_ns):
             return
-        answers = self.awaiting is not None and msg.header.stamp == self.awaiting
-        if self.lockstep and not answers:
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if not self.schedule.twist_heard(stamp_ns):
             # not heard: a looping bag player's twists, answering no frame, would keep the controller out
             self.get_logger().warn(
                 f"lockstep: /cmd_twist stamped {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} answers no "
@@ -235,7 +236,7 @@ class SimNode(GuardedNode):
                 self.world.command_twist(twist_to_array(msg.twist))
             except ValueError as error:
                 self.get_logger().warn(f"/cmd_twist refused ({error}): robot holds still")
-        self.answered = self.answered or answers
+        self.schedule.twist_executed(stamp_ns)
 
     def on_joint_command(self, msg: Float64MultiArray, publisher: bytes, arrival_ns: int) -> None:
         if not self.followed(self.command_subs[1], publisher, arrival_ns):
@@ -245,13 +246,14 @@ class SimNode(GuardedNode):
             self.world.command_joint_velocities(np.asarray(msg.data, float))
         except ValueError as error:
             self.get_logger().warn(f"joint command refused ({error}): robot holds still")
-        self.answered = self.answered or self.awaiting is not None
+        self.schedule.joint_command_executed()
 
     # --- frames ------------------------------------------------------------------------------
 
     def publish_frame(self) -> None:
         """Publish the frame's clock, joint states, camera info and truth, then render and publish its image."""
-        stamp = stamp_of(self.world.frame * self.period_ns)
+        stamp_ns = self.world.frame * self.period_ns
+        stamp = stamp_of(stamp_ns)
         self.clock_pub.publish(Clock(clock=stamp))
         joints = JointState()
         joints.header.stamp = stamp
@@ -271,7 +273,7 @@ class SimNode(GuardedNode):
         image.height, image.width = pixels.shape
         image.encoding, image.is_bigendian, image.step = "mono8", 0, pixels.shape[1]
         image.data = pixels.tobytes()
-        self.awaiting, self.answered = stamp, False
+        self.schedule.published(stamp_ns)
         self.image_pub.publish(image)
 
     def matched(self) -> tuple[int, ...]:
@@ -290,34 +292,29 @@ class SimNode(GuardedNode):
             self.get_logger().warn(f"startup: starting without {', '.join(self.missing_readers())} "
                                    f"after {self.values['startup_timeout']:g} s (startup_timeout); their readers may miss frame 0")
             return
-        matched, since = self.matched(), time.monotonic()
-        while rclpy.ok() and time.monotonic() < min(deadline, since + STARTUP_SETTLE_SECONDS):
+        settling = schedule.Settling(self.matched(), time.monotonic())
+        while rclpy.ok() and time.monotonic() < min(deadline, settling.deadline):
             executor.spin_once(timeout_sec=0.02)
-            now = self.matched()
-            if now != matched:
-                matched, since = now, time.monotonic()
+            settling.observe(self.matched(), time.monotonic())
 
     def connected(self) -> bool:
         """An image subscriber is matched, in lockstep a command publisher too, and every `startup_readers` entry."""
         return not self.missing_readers()
 
+    def endpoints(self) -> schedule.Endpoints:
+        """The graph as frame 0's rule reads it: image subscribers, command publishers, the readers' subscriptions."""
+        return schedule.Endpoints(
+            image_subscribers=self.image_pub.get_subscription_count(),
+            command_publishers=sum(sub.get_publisher_count() for sub in self.command_subs),
+            subscribers={
+                topic: [schedule.node_name(info.node_namespace, info.node_name) for info in self.get_subscriptions_info_by_topic(topic)]
+                for topic in {reader.topic for reader in self.readers}
+            },
+        )
+
     def missing_readers(self) -> list[str]:
-        """What `connected` still waits for, as 'TOPIC (n of N subscribers)' or 'a command publisher'."""
-        missing = []
-        if self.image_pub.get_subscription_count() == 0:
-            missing.append("an image subscriber")
-        for entry in self.values["startup_readers"]:
-            if "@" in entry:
-                topic, _, node = entry.partition("@")
-                if not any(info.node_name == node for info in self.get_subscriptions_info_by_topic(topic)):
-                    missing.append(f"{topic} (no subscription of node {node})")
-                continue
-            topic, _, count = entry.partition("=")
-            if topic and (found := self.count_subscribers(topic)) < int(count or 1):
-                missing.append(f"{topic} ({found} of {int(count or 1)} subscribers)")
-        if self.lockstep and not any(sub.get_publisher_count() > 0 for sub in self.command_subs):
-            missing.append("a command publisher")
-        return missing
+        """What `connected` still waits for (pbvs_ros.sim.schedule.missing_before_frame0)."""
+        return schedule.missing_before_frame0(self.endpoints(), self.readers, self.lockstep)
 
     def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
@@ -335,18 +332,16 @@ class SimNode(GuardedNode):
             self.publish_frame()
             if self.lockstep:
                 timeout = float(self.get_parameter("lockstep_timeout").value)
-                self.spin_until(executor, time.monotonic() + timeout, lambda: self.answered)
-                if not self.answered:
+                self.spin_until(executor, time.monotonic() + timeout, lambda: self.schedule.answered)
+                if not self.schedule.answered:
                     self.get_logger().warn(
                         f"lockstep: no command answered frame {self.world.frame} within {timeout:g} s",
                         throttle_duration_sec=5.0,
                     )
             else:
-                if time.monotonic() > start + (self.world.frame + 2) / rate_hz:
-                    # more than a frame behind (rate_hz beyond this machine): run late, not in bursts
-                    start = time.monotonic() - (self.world.frame + 1) / rate_hz
-                self.spin_until(executor, start + (self.world.frame + 1) / rate_hz)
-            self.awaiting = None
+                start, due = schedule.free_run_deadline(start, self.world.frame, rate_hz, time.monotonic())
+                self.spin_until(executor, due)
+            self.schedule.stepped()
             self.world.step_frame()
         self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
 
