@@ -87,13 +87,15 @@ def startup_readers(spec: RunSpec) -> list[str]:
 
     Relative topics and nodes, which the sim resolves in its namespace (pbvs_ros.sim.schedule).
 
-    The pipeline's readers of the sim's topics, the monitor's of the truth, and with a recorder,
-    its subscription to every topic, the pipeline's included (their publishers exist before frame
-    0, so the recorder could subscribe after their first message; `ros2 launch` has no other wait).
-    Named by node, so that another subscriber on the domain (a Foxglove bridge) cannot stand in.
+    The pipeline's readers of the sim's topics and of each other's (frame 0's points and pose
+    must not be lost to a link still being discovered, which a loaded machine starting two graphs
+    showed), the monitor's of the truth, and with a recorder, its subscription to every topic, the
+    pipeline's included (their publishers exist before frame 0, so the recorder could subscribe
+    after their first message; `ros2 launch` has no other wait). Named by node, so that another
+    subscriber on the domain (a Foxglove bridge) cannot stand in.
     """
-    topics = (*SIM_TOPICS, *(PIPELINE_TOPICS if spec.record else ()))
-    readers = {topic: list(GRAPH_READERS[topic]) + ([RECORDER_NODE] if spec.record else []) for topic in topics}
+    readers = {topic: [node for node in GRAPH_READERS[topic] if node != "sim"] + ([RECORDER_NODE] if spec.record else [])
+               for topic in (*SIM_TOPICS, *PIPELINE_TOPICS)}
     if spec.monitor:
         readers[names.TRUE_POSE].append(MONITOR_NODE)
     return [f"{topic}@{node}" for topic, nodes in readers.items() for node in nodes] + list(spec.extra_readers)

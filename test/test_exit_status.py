@@ -65,6 +65,7 @@ ROWS: list[Row] = [
     row("launch-record-output-override", "launch --record {tmp}/fresh -p recorder.output:={tmp}/other", USAGE, "recorder.output"),
     row("launch-bad-namespace", "launch --namespace robot/1x", USAGE, "--namespace"),
     row("launch-namespace-trailing-slash", "launch --namespace robot1/", USAGE, "--namespace"),
+    row("launch-bad-wait-for", "launch --wait-for camera/image_raw=many", USAGE, "--wait-for"),
     row("launch-unknown-scenario", "launch --scenario nope", USAGE, "nope"),
     row("launch-binary-scenario", "launch --scenario {tmp}/binary.yaml", USAGE, "binary.yaml"),
     row("launch-scenario-without-initial", "launch --scenario {tmp}/no_initial.yaml", USAGE, "initial"),

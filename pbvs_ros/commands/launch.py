@@ -23,6 +23,7 @@ from pbvs_ros.commands._arguments import finite_float, non_negative_float, posit
 from pbvs_ros.commands._report import print_summary
 from pbvs_ros.control import laws
 from pbvs_ros.run import GraphRun, Progress
+from pbvs_ros.sim import schedule
 from pbvs_ros.stopping import StopSignals
 
 HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
@@ -40,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="run every node in namespace NS, its sim time on NS/clock (two robots can share a domain)")
+    parser.add_argument("--wait-for", dest="wait_for", action="append", default=[], metavar="TOPIC@NODE",
+                        help="frame 0 also waits for this subscription (a viewer's, a test's); TOPIC or TOPIC=N for any "
+                             "subscribers; relative names in the namespace")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--max-iterations", type=positive_int, default=200, help="stop after this many frames")
@@ -76,12 +80,16 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
     except ValueError as error:
         raise UsageError(f"--namespace: {error}") from error
     try:
+        schedule.parse_readers(args.wait_for, namespace)
+    except ValueError as error:
+        raise UsageError(f"--wait-for: {error}") from error
+    try:
         for text in args.overrides:
             node, name, value = graph.parse_override(text)
             overrides.setdefault(node, {})[name] = value
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
                              record=args.record, record_compression=args.record_compression, overrides=overrides,
-                             namespace=namespace)
+                             namespace=namespace, extra_readers=tuple(args.wait_for))
         checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()))
     except ValueError as error:
         raise UsageError(str(error)) from error

@@ -1,0 +1,116 @@
+"""Two robots side by side: `pbvs launch --namespace robot1` and `--namespace robot2` at the same
+time on one domain, real processes over real DDS.
+
+Each graph keeps to its namespace: every topic of one has exactly that graph's publishers and
+subscribers, nothing is left at the root (no /cmd_twist, no /clock), and neither sim's clock
+reaches the other graph. Both converge in the iterations of a run alone.
+"""
+import json
+import subprocess
+import sys
+
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import PoseStamped
+from rosgraph_msgs.msg import Clock
+
+from pbvs_ros import exit_status
+
+from rosproc import ROOT, listening, stop
+
+pytestmark = pytest.mark.dds
+RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+PROBE = "namespace_probe"  # this test's graph-introspection node, at the root
+ROBOTS = {"robot1": "task_function", "robot2": "screw"}
+# lockstep iterations of the default scenario (paper-exp) alone, without a namespace (test_loop,
+# `pbvs launch --json`): a namespace and a second graph on the domain change nothing
+ITERATIONS = {"task_function": 110, "screw": 27}
+GRAPH_NODES = ("sim", "led_detector", "pose_estimator", "controller", "pbvs_launch_monitor")
+USE_SIM_TIME = ("sim", "led_detector", "pose_estimator", "controller")  # config/pbvs.yaml's /** use_sim_time
+# docs/design.md's graph: topic -> (publishing nodes, subscribing nodes), names relative to the robot's namespace
+TOPICS = {
+    "camera/image_raw": (("sim",), ("led_detector",)),
+    "camera/camera_info": (("sim",), ("pose_estimator",)),
+    "joint_states": (("sim",), ("controller",)),
+    "sim/target_pose_true": (("sim",), ("pbvs_launch_monitor", f"/{PROBE}")),
+    "leds/points": (("led_detector",), ("pose_estimator",)),
+    "target/pose": (("pose_estimator",), ("controller",)),
+    "cmd_twist": (("controller",), ("sim",)),
+    "joint_velocity_controller/commands": (("controller",), ("sim",)),
+    "controller/status": (("controller",), ()),
+    "controller/task_error": (("controller",), ()),
+    "clock": (("sim",), (*USE_SIM_TIME, f"/{PROBE}")),
+}
+NODE_TOPICS = ("/rosout", "/parameter_events")  # every node's own, absolute by ROS
+
+
+def full(namespace: str, node: str) -> str:
+    return node if node.startswith("/") else f"/{namespace}/{node}"
+
+
+def endpoints(node, topic: str) -> tuple[list[str], list[str]]:
+    """(publishing nodes, subscribing nodes) of `topic` as the graph shows them, fully qualified, sorted."""
+    def names(infos) -> list[str]:
+        return sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+
+    return names(node.get_publishers_info_by_topic(topic)), names(node.get_subscriptions_info_by_topic(topic))
+
+
+def expected_graph() -> dict[str, tuple[list[str], list[str]]]:
+    return {
+        f"/{ns}/{topic}": (sorted(full(ns, n) for n in pubs), sorted(full(ns, n) for n in subs))
+        for ns in ROBOTS for topic, (pubs, subs) in TOPICS.items()
+    }
+
+
+def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
+    launches = {}
+    with listening(name=PROBE) as probe:
+        node = probe.node
+        try:
+            for ns, law in ROBOTS.items():
+                # frame 0 of each waits for the probe, which subscribes once both graphs are up:
+                # both then run at the same time
+                argv = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--namespace", ns, "--law", law, "--json",
+                        "--log-dir", str(tmp_path / ns), "--wait-for", f"sim/target_pose_true@/{PROBE}"]
+                launches[ns] = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            up = {(ns, n) for ns in ROBOTS for n in GRAPH_NODES}
+            assert probe.wait_for(lambda: up <= {(ns.lstrip("/"), n) for n, ns in node.get_node_names_and_namespaces()}, 60.0), \
+                node.get_node_names_and_namespaces()
+            for ns in ROBOTS:
+                probe.subscribe(f"/{ns}/sim/target_pose_true", PoseStamped, RELIABLE)
+                probe.subscribe(f"/{ns}/clock", Clock, RELIABLE)
+            # both sims are past frame 0: every node of both graphs is in the graph
+            assert probe.wait_for(lambda: all(probe.received(f"/{ns}/clock") for ns in ROBOTS), 60.0)
+            expected = expected_graph()
+            seen = {}
+
+            def as_expected() -> bool:
+                seen.update({topic: endpoints(node, topic) for topic in expected})
+                return seen == expected and not set(dict(node.get_topic_names_and_types())) - set(expected) - set(NODE_TOPICS)
+
+            probe.wait_for(as_expected, 10.0)
+            topics = set(dict(node.get_topic_names_and_types()))
+            # each topic has exactly its own graph's publishers and subscribers
+            for topic in expected:
+                assert seen[topic] == expected[topic], topic
+            # nothing at the root: no un-namespaced /cmd_twist, /camera/image_raw, ... and nobody on /clock
+            assert topics - set(expected) <= set(NODE_TOPICS), sorted(topics)
+            assert node.count_publishers("/clock") == 0 and node.count_subscribers("/clock") == 0
+            assert node.count_publishers("/cmd_twist") == 0
+            results = {}
+            for ns, process in launches.items():
+                out, err = process.communicate(timeout=180)
+                assert process.returncode == exit_status.OK, f"{ns}: exit {process.returncode}\n{err}"
+                results[ns] = json.loads(out)
+        finally:
+            for process in launches.values():
+                stop(process)
+        # each sim's clock is its own: frame k at k * 40 ms on its own topic, from 0, once per frame
+        for ns in ROBOTS:
+            stamps = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in probe.received(f"/{ns}/clock")]
+            assert stamps == [k * 40_000_000 for k in range(len(stamps))], (ns, stamps[:10])
+    for ns, law in ROBOTS.items():
+        summary = results[ns]
+        assert (summary["namespace"], summary["law"], summary["converged"]) == (f"/{ns}", law, True), summary
+        assert summary["iterations"] == ITERATIONS[law], summary
