@@ -1,24 +1,27 @@
-"""Two robots side by side: `pbvs launch --namespace robot1` and `--namespace robot2` at the same
-time on one domain, real processes over real DDS.
+"""Names and namespaces: pbvs_ros/names.py resolves as rcl does, and two robots side by side.
 
-Each graph keeps to its namespace: every topic of one has exactly that graph's publishers and
-subscribers, nothing is left at the root (no /cmd_twist, no /clock), and neither sim's clock
-reaches the other graph. Both converge in the iterations of a run alone.
+`pbvs launch --namespace robot1` and `--namespace robot2` run at the same time on one domain, real
+processes over real DDS: each graph keeps to its namespace, every topic of one has exactly that
+graph's publishers and subscribers, nothing is left at the root (no /cmd_twist, no /clock), and
+neither sim's clock reaches the other graph. Both converge in the iterations of a run alone.
 """
 import json
 import subprocess
 import sys
 
 import pytest
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+import rclpy
 from geometry_msgs.msg import PoseStamped
+from rclpy.exceptions import InvalidNamespaceException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.validate_namespace import validate_namespace
 from rosgraph_msgs.msg import Clock
 
-from pbvs_ros import exit_status
+from pbvs_ros import exit_status, names
 
 from rosproc import ROOT, listening, stop
 
-pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 PROBE = "namespace_probe"  # this test's graph-introspection node, at the root
 ROBOTS = {"robot1": "task_function", "robot2": "screw"}
@@ -63,6 +66,71 @@ def expected_graph() -> dict[str, tuple[list[str], list[str]]]:
     }
 
 
+GRAPH_NAMES = [value for key, value in vars(names).items() if key.isupper() and isinstance(value, str)
+               and key not in ("ROOT",)]
+SERVICE_NAMES = {value for key, value in vars(names).items() if key.startswith(("RECORDER_", "PLAYER_", "LEARN_"))}
+
+
+@pytest.fixture
+def rcl_node():
+    """A node in a namespace, with the clock remap of a graph there: rcl's own name resolution."""
+    made = []
+
+    def make(namespace: str, name: str = "recorder") -> Node:
+        context = rclpy.Context()
+        rclpy.init(args=["node", "--ros-args", *names.node_ros_args(namespace)], context=context)
+        node = Node(name, context=context, start_parameter_services=False, enable_rosout=False)
+        made.append((node, context))
+        return node
+
+    yield make
+    for node, context in made:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize("namespace", ["/", "/robot1", "/lab/robot_2"])
+def test_names_resolve_as_rcl_resolves_them(namespace, rcl_node):
+    node = rcl_node(namespace)
+    assert node.get_namespace() == namespace
+    assert len(GRAPH_NAMES) >= 19  # every topic and service name of the graph
+    for name in GRAPH_NAMES:
+        expected = node.resolve_service_name(name) if name in SERVICE_NAMES else node.resolve_topic_name(name, only_expand=True)
+        assert names.resolve(name, namespace, "recorder") == expected, name
+    # outside a namespace, the names docs/design.md gives
+    if namespace == "/":
+        assert [names.resolve(n) for n in (names.IMAGE, names.CMD_TWIST, names.TARGET_POSE, names.TRUE_POSE)] == \
+            ["/camera/image_raw", "/cmd_twist", "/target/pose", "/sim/target_pose_true"]
+    # /clock is absolute; the graph's remap puts it in the namespace
+    assert node.resolve_topic_name(names.CLOCK) == names.clock_topic(namespace) == ("/clock" if namespace == "/" else f"{namespace}/clock")
+
+
+@pytest.mark.parametrize("text", ["robot1", "/robot1", "/a/b_2", "_x", "/", "", "/1robot", "robot1/", "//a", "a//b",
+                                  "a b", "a-b", "~/a", "a/{x}", "ä", "/" + "a" * 244, "/" + "a" * 245])
+def test_namespaces_are_refused_as_rcl_refuses_them(text):
+    full = text if text.startswith("/") else "/" + text
+    try:
+        validate_namespace(full)
+        valid = True
+    except InvalidNamespaceException:
+        valid = False
+    if valid:
+        assert names.namespace(text) == full
+    else:
+        with pytest.raises(ValueError, match="namespace"):
+            names.namespace(text)
+
+
+def test_a_nested_namespace_is_appended_to_the_pushed_one_unless_absolute():
+    assert names.within("/", "robot1") == "/robot1"
+    assert names.within("/lab", "robot1") == "/lab/robot1"
+    assert names.within("/lab", "/robot1") == "/robot1"
+    assert names.within("/lab", "") == "/lab"
+    with pytest.raises(ValueError):
+        names.within("/lab", "1x")
+
+
+@pytest.mark.dds
 def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
     launches = {}
     with listening(name=PROBE) as probe:

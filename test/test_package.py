@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,6 +66,110 @@ def test_launch_file_parses_and_takes_its_parameters_from_the_graph_module():
     assert "graph.run_nodes(spec)" in source  # the recorder of record:= takes the run's file like the others
     # ros2 launch logs a non-zero exit as "process has died", also after its own SIGINT
     assert "stopping.SIGNAL_STOP_IS_SUCCESS_ENV" in source
+
+
+class _Recorded:
+    """A stand-in for a launch action: keeps its constructor's arguments (launch is not installable here)."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration(_Recorded):
+    def perform(self, context):
+        return context.launch_configurations[self.args[0]]
+
+
+def launch_file_nodes(monkeypatch, arguments: dict[str, str], pushed_namespace: str | None = None) -> list[dict]:
+    """The Node actions of launch/pbvs.launch.py for `ros2 launch ... NAME:=VALUE`, optionally
+    included under a PushRosNamespace: the file's own code, run on stand-ins of launch's classes."""
+    import importlib.util
+    import types
+
+    modules = {name: types.ModuleType(name) for name in ("launch", "launch.actions", "launch.substitutions",
+                                                          "launch_ros", "launch_ros.actions")}
+    modules["launch"].LaunchDescription = _Recorded
+    modules["launch.actions"].DeclareLaunchArgument = modules["launch.actions"].OpaqueFunction = _Recorded
+    modules["launch.substitutions"].LaunchConfiguration = _LaunchConfiguration
+    modules["launch_ros.actions"].Node = _Recorded
+    for name, module in modules.items():
+        monkeypatch.setitem(sys.modules, name, module)
+    spec = importlib.util.spec_from_file_location("pbvs_launch_file", ROOT / "launch" / "pbvs.launch.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    declared = {a.args[0]: a.kwargs["default_value"] for a in description.args[0] if "default_value" in a.kwargs}
+    configurations = {**declared, **arguments}
+    if pushed_namespace is not None:
+        configurations["ros_namespace"] = pushed_namespace  # what PushRosNamespace sets
+    opaque = description.args[0][-1]
+    return [node.kwargs for node in opaque.kwargs["function"](types.SimpleNamespace(launch_configurations=configurations))]
+
+
+def node_overrides(node_name: str, argv: list[str]) -> dict:
+    """The parameter values a node named `node_name` takes from `--ros-args` argv, by rcl's own rules."""
+    import rclpy
+    from rclpy.node import Node
+
+    context = rclpy.Context()
+    rclpy.init(args=["node", *argv], context=context)
+    try:
+        node = Node(node_name, context=context, automatically_declare_parameters_from_overrides=True,
+                    start_parameter_services=False, enable_rosout=False)
+        try:
+            return {"namespace": node.get_namespace(), **{name: p.value for name, p in node._parameters.items()}}
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def launch_argv(node: dict) -> list[str]:
+    """The --ros-args launch_ros gives a Node action's process: name, namespace, remappings, params files."""
+    argv = ["--ros-args", "-r", f"__node:={node['name']}", "-r", f"__ns:={node['namespace']}"]
+    for old, new in node["remappings"]:
+        argv += ["-r", f"{old}:={new}"]
+    for path in node["parameters"]:
+        argv += ["--params-file", path]
+    return argv
+
+
+@pytest.mark.parametrize("arguments,pushed,namespace", [
+    ({}, None, "/"),
+    ({"law": "screw", "theta_x": "-15", "record": "bag_dir"}, None, "/"),
+    ({"law": "screw", "theta_x": "-15", "namespace": "robot1"}, None, "/robot1"),
+    ({"law": "screw", "theta_x": "-15"}, "/robot1", "/robot1"),  # wrapped in PushRosNamespace('robot1')
+    ({"law": "screw", "namespace": "arm"}, "/robot1", "/robot1/arm"),
+])
+def test_launch_file_starts_the_graphs_nodes_with_its_parameters_in_any_namespace(arguments, pushed, namespace, monkeypatch):
+    import yaml
+
+    from pbvs_ros import graph, names
+
+    spec = graph.RunSpec(law=arguments.get("law", "task_function"),
+                         theta_x_deg=float(arguments["theta_x"]) if "theta_x" in arguments else None,
+                         record=arguments.get("record"), monitor=False, namespace=namespace)
+    nodes = launch_file_nodes(monkeypatch, arguments, pushed)
+    assert [n["name"] for n in nodes] == [n["executable"] for n in nodes] == list(graph.run_nodes(spec))
+    for node in nodes:
+        config, run_file = node["parameters"]
+        assert config == str(graph.params_file())
+        # the run's parameters are those of `pbvs launch` for the same choices
+        assert yaml.safe_load(Path(run_file).read_text()) == yaml.safe_load(
+            graph.write_run_params(graph.node_parameters(spec), Path(run_file).with_name("expected.yaml")).read_text())
+        # in the namespace with its clock there, as `pbvs launch --namespace` starts a node
+        assert node["namespace"] == namespace
+        ros_args = [a for old, new in node["remappings"] for a in ("-r", f"{old}:={new}")]
+        assert ["-r", f"__ns:={namespace}", *ros_args] == (names.node_ros_args(namespace) or ["-r", "__ns:=/"])
+    # rcl's rules: the nodes in that namespace take the run's values (a `controller:` key would not apply)
+    by_name = {n["name"]: n for n in nodes}
+    controller = node_overrides("controller", launch_argv(by_name["controller"]))
+    assert controller["namespace"] == namespace
+    assert controller.get("law") == spec.law
+    assert controller.get("desired.rotation") == pytest.approx([np.deg2rad(spec.theta_x_deg or 15.0), 0.0, 0.0])
+    sim = node_overrides("sim", launch_argv(by_name["sim"]))
+    assert sim["lockstep"] is True and sim["use_sim_time"] is True
+    assert "sim/target_pose_true@pbvs_launch_monitor" not in sim["startup_readers"]  # no monitor under ros2 launch
 
 
 @pytest.mark.dds
