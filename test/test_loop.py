@@ -20,7 +20,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import exit_status, graph, scenario
+from pbvs_ros import exit_status, graph, names, scenario
 
 from pbvs_ros.control import laws
 from pbvs_ros.graph import stop_process
@@ -41,8 +41,8 @@ def heard_by_listener(listener, log_dir, **fields) -> GraphRun:
     so that the listener hears every command, the first (fastest) ones included. The sim sees
     that subscription in the graph before the controller may have matched it, so the sim starts
     only once the listener has discovered the controller's /cmd_twist publisher."""
-    spec = graph.RunSpec(**fields, extra_readers=(f"/cmd_twist@{LISTENER}",))
-    return GraphRun(spec, log_dir, before_sim=lambda: listener.node.count_publishers("/cmd_twist") > 0)
+    spec = graph.RunSpec(**fields, extra_readers=(f"{names.CMD_TWIST}@{LISTENER}",))
+    return GraphRun(spec, log_dir, before_sim=lambda: listener.node.count_publishers(names.CMD_TWIST) > 0)
 
 
 def assert_converged_within_limits(run: GraphRun, status: int, iterations: int = 200) -> dict:
@@ -68,11 +68,11 @@ def commands_within_limits(commands: list[TwistStamped]) -> None:
 @pytest.mark.parametrize("law", ["task_function", "screw"])
 def test_paper_experiment_converges(law, theta_x, tmp_path):
     with listening() as listener:
-        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        listener.subscribe(names.CMD_TWIST, TwistStamped, RELIABLE)
         with heard_by_listener(listener, tmp_path, theta_x_deg=theta_x, law=law) as run:
             status = run.wait(max_iterations=200, timeout=120)
         assert_converged_within_limits(run, status)
-        commands_within_limits(listener.received("/cmd_twist"))
+        commands_within_limits(listener.received(names.CMD_TWIST))
 
 
 @pytest.mark.parametrize("robot,case", [("cartesian6", "paper-exp"), ("panda", "panda-approach")])
@@ -104,8 +104,8 @@ def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
 def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
     pose_timeout, period = 0.2, 0.04
     with listening() as listener:
-        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        listener.subscribe("/controller/task_error", Float64MultiArray, RELIABLE)  # one per pose the controller takes
+        listener.subscribe(names.CMD_TWIST, TwistStamped, RELIABLE)
+        listener.subscribe(names.TASK_ERROR, Float64MultiArray, RELIABLE)  # one per pose the controller takes
         with heard_by_listener(listener, tmp_path, law="task_function") as run:
             assert run.wait_until(lambda: run.progress.frames >= 20, timeout=60)
             estimator = run.processes.running.pop("pose_estimator")
@@ -115,7 +115,7 @@ def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
             assert run.wait_until(lambda: run.progress.frames >= round(killed_at / period) + 15, timeout=120)
             # the controller commands zero within pose_timeout (sim time) of the last pose
             stamp = lambda m: m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec  # noqa: E731
-            zeros = [stamp(m) for m in listener.received("/cmd_twist") if stamp(m) > killed_at and not np.any(twist_to_array(m.twist))]
+            zeros = [stamp(m) for m in listener.received(names.CMD_TWIST) if stamp(m) > killed_at and not np.any(twist_to_array(m.twist))]
             assert zeros and zeros[0] <= killed_at + pose_timeout + 2 * period
             # and the camera stands still
             still = run.progress.history[-5:]
@@ -125,9 +125,9 @@ def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
             # full speed: count the iterations to convergence from the first pose the controller
             # takes after the restart (not the first one published: it may discover the new
             # estimator a few frames later)
-            taken = len(listener.received("/controller/task_error"))
+            taken = len(listener.received(names.TASK_ERROR))
             run.start_node("pose_estimator")
-            assert run.wait_until(lambda: len(listener.received("/controller/task_error")) > taken, timeout=60)
+            assert run.wait_until(lambda: len(listener.received(names.TASK_ERROR)) > taken, timeout=60)
             resumed_at = run.progress.frames
             status = run.wait(max_iterations=resumed_at + 200, timeout=180)
     assert_converged_within_limits(run, status, iterations=resumed_at + 200)
@@ -135,9 +135,9 @@ def test_killed_pose_estimator_stops_camera_and_loop_resumes(tmp_path):
 
 def test_bad_input_never_makes_a_bad_command(tmp_path):
     with listening() as listener:
-        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
-        points = listener.publisher("/leds/points", PolygonStamped, RELIABLE)
+        listener.subscribe(names.CMD_TWIST, TwistStamped, RELIABLE)
+        poses = listener.publisher(names.TARGET_POSE, PoseStamped, RELIABLE)
+        points = listener.publisher(names.LED_POINTS, PolygonStamped, RELIABLE)
         with heard_by_listener(listener, tmp_path, law="screw") as run:
             assert run.wait_until(lambda: run.progress.frames >= 5, timeout=60)
             nan_pose, behind = PoseStamped(), PoseStamped()
@@ -151,7 +151,7 @@ def test_bad_input_never_makes_a_bad_command(tmp_path):
             points.publish(PolygonStamped(polygon=Polygon(points=[])))
             status = run.wait(max_iterations=200, timeout=120)
         assert_converged_within_limits(run, status)
-        commands = listener.received("/cmd_twist")
+        commands = listener.received(names.CMD_TWIST)
         assert len(commands) >= 10
         commands_within_limits(commands)
     # the listener is a second publisher of /target/pose: its poses never reached the law
@@ -217,7 +217,7 @@ def test_pbvs_launch_sets_the_recorders_parameters_and_exits_3_when_not_converge
     assert json.loads(result.stdout)["converged"] is False
     with open(bag_dir / "bag_0.mcap", "rb") as stream:
         summary = make_reader(stream).get_summary()
-    images = next(c.id for c in summary.channels.values() if c.topic == "/camera/image_raw")
+    images = next(c.id for c in summary.channels.values() if c.topic == names.resolve(names.IMAGE))
     # a 640x480 image (300 kB) fills a 4096-byte chunk by itself: one chunk per image at least
     assert summary.statistics.channel_message_counts[images] >= 5
     assert len(summary.chunk_indexes) >= summary.statistics.channel_message_counts[images]
@@ -229,7 +229,7 @@ def test_replayed_bag_on_target_pose_next_to_a_realtime_graph_does_not_drive_the
     free-running graph (it used to end 1.3-2.2 m off). Started after the graph, the player is a
     second source and is ignored; started before it, it is followed first, its stale poses get zero
     commands, and the estimator's first pose takes over."""
-    play = [sys.executable, "-m", "pbvs_ros.cli", "bag", "play", "bags/sample_demo", "--topics", "/target/pose", "--loop"]
+    play = [sys.executable, "-m", "pbvs_ros.cli", "bag", "play", "bags/sample_demo", "--topics", names.resolve(names.TARGET_POSE), "--loop"]
     player = None
     try:
         if player_first:

@@ -176,7 +176,6 @@ def test_launch_file_starts_the_graphs_nodes_with_its_parameters_in_any_namespac
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
     import signal
-    import time
 
     from pbvs_ros import exit_status, graph
 
@@ -189,7 +188,12 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
         extra = extras.get(node, [])
         processes[node] = subprocess.Popen(graph.node_argv(node, extra_args=extra), cwd=ROOT,
                                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(4.0)  # up and spinning (the sim waits for its readers)
+    from rosproc import listening
+
+    # up: every node in the graph (a fixed sleep was too short for cv2's import on a loaded machine)
+    with listening(name="shutdown_probe") as probe:
+        up = probe.wait_for(lambda: set(NODES) <= {n for n, _ in probe.node.get_node_names_and_namespaces()}, 120.0)
+    assert up, {node: p.poll() for node, p in processes.items()}
     for process in processes.values():
         process.send_signal(getattr(signal, signal_name))
     for node, process in processes.items():

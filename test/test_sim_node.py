@@ -9,7 +9,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
-from pbvs_ros import scenario
+from pbvs_ros import names, scenario
 
 from pbvs_ros.control import se3
 from pbvs_ros.msgconv import array_to_twist, pose_to_matrix
@@ -20,11 +20,11 @@ from rosproc import Listener, listening, running_node
 pytestmark = pytest.mark.dds
 
 TOPICS = [
-    ("/camera/image_raw", Image),
-    ("/camera/camera_info", CameraInfo),
-    ("/joint_states", JointState),
-    ("/sim/target_pose_true", PoseStamped),
-    ("/clock", Clock),
+    (names.IMAGE, Image),
+    (names.CAMERA_INFO, CameraInfo),
+    (names.JOINT_STATES, JointState),
+    (names.TRUE_POSE, PoseStamped),
+    (names.CLOCK, Clock),
 ]
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 INITIAL = scenario.load("paper-exp").c_M_o  # the sim's default scenario: the paper's initial pose
@@ -62,13 +62,13 @@ def free_run(tmp_path_factory):
     with listening(name="free_run_listener") as listener:
         listen(listener)
         with running_node("sim", params={"lockstep": False, "max_frames": 30}, log_path=log) as process:
-            listener.wait_for_count("/sim/target_pose_true", 30, timeout=30.0)
+            listener.wait_for_count(names.TRUE_POSE, 30, timeout=30.0)
             process.wait(30.0)
         yield {topic: listener.received(topic) for topic, _ in TOPICS}
 
 
 def test_sim_publishes_every_topic_with_frames_and_one_stamp_per_frame(free_run):
-    images, infos, truths = free_run["/camera/image_raw"], free_run["/camera/camera_info"], free_run["/sim/target_pose_true"]
+    images, infos, truths = free_run[names.IMAGE], free_run[names.CAMERA_INFO], free_run[names.TRUE_POSE]
     assert len(images) == len(infos) == len(truths) == 30
     for image, info, truth in zip(images, infos, truths):
         assert image.header.frame_id == info.header.frame_id == truth.header.frame_id == "camera_optical_frame"
@@ -76,14 +76,14 @@ def test_sim_publishes_every_topic_with_frames_and_one_stamp_per_frame(free_run)
         assert image.encoding == "mono8" and (image.width, image.height, image.step) == (640, 480, 640)
     stamps = [stamp_ns(image.header.stamp) for image in images]
     assert stamps == [k * 40_000_000 for k in range(30)]  # sim time from 0, 25 Hz
-    assert [stamp_ns(c.clock) for c in free_run["/clock"]] == stamps
-    joints = free_run["/joint_states"]
+    assert [stamp_ns(c.clock) for c in free_run[names.CLOCK]] == stamps
+    joints = free_run[names.JOINT_STATES]
     assert [stamp_ns(j.header.stamp) for j in joints] == stamps
     assert list(joints[0].name) == CARTESIAN6_JOINTS and len(joints[0].position) == 6
 
 
 def test_camera_info_is_plumb_bob_with_k_equal_to_p_left_block(free_run):
-    info = free_run["/camera/camera_info"][0]
+    info = free_run[names.CAMERA_INFO][0]
     K, P = np.reshape(info.k, (3, 3)), np.reshape(info.p, (3, 4))
     assert info.distortion_model == "plumb_bob" and list(info.d) == [0.0] * 5
     assert np.array_equal(K, P[:, :3]) and np.array_equal(P[:, 3], np.zeros(3))
@@ -92,7 +92,7 @@ def test_camera_info_is_plumb_bob_with_k_equal_to_p_left_block(free_run):
 
 def test_leds_appear_where_camera_info_and_true_pose_project_them(free_run):
     model = TargetModel.default()
-    for image, info, truth in list(zip(*(free_run[t] for t in ("/camera/image_raw", "/camera/camera_info", "/sim/target_pose_true"))))[::10]:
+    for image, info, truth in list(zip(*(free_run[t] for t in (names.IMAGE, names.CAMERA_INFO, names.TRUE_POSE))))[::10]:
         K = CameraIntrinsics.from_K(np.reshape(info.k, (3, 3)), info.width, info.height)
         c_M_o = pose_to_matrix(truth.pose)
         expected = project(K, model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3])
@@ -101,7 +101,7 @@ def test_leds_appear_where_camera_info_and_true_pose_project_them(free_run):
 
 
 def test_free_run_true_pose_is_the_scenario_initial_pose_when_no_command(free_run):
-    c_M_o = pose_to_matrix(free_run["/sim/target_pose_true"][-1].pose)
+    c_M_o = pose_to_matrix(free_run[names.TRUE_POSE][-1].pose)
     translation, rotation = se3.pose_error(c_M_o, INITIAL)
     assert translation < 1e-6 and rotation < 1e-6
 
@@ -111,12 +111,12 @@ def run_lockstep_controller(c_T: np.ndarray, frames: int, log: str, seed: int = 
     params = {"lockstep": True, "lockstep_timeout": 5.0, "max_frames": frames, "noise_stddev": 2.0, "seed": seed}
     with listening(name="lockstep_controller") as listener:
         listen(listener)
-        publisher = listener.publisher("/cmd_twist", TwistStamped, RELIABLE)
+        publisher = listener.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
         answered = 0
         with running_node("sim", params=params, log_path=log) as process:
             deadline = time.monotonic() + 60.0
             while answered < frames and time.monotonic() < deadline:
-                images = listener.received("/camera/image_raw")
+                images = listener.received(names.IMAGE)
                 if len(images) > answered:
                     msg = TwistStamped()
                     msg.header.stamp, msg.header.frame_id = images[answered].header.stamp, "camera_optical_frame"
@@ -124,9 +124,9 @@ def run_lockstep_controller(c_T: np.ndarray, frames: int, log: str, seed: int = 
                     publisher.publish(msg)
                     answered += 1
                 time.sleep(0.002)
-            listener.wait_for_count("/sim/target_pose_true", frames, timeout=10.0)
+            listener.wait_for_count(names.TRUE_POSE, frames, timeout=10.0)
             process.wait(30.0)
-        return listener.received("/camera/image_raw"), listener.received("/sim/target_pose_true")
+        return listener.received(names.IMAGE), listener.received(names.TRUE_POSE)
 
 
 def test_lockstep_frames_advance_by_the_answered_twist_and_repeat_exactly(tmp_path):
@@ -151,15 +151,15 @@ def test_bad_length_nan_or_wrong_frame_commands_are_refused_and_robot_holds_stil
     log = tmp_path / "sim.log"
     with listening(name="joint_commander") as listener:
         listen(listener)  # the sim starts once an image subscriber is matched
-        publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
+        publisher = listener.publisher(names.JOINT_COMMANDS, Float64MultiArray, RELIABLE)
         with running_node("sim", params={"lockstep": False}, log_path=str(log)):
-            first = listener.wait_for_count("/joint_states", 3, timeout=30.0)[-1]
+            first = listener.wait_for_count(names.JOINT_STATES, 3, timeout=30.0)[-1]
             listener.wait_for(lambda: publisher.get_subscription_count() > 0, timeout=10.0)
             for bad in ([0.1] * 5, [0.1, float("nan"), 0.0, 0.0, 0.0, 0.0]):
                 for _ in range(5):
                     publisher.publish(Float64MultiArray(data=bad))
                     time.sleep(0.04)
-            twists = listener.publisher("/cmd_twist", TwistStamped, RELIABLE)
+            twists = listener.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
             wrong_frame = TwistStamped()
             wrong_frame.header.frame_id = "base_link"
             wrong_frame.twist = array_to_twist(np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]))
@@ -167,14 +167,14 @@ def test_bad_length_nan_or_wrong_frame_commands_are_refused_and_robot_holds_stil
             for _ in range(5):
                 twists.publish(wrong_frame)
                 time.sleep(0.04)
-            later = listener.received("/joint_states")[-1]
+            later = listener.received(names.JOINT_STATES)[-1]
             assert stamp_ns(later.header.stamp) > stamp_ns(first.header.stamp)
             assert list(later.position) == list(first.position)
             # a good command does move it
             for _ in range(5):
                 publisher.publish(Float64MultiArray(data=[0.2, 0.0, 0.0, 0.0, 0.0, 0.0]))
                 time.sleep(0.04)
-            moved = listener.received("/joint_states")[-1]
+            moved = listener.received(names.JOINT_STATES)[-1]
     assert moved.position[0] > first.position[0]
     text = log.read_text()
     assert "expected 6 joint velocities" in text and "must be finite" in text and "'base_link'" in text
@@ -186,17 +186,17 @@ def test_lockstep_joint_commands_answer_frames_and_integrate_exactly(tmp_path):
     params = {"lockstep": True, "lockstep_timeout": 5.0, "max_frames": frames}
     with listening(name="joint_lockstep") as listener:
         listen(listener)  # the sim starts once an image subscriber is matched
-        publisher = listener.publisher("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
+        publisher = listener.publisher(names.JOINT_COMMANDS, Float64MultiArray, RELIABLE)
         answered = 0
         with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
             deadline = time.monotonic() + 60.0
             while answered < frames and time.monotonic() < deadline:
-                if len(listener.received("/joint_states")) > answered:
+                if len(listener.received(names.JOINT_STATES)) > answered:
                     publisher.publish(Float64MultiArray(data=[float(v) for v in qdot]))
                     answered += 1
                 time.sleep(0.002)
             process.wait(30.0)
-        states = listener.received("/joint_states")
+        states = listener.received(names.JOINT_STATES)
     assert len(states) == frames
     q0 = np.array(states[0].position)
     for k, state in enumerate(states):
@@ -208,10 +208,10 @@ def test_panda_sim_publishes_its_seven_joints_and_sees_the_scenario_pose(tmp_pat
     with listening(name="panda_listener") as listener:
         listen(listener)
         with running_node("sim", params={"robot": "panda", "max_frames": 2}, log_path=str(tmp_path / "sim.log")) as process:
-            listener.wait_for_count("/sim/target_pose_true", 2, timeout=30.0)
+            listener.wait_for_count(names.TRUE_POSE, 2, timeout=30.0)
             process.wait(30.0)
-        joints = listener.received("/joint_states")[0]
-        truth = pose_to_matrix(listener.received("/sim/target_pose_true")[0].pose)
+        joints = listener.received(names.JOINT_STATES)[0]
+        truth = pose_to_matrix(listener.received(names.TRUE_POSE)[0].pose)
     assert list(joints.name) == [f"panda_joint{i}" for i in range(1, 8)]
     translation, rotation = se3.pose_error(truth, INITIAL)
     assert translation < 1e-6 and rotation < 1e-6
@@ -250,7 +250,7 @@ def test_frame_0_waits_for_a_named_reader_not_for_any_subscriber(named_reader_pr
         listen(stray)
         named = Listener("truth_reader") if named_reader_present else None
         if named is not None:
-            named.subscribe("/sim/target_pose_true", PoseStamped, RELIABLE)
+            named.subscribe(names.TRUE_POSE, PoseStamped, RELIABLE)
         try:
             with running_node("sim", params=params, log_path=str(log)) as process:
                 assert process.wait(30.0) == 0
@@ -271,9 +271,9 @@ def test_one_command_source_followed_another_ignored_by_name_until_the_first_is_
         with listening(name="watcher") as listener:
             listen(listener)
             with running_node("sim", params={"lockstep": False}, log_path=str(log)):
-                listener.wait_for_count("/sim/target_pose_true", 3, timeout=30.0)
-                pub_a = a.publisher("/cmd_twist", TwistStamped, RELIABLE)
-                pub_b = b.publisher("/cmd_twist", TwistStamped, RELIABLE)
+                listener.wait_for_count(names.TRUE_POSE, 3, timeout=30.0)
+                pub_a = a.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
+                pub_b = b.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
                 assert listener.wait_for(lambda: pub_a.get_subscription_count() > 0 and pub_b.get_subscription_count() > 0, 10.0)
 
                 def twist(vx: float) -> TwistStamped:
@@ -283,7 +283,7 @@ def test_one_command_source_followed_another_ignored_by_name_until_the_first_is_
                     return msg
 
                 def target_x() -> float:
-                    return listener.received("/sim/target_pose_true")[-1].pose.position.x
+                    return listener.received(names.TRUE_POSE)[-1].pose.position.x
 
                 def drive(seconds: float, *publishers) -> None:
                     end = time.monotonic() + seconds
@@ -318,8 +318,8 @@ def test_lockstep_twists_that_answer_no_frame_do_not_keep_the_controller_out(tmp
     try:
         with listening(name="lockstep_controller") as listener:
             listen(listener)
-            replayed = player.publisher("/cmd_twist", TwistStamped, RELIABLE)
-            answers = listener.publisher("/cmd_twist", TwistStamped, RELIABLE)
+            replayed = player.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
+            answers = listener.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
             with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
                 assert player.wait_for(lambda: replayed.get_subscription_count() > 0, 20.0)
                 old = TwistStamped()
@@ -329,7 +329,7 @@ def test_lockstep_twists_that_answer_no_frame_do_not_keep_the_controller_out(tmp
                 deadline = time.monotonic() + 30.0
                 while process.poll() is None and time.monotonic() < deadline:
                     replayed.publish(old)
-                    images = listener.received("/camera/image_raw")
+                    images = listener.received(names.IMAGE)
                     if len(images) > answered:
                         msg = TwistStamped()
                         msg.header.stamp, msg.header.frame_id = images[answered].header.stamp, "camera_optical_frame"
@@ -337,8 +337,8 @@ def test_lockstep_twists_that_answer_no_frame_do_not_keep_the_controller_out(tmp
                         answers.publish(msg)
                         answered += 1
                     time.sleep(0.005)
-                listener.wait_for_count("/sim/target_pose_true", frames, timeout=10.0)
-            truths = [pose_to_matrix(t.pose) for t in listener.received("/sim/target_pose_true")]
+                listener.wait_for_count(names.TRUE_POSE, frames, timeout=10.0)
+            truths = [pose_to_matrix(t.pose) for t in listener.received(names.TRUE_POSE)]
     finally:
         player.close()
     assert len(truths) == frames

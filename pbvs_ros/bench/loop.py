@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import graph
+from pbvs_ros import graph, names
 
 from pbvs_ros.commands._arguments import int_at_least
 from pbvs_ros.control import laws
@@ -128,14 +128,14 @@ def run(args: argparse.Namespace) -> dict:
 
     def subscribe(node) -> None:
         # raw: the image is not deserialised here (300 kB), only its stamp read
-        node.create_subscription(Image, "camera/image_raw", recorder("image", raw_key), qos, raw=True)
-        node.create_subscription(TwistStamped, "cmd_twist", recorder("command", lambda m: key(m.header.stamp)), qos)
+        node.create_subscription(Image, names.IMAGE, recorder("image", raw_key), qos, raw=True)
+        node.create_subscription(TwistStamped, names.CMD_TWIST, recorder("command", lambda m: key(m.header.stamp)), qos)
         if args.stages:
-            node.create_subscription(PolygonStamped, "leds/points", recorder("points", lambda m: key(m.header.stamp)), qos)
-            node.create_subscription(PoseStamped, "target/pose", recorder("pose", lambda m: key(m.header.stamp)), qos)
+            node.create_subscription(PolygonStamped, names.LED_POINTS, recorder("points", lambda m: key(m.header.stamp)), qos)
+            node.create_subscription(PoseStamped, names.TARGET_POSE, recorder("pose", lambda m: key(m.header.stamp)), qos)
 
     # frame 0 also waits for this process's own image and command subscriptions
-    monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in ("/camera/image_raw", "/cmd_twist"))
+    monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     spec = graph.RunSpec(law=args.law, extra_readers=monitor)
     warmup = WARMUP_FRAMES
     with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from pbvs_ros import names
 from pbvs_ros.commands._arguments import positive_float, positive_int
 from pbvs_ros.robot.urdf import ROBOTS
 
@@ -79,7 +80,7 @@ def _free_run_images_per_s(rate_hz: float, seconds: float, robot: str) -> float:
 
     received: list[float] = []
     node = Node(f"bench_sim_{int(rate_hz)}")
-    node.create_subscription(Image, "camera/image_raw", lambda _: received.append(time.monotonic()),
+    node.create_subscription(Image, names.IMAGE, lambda _: received.append(time.monotonic()),
                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     argv = [sys.executable, "-m", "pbvs_ros.nodes.sim", "--ros-args", "-p", f"rate_hz:={rate_hz}",
             "-p", f"robot:={robot}", "-p", "lockstep:=false"]
