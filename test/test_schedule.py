@@ -56,7 +56,8 @@ def test_a_bad_namespace_is_refused_by_the_reader_spec_too():
 def test_a_node_reader_waits_for_that_node_in_its_namespace_only():
     reader = ReaderSpec.parse("camera/image_raw@led_detector", "/robot1")
     assert reader.missing(["/robot2/led_detector", "/led_detector"]) == \
-        "/robot1/camera/image_raw (no subscription of node /robot1/led_detector)"
+        "/robot1/camera/image_raw (no subscription of node led_detector)"  # named as written: in the sim's namespace
+    assert ReaderSpec.parse("cmd_twist@/tools/probe", "/robot1").missing([]) == "/robot1/cmd_twist (no subscription of node /tools/probe)"
     assert reader.missing(["/robot2/led_detector", "/robot1/led_detector"]) is None
 
 
@@ -76,7 +77,7 @@ def test_frame_0_waits_for_an_image_subscriber_each_reader_and_in_lockstep_a_com
     nothing = Endpoints(image_subscribers=0, command_publishers=0, subscribers={})
     assert missing_before_frame0(nothing, readers, lockstep=True) == [
         "an image subscriber",
-        "/r1/sim/target_pose_true (no subscription of node /r1/pbvs_launch_monitor)",
+        "/r1/sim/target_pose_true (no subscription of node pbvs_launch_monitor)",
         "/r1/leds/points (0 of 2 subscribers)",
         "a command publisher",
     ]

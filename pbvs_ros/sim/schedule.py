@@ -16,7 +16,7 @@ it, and so does any joint command received after it; the sim waits for that answ
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Sequence
 
 from pbvs_ros import names
@@ -32,6 +32,7 @@ class ReaderSpec:
     topic: str
     node: str | None = None
     count: int = 1
+    namespace: str = field(default=names.ROOT, compare=False)  # the sim's, where relative names were resolved
 
     @classmethod
     def parse(cls, text: str, namespace: str = names.ROOT) -> "ReaderSpec":
@@ -55,14 +56,22 @@ class ReaderSpec:
         topic = names.resolve(topic, namespace)
         if node is not None:
             node = node if node.startswith("/") else names.resolve(node, namespace)
-        return cls(topic, node, count)
+        return cls(topic, node, count, names.namespace(namespace))
 
     def missing(self, subscribers: Sequence[str]) -> str | None:
         """What is missing given the fully qualified names of the nodes subscribed to `topic`, or None."""
         if self.node is not None:
-            return None if self.node in subscribers else f"{self.topic} (no subscription of node {self.node})"
+            return None if self.node in subscribers else f"{self.topic} (no subscription of node {self.node_name})"
         found = len(subscribers)
         return None if found >= self.count else f"{self.topic} ({found} of {self.count} subscribers)"
+
+    @property
+    def node_name(self) -> str | None:
+        """The node as a message names it: relative to the sim's namespace when it is in it."""
+        prefix = self.namespace.rstrip("/") + "/"
+        if self.node is not None and self.node.startswith(prefix) and "/" not in self.node[len(prefix):]:
+            return self.node[len(prefix):]
+        return self.node
 
     def __str__(self) -> str:
         return f"{self.topic}@{self.node}" if self.node else (self.topic if self.count == 1 else f"{self.topic}={self.count}")
