@@ -130,7 +130,7 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
     if spec.record:
         # in the run's file, not as -p: config/pbvs.yaml's recorder section would outrank a -p;
         # in a namespace, the recorder records that namespace's topics (its clock included) only
-        topics = {"all_topics": True} if spec.namespace == names.ROOT else {"regex": f"^{re.escape(spec.namespace)}/"}
+        topics = {"all_topics": True} if spec.namespace == names.ROOT else {"regex": f"{re.escape(spec.namespace)}/.*"}
         params[RECORDER_NODE] = {"output": spec.record, **topics, "compression": spec.record_compression}
     for node, values in spec.overrides.items():
         if node not in params:

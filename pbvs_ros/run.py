@@ -166,9 +166,11 @@ class GraphRun:
                 topics.update(t for t, _ in self.node.get_publisher_names_and_types_by_node(name, self.namespace))
             except NodeNameNonExistentError:  # not in the graph yet: its DESIGN.md topics are waited for
                 pass
+        # in a namespace the recorder records that namespace only (graph.node_parameters)
+        inside = "/" if self.namespace == names.ROOT else self.namespace + "/"
         return sorted(
             t for t in topics
-            if not topic_or_service_is_hidden(t)
+            if t.startswith(inside) and not topic_or_service_is_hidden(t)
             and not any((info.node_name, info.node_namespace) == (graph.RECORDER_NODE, self.namespace)
                         for info in self.node.get_subscriptions_info_by_topic(t))
         )

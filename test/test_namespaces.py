@@ -11,6 +11,7 @@ import sys
 
 import pytest
 import rclpy
+from mcap.reader import make_reader
 from geometry_msgs.msg import PoseStamped
 from rclpy.exceptions import InvalidNamespaceException
 from rclpy.node import Node
@@ -25,6 +26,7 @@ from rosproc import ROOT, listening, stop
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 PROBE = "namespace_probe"  # this test's graph-introspection node, at the root
 ROBOTS = {"robot1": "task_function", "robot2": "screw"}
+RECORDED = "robot2"  # its recorder records its own graph's topics, not the other's
 # lockstep iterations of the default scenario (paper-exp) alone, without a namespace (test_loop,
 # `pbvs launch --json`): a namespace and a second graph on the domain change nothing
 ITERATIONS = {"task_function": 110, "screw": 27}
@@ -60,10 +62,15 @@ def endpoints(node, topic: str) -> tuple[list[str], list[str]]:
 
 
 def expected_graph() -> dict[str, tuple[list[str], list[str]]]:
-    return {
-        f"/{ns}/{topic}": (sorted(full(ns, n) for n in pubs), sorted(full(ns, n) for n in subs))
-        for ns in ROBOTS for topic, (pubs, subs) in TOPICS.items()
-    }
+    """Every topic of both graphs; a recorder subscribes every topic of its own graph, the clock twice
+    (the recording, and its node clock: a use_sim_time node)."""
+    graph = {}
+    for ns in ROBOTS:
+        for topic, (pubs, subs) in TOPICS.items():
+            if ns == RECORDED:
+                subs = (*subs, "recorder", *(("recorder",) if topic == "clock" else ()))
+            graph[f"/{ns}/{topic}"] = (sorted(full(ns, n) for n in pubs), sorted(full(ns, n) for n in subs))
+    return graph
 
 
 GRAPH_NAMES = [value for key, value in vars(names).items() if key.isupper() and isinstance(value, str)
@@ -141,6 +148,8 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
                 # both then run at the same time
                 argv = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--namespace", ns, "--law", law, "--json",
                         "--log-dir", str(tmp_path / ns), "--wait-for", f"sim/target_pose_true@/{PROBE}"]
+                if ns == RECORDED:
+                    argv += ["--record", str(tmp_path / "bag")]
                 launches[ns] = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             up = {(ns, n) for ns in ROBOTS for n in GRAPH_NODES}
             assert probe.wait_for(lambda: up <= {(ns.lstrip("/"), n) for n, ns in node.get_node_names_and_namespaces()}, 60.0), \
@@ -182,3 +191,9 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
         summary = results[ns]
         assert (summary["namespace"], summary["law"], summary["converged"]) == (f"/{ns}", law, True), summary
         assert summary["iterations"] == ITERATIONS[law], summary
+    # the bag of robot2 holds its topics, named as in the graph, and none of robot1's
+    assert results[RECORDED]["recording"]["ok"], results[RECORDED]
+    (mcap_file,) = (tmp_path / "bag").glob("*.mcap")
+    with open(mcap_file, "rb") as stream:
+        recorded = {c.topic for c in make_reader(stream).get_summary().channels.values()}
+    assert recorded == {f"/{RECORDED}/{topic}" for topic in TOPICS}
