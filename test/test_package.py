@@ -188,19 +188,23 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
         extra = extras.get(node, [])
         processes[node] = subprocess.Popen(graph.node_argv(node, extra_args=extra), cwd=ROOT,
                                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    from rosproc import listening
+    from rosproc import listening, stop
 
-    # up: every node in the graph (a fixed sleep was too short for cv2's import on a loaded machine)
-    with listening(name="shutdown_probe") as probe:
-        up = probe.wait_for(lambda: set(NODES) <= {n for n, _ in probe.node.get_node_names_and_namespaces()}, 120.0)
-    assert up, {node: p.poll() for node, p in processes.items()}
-    for process in processes.values():
-        process.send_signal(getattr(signal, signal_name))
-    for node, process in processes.items():
-        out, _ = process.communicate(timeout=20)
-        # the exit-status table: stopped by SIGINT / SIGTERM is 130 / 143, after a clean shutdown
-        assert process.returncode == getattr(exit_status, signal_name), f"{node} exited {process.returncode}:\n{out}"
-        assert "Traceback" not in out, out
+    try:
+        # up: every node in the graph (a fixed sleep was too short for cv2's import on a loaded machine)
+        with listening(name="shutdown_probe") as probe:
+            up = probe.wait_for(lambda: set(NODES) <= {n for n, _ in probe.node.get_node_names_and_namespaces()}, 120.0)
+        assert up, {node: p.poll() for node, p in processes.items()}
+        for process in processes.values():
+            process.send_signal(getattr(signal, signal_name))
+        for node, process in processes.items():
+            out, _ = process.communicate(timeout=20)
+            # the exit-status table: stopped by SIGINT / SIGTERM is 130 / 143, after a clean shutdown
+            assert process.returncode == getattr(exit_status, signal_name), f"{node} exited {process.returncode}:\n{out}"
+            assert "Traceback" not in out, out
+    finally:
+        for process in processes.values():  # a failed assertion leaves no node running
+            stop(process)
 
 
 def test_sources_have_no_undefined_names_or_unused_imports():
