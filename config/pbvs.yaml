@@ -38,7 +38,7 @@
     # scenario: paper-exp         # scenario name (config/scenarios) or YAML path: the initial c_M_o
     # rate_hz: 25.0               # camera frame rate [Hz]; one frame = one command period; range [0.1, 1000]
     # lockstep: false             # true: wait for the command answering each frame; false: free-run at rate_hz
-    # startup_readers: ['']       # before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), e.g. /sim/target_pose_true@pbvs_launch_monitor
+    # startup_readers: ['']       # before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), relative names in the sim's namespace, e.g. sim/target_pose_true@pbvs_launch_monitor
 
 /**/led_detector:
   ros__parameters:
