@@ -50,6 +50,27 @@ def chunk_messages(path) -> list[list[tuple[str, int, bytes]]]:
     return chunks
 
 
+def chunk_content_intact(original, damaged, offset: int) -> bool:
+    """Whether the chunk at `offset` of `damaged` still says exactly what the original's says:
+    every field alike and the same records once decompressed (by the mcap library and zstandard).
+
+    A flip in a zstd frame's bits that its decoder ignores leaves the content intact, CRC and all:
+    a salvage may then keep the chunk (nothing in it changed) or drop it (its bytes did).
+    """
+    def content(path) -> tuple:
+        with open(path, "rb") as stream:
+            stream.seek(offset + 9)
+            chunk = Chunk.read(ReadDataStream(stream))
+        records = [(type(r).__name__, r) for r in breakup_chunk(chunk, validate_crc=True)]
+        return (chunk.compression, chunk.message_start_time, chunk.message_end_time, chunk.uncompressed_size,
+                chunk.uncompressed_crc, records)
+
+    try:
+        return content(damaged) == content(original)
+    except Exception:  # anything the library cannot read back is damaged
+        return False
+
+
 def chunk_offsets(path) -> list[tuple[int, int]]:
     with open(path, "rb") as stream:
         indexes = make_reader(stream).get_summary().chunk_indexes
@@ -197,9 +218,13 @@ def test_any_flip_then_any_cut_salvages_exactly_the_intact_chunks_before_the_cut
     flipped(path, target, position, data.draw(st.integers(0, 7), label="bit"))
     with open(target, "r+b") as stream:
         stream.truncate(offsets[cut_chunk][0] + data.draw(st.integers(1, offsets[cut_chunk][1] - 1), label="cut at"))
+    intact = chunk_content_intact(path, target, offset)
     bag.reindex(directory)
     expected = sorted(m for k, messages in enumerate(chunks[:cut_chunk]) if k != damaged_chunk for m in messages)
-    assert salvaged(directory)[0] == expected
+    got = salvaged(directory)[0]
+    if intact and got != expected:  # flipped bytes that still say the same: keeping the chunk is right too
+        expected = sorted(expected + chunks[damaged_chunk])
+    assert got == expected
 
 
 def test_reindex_rebuilds_a_file_whose_summary_alone_is_damaged(original, tmp_path):
