@@ -1,4 +1,4 @@
-"""bag.py against independent readers (rosbags, mcap + mcap_ros2), BAGS.md item by item, and recovery."""
+"""pbvs_ros.rosbag against independent readers (rosbags, mcap + mcap_ros2), BAGS.md item by item, and recovery."""
 from __future__ import annotations
 
 import io
@@ -19,7 +19,8 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 
-from pbvs_ros import bag, cli, msgdefs
+from pbvs_ros import cli, rosbag
+from pbvs_ros.rosbag import msgdefs
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
 T0 = 1_700_000_000_000_000_000  # ns
@@ -58,17 +59,17 @@ def pose(k: int) -> PoseStamped:
 
 
 TOPICS = {
-    "/camera/image_raw": ("sensor_msgs/msg/Image", image, bag.qos_profile(reliability="best_effort", depth=5)),
-    "/camera/camera_info": ("sensor_msgs/msg/CameraInfo", camera_info, bag.qos_profile(reliability="best_effort")),
-    "/target/pose": ("geometry_msgs/msg/PoseStamped", pose, bag.qos_profile()),
-    "/latched": ("std_msgs/msg/String", lambda k: String(data=f"latched {k}"), bag.qos_profile(durability="transient_local", depth=1)),
+    "/camera/image_raw": ("sensor_msgs/msg/Image", image, rosbag.qos_profile(reliability="best_effort", depth=5)),
+    "/camera/camera_info": ("sensor_msgs/msg/CameraInfo", camera_info, rosbag.qos_profile(reliability="best_effort")),
+    "/target/pose": ("geometry_msgs/msg/PoseStamped", pose, rosbag.qos_profile()),
+    "/latched": ("std_msgs/msg/String", lambda k: String(data=f"latched {k}"), rosbag.qos_profile(durability="transient_local", depth=1)),
 }
 
 
 def write_demo_bag(path, n=20, **writer_kwargs):
     """A bag of the DESIGN.md types at 25 Hz; returns {topic: [(log_time, bytes), ...]}."""
     written = {topic: [] for topic in TOPICS}
-    with bag.BagWriter(path, **writer_kwargs) as writer:
+    with rosbag.BagWriter(path, **writer_kwargs) as writer:
         for topic, (type_name, _, qos) in TOPICS.items():
             writer.add_topic(topic, type_name, [qos], msgdefs.type_hash(type_name))
         for k in range(n):
@@ -117,7 +118,7 @@ def test_mcap_ros2_decodes_every_message_from_the_schema_text_alone(demo):
 
 def test_payloads_deserialize_with_rclpy_to_the_messages_written(demo):
     path, written = demo
-    with bag.Bag(path) as opened:
+    with rosbag.Bag(path) as opened:
         stored = [m.data for m in opened.messages(["/target/pose", "/camera/image_raw"])]
     assert stored == [data for pair in zip(written["/camera/image_raw"], written["/target/pose"]) for _, data in pair]
     assert [deserialize_message(d, PoseStamped) for d in stored[1::2]] == [pose(k) for k in range(20)]
@@ -205,7 +206,7 @@ def test_zstd_chunks_are_read_by_rosbags(tmp_path):
 
 def test_split_by_size_lists_every_numbered_file_and_loses_nothing(tmp_path):
     written = write_demo_bag(tmp_path / "s", n=60, chunk_size=4096, max_bag_size=16384)
-    info = bag.read_metadata_file(tmp_path / "s")
+    info = rosbag.read_metadata_file(tmp_path / "s")
     names = info["relative_file_paths"]
     assert len(names) > 2 and names == [f"s_{i}.mcap" for i in range(len(names))]
     assert sorted(p.name for p in (tmp_path / "s").glob("*.mcap")) == sorted(names)
@@ -213,26 +214,26 @@ def test_split_by_size_lists_every_numbered_file_and_loses_nothing(tmp_path):
     with RosbagsReader(tmp_path / "s") as reader:
         order = [(c.topic, t) for c, t, _ in reader.messages()]
     assert len(order) == info["message_count"]
-    with bag.Bag(tmp_path / "s") as opened:
+    with rosbag.Bag(tmp_path / "s") as opened:
         ours = [(m.topic, m.log_time) for m in opened.messages()]
     assert ours == sorted(ours, key=lambda item: item[1]) and sorted(ours) == sorted(order)
 
 
 def test_split_by_duration_starts_a_file_per_span(tmp_path):
     write_demo_bag(tmp_path / "d", n=50, max_bag_duration=500_000_000)  # 2 s of log time, 0.5 s per file
-    info = bag.read_metadata_file(tmp_path / "d")
+    info = rosbag.read_metadata_file(tmp_path / "d")
     assert len(info["files"]) == 4
     assert all(f["duration"]["nanoseconds"] <= 500_000_000 for f in info["files"])
 
 
 def test_existing_bag_is_refused_unless_overwrite(tmp_path, demo):
     path, _ = demo
-    with pytest.raises(bag.BagExistsError, match=str(path)):
-        bag.BagWriter(path)
-    with bag.BagWriter(path, overwrite=True) as writer:
+    with pytest.raises(rosbag.BagExistsError, match=str(path)):
+        rosbag.BagWriter(path)
+    with rosbag.BagWriter(path, overwrite=True) as writer:
         writer.add_topic("/a", "std_msgs/msg/String")
         writer.write("/a", serialize_message(String(data="x")), T0)
-    with bag.Bag(path) as opened:
+    with rosbag.Bag(path) as opened:
         assert [t.name for t in opened.topics] == ["/a"]
 
 
@@ -242,29 +243,29 @@ def test_overwrite_refuses_a_directory_that_is_not_a_bag_and_keeps_its_files(tmp
     project.mkdir()
     (project / "notes.txt").write_text("mine")
     (project / "src").mkdir()
-    with pytest.raises(bag.BagExistsError, match="not a bag directory"):
-        bag.BagWriter(project, overwrite=True)
+    with pytest.raises(rosbag.BagExistsError, match="not a bag directory"):
+        rosbag.BagWriter(project, overwrite=True)
     assert (project / "notes.txt").read_text() == "mine" and (project / "src").is_dir()
-    with pytest.raises(bag.BagExistsError, match="not a bag directory"):
-        bag.BagWriter(project / "notes.txt", overwrite=True)
+    with pytest.raises(rosbag.BagExistsError, match="not a bag directory"):
+        rosbag.BagWriter(project / "notes.txt", overwrite=True)
     assert (project / "notes.txt").read_text() == "mine"
     # a bag with what reindex left of a salvaged file is a bag
     path, _ = demo
     (path / f"{path.name}_0.mcap.truncated").write_bytes(b"cut")
-    with bag.BagWriter(path, overwrite=True) as writer:
+    with rosbag.BagWriter(path, overwrite=True) as writer:
         writer.add_topic("/a", "std_msgs/msg/String")
     assert sorted(p.name for p in path.iterdir()) == sorted(["metadata.yaml", f"{path.name}_0.mcap"])
 
 
 def test_a_metadata_yaml_listing_a_file_twice_is_refused_not_read_twice(demo):
     path, written = demo
-    info = bag.read_metadata_file(path)
+    info = rosbag.read_metadata_file(path)
     info["relative_file_paths"] = [info["relative_file_paths"][0], f"sub/{info['relative_file_paths'][0]}"]
-    bag.write_metadata_file(path, info)
-    with pytest.raises(bag.BagError, match="relative_file_paths lists demo_0.mcap more than once"):
-        bag.Bag(path)
-    bag.reindex(path)
-    with bag.Bag(path) as opened:
+    rosbag.write_metadata_file(path, info)
+    with pytest.raises(rosbag.BagError, match="relative_file_paths lists demo_0.mcap more than once"):
+        rosbag.Bag(path)
+    rosbag.reindex(path)
+    with rosbag.Bag(path) as opened:
         assert opened.message_count == sum(len(messages) for messages in written.values())
 
 
@@ -280,7 +281,7 @@ def test_bag_written_by_rosbags_is_read_with_its_qos(tmp_path):
     for k in range(5):
         writer.write(connection, T0 + k * 10_000_000, JAZZY.serialize_cdr(String_(data=f"hello {k}"), "std_msgs/msg/String"))
     writer.close()
-    with bag.Bag(tmp_path / "rb") as opened:
+    with rosbag.Bag(tmp_path / "rb") as opened:
         (topic,) = opened.topics
         assert (topic.name, topic.type, topic.message_count) == ("/chatter", "std_msgs/msg/String", 5)
         assert topic.offered_qos_profiles[0]["durability"] == "transient_local"
@@ -291,7 +292,7 @@ def test_bag_written_by_rosbags_is_read_with_its_qos(tmp_path):
 
 def test_bare_mcap_file_is_a_bag_of_one_file(demo):
     path, written = demo
-    with bag.Bag(path / "demo_0.mcap") as opened:
+    with rosbag.Bag(path / "demo_0.mcap") as opened:
         assert opened.message_count == sum(len(v) for v in written.values())
         assert {t.name for t in opened.topics} == set(TOPICS)
 
@@ -300,11 +301,11 @@ def test_qos_of_older_metadata_versions_reads_as_version_9_names():
     v8 = "- history: 1\n  depth: 10\n  reliability: 2\n  durability: 1\n  deadline: {sec: 0, nsec: 0}\n" \
          "  lifespan: {sec: 0, nsec: 0}\n  liveliness: 1\n  liveliness_lease_duration: {sec: 0, nsec: 0}\n" \
          "  avoid_ros_namespace_conventions: false"
-    (profile,) = bag.load_qos_profiles(v8)
+    (profile,) = rosbag.load_qos_profiles(v8)
     assert (profile["history"], profile["reliability"], profile["durability"], profile["liveliness"]) == (
         "keep_last", "best_effort", "transient_local", "automatic",
     )
-    assert bag.load_qos_profiles(bag.dump_qos_profiles([profile])) == [profile]
+    assert rosbag.load_qos_profiles(rosbag.dump_qos_profiles([profile])) == [profile]
 
 
 def truncate_in_a_chunk(path, keep_chunks):
@@ -322,8 +323,8 @@ def truncate_in_a_chunk(path, keep_chunks):
 def test_truncated_file_gives_an_error_naming_it(tmp_path):
     write_demo_bag(tmp_path / "cut", chunk_size=2048)
     truncate_in_a_chunk(tmp_path / "cut" / "cut_0.mcap", 2)
-    with pytest.raises(bag.TruncatedBagError, match=str(tmp_path / "cut" / "cut_0.mcap")):
-        bag.Bag(tmp_path / "cut")
+    with pytest.raises(rosbag.TruncatedBagError, match=str(tmp_path / "cut" / "cut_0.mcap")):
+        rosbag.Bag(tmp_path / "cut")
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         assert cli.main(["bag", "info", str(tmp_path / "cut")]) == 1
@@ -334,28 +335,28 @@ def test_reindex_of_a_cut_file_keeps_every_complete_chunk(tmp_path):
     written = write_demo_bag(tmp_path / "cut", chunk_size=2048)
     path = tmp_path / "cut" / "cut_0.mcap"
     kept = truncate_in_a_chunk(path, 3)
-    metadata, (recovery,) = bag.reindex(tmp_path / "cut")
+    metadata, (recovery,) = rosbag.reindex(tmp_path / "cut")
     assert recovery.chunks_kept == 3 and recovery.messages_kept == len(kept) > 0
     assert recovery.backup.name == "cut_0.mcap.truncated" and recovery.backup.exists()
     with RosbagsReader(tmp_path / "cut") as reader:  # an independent reader accepts the result
         recovered = [raw for _, _, raw in reader.messages()]
     assert sorted(recovered) == sorted(kept)
     assert metadata["message_count"] == len(kept)
-    assert metadata == bag.read_metadata_file(tmp_path / "cut")
+    assert metadata == rosbag.read_metadata_file(tmp_path / "cut")
     assert sum(len(v) for v in written.values()) > len(kept)
 
 
 def test_reindex_rebuilds_the_metadata_the_writer_wrote(demo):
     path, _ = demo
-    original = bag.read_metadata_file(path)
+    original = rosbag.read_metadata_file(path)
     (path / "metadata.yaml").unlink()
-    metadata, recoveries = bag.reindex(path)
-    assert recoveries == [] and metadata == original == bag.read_metadata_file(path)
+    metadata, recoveries = rosbag.reindex(path)
+    assert recoveries == [] and metadata == original == rosbag.read_metadata_file(path)
 
 
 def test_messages_come_in_log_time_order_across_split_files(tmp_path):
     write_demo_bag(tmp_path / "o", n=30, chunk_size=4096, max_bag_size=8192)
-    with bag.Bag(tmp_path / "o") as opened:
+    with rosbag.Bag(tmp_path / "o") as opened:
         assert len(opened.files) > 1
         times = [m.log_time for m in opened.messages()]
         later = [m.log_time for m in opened.messages(start_time=T0 + 400_000_000)]

@@ -30,7 +30,8 @@ from sensor_msgs.msg import Image
 
 import rosproc
 from test_bag import T0, TOPICS, write_demo_bag
-from pbvs_ros import bag, bag_integrity, cli
+from pbvs_ros import cli, rosbag
+from pbvs_ros.rosbag import integrity
 
 ROOT = rosproc.ROOT
 
@@ -68,7 +69,7 @@ def record_spans(path) -> list[tuple[int, int, str]]:
 
 
 def read_all(path, **kwargs) -> list[tuple[str, int, bytes]]:
-    with bag.Bag(path, **kwargs) as opened:
+    with rosbag.Bag(path, **kwargs) as opened:
         return sorted((m.topic, m.log_time, m.data) for m in opened.messages())
 
 
@@ -91,7 +92,7 @@ def outcome(expected: list, flipped_path) -> str:
     """"damaged" (refused naming the file), "same" (read byte-identical to `expected`) or "WRONG"."""
     try:
         got = read_all(flipped_path)
-    except bag.BagError as error:
+    except rosbag.BagError as error:
         assert str(flipped_path) in str(error)
         return "damaged"
     return "same" if got == expected else "WRONG"
@@ -134,8 +135,8 @@ def test_info_names_the_damaged_chunk_and_skip_damaged_reads_every_other(origina
     directory.mkdir()
     target = directory / "d_0.mcap"
     flipped(path, target, offset + length // 2, 2)
-    with pytest.raises(bag.DamagedBagError, match=rf"d_0.mcap: chunk 4 \(bytes {offset}\.\."):
-        bag.Bag(target)
+    with pytest.raises(rosbag.DamagedBagError, match=rf"d_0.mcap: chunk 4 \(bytes {offset}\.\."):
+        rosbag.Bag(target)
     err, out = io.StringIO(), io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
         assert cli.main(["bag", "info", str(target)]) == 1
@@ -143,7 +144,7 @@ def test_info_names_the_damaged_chunk_and_skip_damaged_reads_every_other(origina
     assert f"Chunks:            {len(chunks)}, 1 damaged ({len(chunks[4])} messages in them" in out.getvalue()
     expected = sorted(m for k, messages in enumerate(chunks) if k != 4 for m in messages)
     assert read_all(target, skip_damaged=True) == expected
-    with bag.Bag(target, skip_damaged=True) as opened:
+    with rosbag.Bag(target, skip_damaged=True) as opened:
         skipped = opened.skipped()
     assert (skipped.chunks, skipped.messages) == (1, len(chunks[4]))
 
@@ -172,7 +173,7 @@ def test_reindex_salvages_every_intact_chunk_of_a_flipped_then_truncated_file(or
     with open(target, "r+b") as stream:
         stream.truncate(offsets[cut_chunk][0] + offsets[cut_chunk][1] // 2)
     expected = sorted(m for k, messages in enumerate(chunks[:cut_chunk]) if k != damaged_chunk for m in messages)
-    metadata, (recovery,) = bag.reindex(directory)
+    metadata, (recovery,) = rosbag.reindex(directory)
     by_rosbags, decoded = salvaged(directory)
     assert by_rosbags == expected
     assert sorted((topic, t) for topic, t, _ in decoded) == [(topic, t) for topic, t, _ in expected]
@@ -197,7 +198,7 @@ def test_any_flip_then_any_cut_salvages_exactly_the_intact_chunks_before_the_cut
     flipped(path, target, position, data.draw(st.integers(0, 7), label="bit"))
     with open(target, "r+b") as stream:
         stream.truncate(offsets[cut_chunk][0] + data.draw(st.integers(1, offsets[cut_chunk][1] - 1), label="cut at"))
-    bag.reindex(directory)
+    rosbag.reindex(directory)
     expected = sorted(m for k, messages in enumerate(chunks[:cut_chunk]) if k != damaged_chunk for m in messages)
     assert salvaged(directory)[0] == expected
 
@@ -210,9 +211,9 @@ def test_reindex_rebuilds_a_file_whose_summary_alone_is_damaged(original, tmp_pa
     directory.mkdir()
     target = directory / "sum_0.mcap"
     flipped(path, target, statistics + 12, 1)
-    with pytest.raises(bag.DamagedBagError, match="summary"):
-        bag.Bag(target)
-    metadata, (recovery,) = bag.reindex(directory)
+    with pytest.raises(rosbag.DamagedBagError, match="summary"):
+        rosbag.Bag(target)
+    metadata, (recovery,) = rosbag.reindex(directory)
     expected = sorted(m for messages in chunks for m in messages)
     assert salvaged(directory)[0] == expected and recovery.chunks_damaged == 0
     assert metadata["message_count"] == len(expected)
@@ -233,7 +234,7 @@ def test_salvage_figure_of_the_sample_bag_flipped_early_then_truncated(tmp_path,
     with open(target, "r+b") as stream:
         stream.truncate(offsets[20][0] + 100)
     intact = [m for k, messages in enumerate(chunks[:20]) if k != damaged_chunk for m in messages]
-    metadata, _ = bag.reindex(directory)
+    metadata, _ = rosbag.reindex(directory)
     by_rosbags, decoded = salvaged(directory)
     assert by_rosbags == sorted(intact)
     assert sorted((topic, t) for topic, t, _ in decoded) == [(topic, t) for topic, t, _ in sorted(intact)]
@@ -245,7 +246,7 @@ def test_a_killed_recording_with_its_first_chunk_damaged_is_salvaged_by_its_meta
     """A recording cut while being written (no summary, no close) whose chunk 0, the only one
     holding the channel records, is damaged: metadata.yaml, kept current while recording, names
     the channels of every later chunk."""
-    writer = bag.BagWriter(tmp_path / "live", chunk_size=2048)
+    writer = rosbag.BagWriter(tmp_path / "live", chunk_size=2048)
     for topic, (type_name, make, qos) in TOPICS.items():
         writer.add_topic(topic, type_name, [qos])
     for k in range(40):
@@ -253,14 +254,14 @@ def test_a_killed_recording_with_its_first_chunk_damaged_is_salvaged_by_its_meta
             writer.write(topic, serialize_message(make(k)), T0 + 40_000_000 * k + 1000 * j)
     # what a SIGKILL leaves: the files as they are on disk now
     killed = tmp_path / "killed"
-    shutil.copytree(tmp_path / "live", killed, ignore=shutil.ignore_patterns(bag.RESERVE_FILE))
+    shutil.copytree(tmp_path / "live", killed, ignore=shutil.ignore_patterns(rosbag.RESERVE_FILE))
     writer.close()
     chunks = chunk_messages(tmp_path / "live" / "live_0.mcap")
     target = killed / "live_0.mcap"
     offsets = chunk_offsets(tmp_path / "live" / "live_0.mcap")
     on_disk = sum(1 for offset, length in offsets if offset + length <= target.stat().st_size)
     flipped(target, target, offsets[0][0] + 60, 3)
-    metadata, (recovery,) = bag.reindex(killed)
+    metadata, (recovery,) = rosbag.reindex(killed)
     intact = sorted(m for k, messages in enumerate(chunks[:on_disk]) if k != 0 for m in messages)
     assert on_disk >= 10 and salvaged(killed)[0] == intact
     assert (recovery.chunks_kept, recovery.chunks_damaged) == (on_disk - 1, 1)
@@ -292,21 +293,21 @@ def test_a_full_disk_closes_the_bag_with_every_whole_chunk_and_counts_the_rest_l
         resource.setrlimit(resource.RLIMIT_FSIZE, (6 * 2**20, hard))
     attempted = []
     try:
-        writer = bag.BagWriter(disk / "full", chunk_size=100_000)
-        writer.add_topic("/camera/image_raw", "sensor_msgs/msg/Image", [bag.qos_profile()])
-        with pytest.raises(bag.BagWriteError, match="full_0.mcap: write failed"):
+        writer = rosbag.BagWriter(disk / "full", chunk_size=100_000)
+        writer.add_topic("/camera/image_raw", "sensor_msgs/msg/Image", [rosbag.qos_profile()])
+        with pytest.raises(rosbag.BagWriteError, match="full_0.mcap: write failed"):
             for k in range(200):  # 60 kB each: the disk is full long before
                 msg = Image(height=200, width=300, encoding="mono8", step=300, data=bytes([k % 256]) * 60_000)
                 attempted.append(serialize_message(msg))
                 writer.write("/camera/image_raw", attempted[-1], T0 + k * 40_000_000)
         failed_at = len(attempted)
-        with pytest.raises(bag.BagWriteError):  # and every later message is refused, counted lost
+        with pytest.raises(rosbag.BagWriteError):  # and every later message is refused, counted lost
             writer.write("/camera/image_raw", attempted[-1], T0)
         metadata = writer.close()
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
-    assert not (disk / "full" / bag.RESERVE_FILE).exists()
-    assert metadata == bag.read_metadata_file(disk / "full")
+    assert not (disk / "full" / rosbag.RESERVE_FILE).exists()
+    assert metadata == rosbag.read_metadata_file(disk / "full")
     with RosbagsReader(disk / "full") as reader:
         kept = [bytes(raw) for _, _, raw in reader.messages()]
     assert 0 < len(kept) < failed_at and kept == attempted[: len(kept)]
@@ -395,12 +396,12 @@ def test_bag_command_lines_with_bad_input_give_a_message_and_the_documented_stat
 def test_the_check_on_open_counts_every_message_of_a_bag_of_small_messages(tmp_path):
     # the check frames records without building a message object each (its cost against the
     # library's decode: `pbvs bench bag`, open_check_to_decode_ratio)
-    with bag.BagWriter(tmp_path / "small") as writer:
+    with rosbag.BagWriter(tmp_path / "small") as writer:
         writer.add_topic("/p", "geometry_msgs/msg/PoseStamped")
         for k in range(20_000):
             writer.write("/p", bytes(64), T0 + k * 1_000_000)
     path = tmp_path / "small" / "small_0.mcap"
-    check = bag_integrity.check_file(path)
+    check = integrity.check_file(path)
     assert check.intact_message_count == sum(len(chunk) for chunk in chunk_messages(path)) == 20_000
     assert not check.damaged
 
@@ -411,8 +412,8 @@ def test_reindex_salvages_a_bag_whose_last_split_was_cut_before_its_magic(tmp_pa
     write_demo_bag(tmp_path / "cut", n=20)
     expected = sorted(m for messages in chunk_messages(tmp_path / "cut" / "cut_0.mcap") for m in messages)
     (tmp_path / "cut" / "cut_1.mcap").write_bytes(b"\x89MCAP0\r\n"[:kept])
-    with pytest.raises(bag.TruncatedBagError, match="cut_1.mcap"):
-        bag.Bag(tmp_path / "cut", use_metadata_file=False)
-    metadata, (recovery,) = bag.reindex(tmp_path / "cut")
+    with pytest.raises(rosbag.TruncatedBagError, match="cut_1.mcap"):
+        rosbag.Bag(tmp_path / "cut", use_metadata_file=False)
+    metadata, (recovery,) = rosbag.reindex(tmp_path / "cut")
     assert (recovery.path.name, recovery.messages_kept) == ("cut_1.mcap", 0)
     assert salvaged(tmp_path / "cut")[0] == expected and metadata["message_count"] == len(expected)

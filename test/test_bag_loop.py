@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore
 
 import rosproc
 from test_recorder_player import wait_recorded
-from pbvs_ros import bag, exit_status, graph
+from pbvs_ros import exit_status, graph, rosbag
 from pbvs_ros.msgconv import pose_to_matrix
 from pbvs_ros.run import GraphRun
 
@@ -108,20 +108,20 @@ def test_launch_record_holds_every_message_of_every_frame(tmp_path):
     # the recorded ground truth is what the monitor received
     truth = [pose_to_matrix(msg.pose) for msg in by_rosbags["/sim/target_pose_true"]]
     np.testing.assert_array_equal(truth, [c_M_o for _, c_M_o in run.progress.history])
-    metadata = bag.read_metadata_file(out)
+    metadata = rosbag.read_metadata_file(out)
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in metadata["topics_with_message_count"]}
     assert counts == {topic: len(messages) for topic, messages in by_rosbags.items()}
 
 
 def played_topics(path: Path) -> list[str]:
-    with bag.Bag(path) as sample:
+    with rosbag.Bag(path) as sample:
         return [t.name for t in sample.topics if t.name not in NODE_TOPICS]
 
 
 def test_replaying_the_sample_while_recording_gives_the_same_bytes_per_topic(tmp_path):
     again = tmp_path / "again"
     topics = played_topics(SAMPLE)
-    with bag.Bag(SAMPLE) as sample:
+    with rosbag.Bag(SAMPLE) as sample:
         recorded = {t: [m.data for m in sample.messages([t])] for t in topics}
     assert sum(map(len, recorded.values())) > 500  # the sample is a whole run, not a stub
     play = {"bag": str(SAMPLE), "topics": topics, "rate": 2.0, "qos_depth": 100, "wait_for_subscribers": 1, "delay": 0.3}
@@ -133,7 +133,7 @@ def test_replaying_the_sample_while_recording_gives_the_same_bytes_per_topic(tmp
             counts = {t: len(v) for t, v in recorded.items()}
             assert wait_recorded(listener, counts) == counts
             assert rosproc.stop(recorder) == exit_status.SIGINT
-    with bag.Bag(again) as replayed:
+    with rosbag.Bag(again) as replayed:
         assert {t: [m.data for m in replayed.messages([t])] for t in topics} == recorded
 
 

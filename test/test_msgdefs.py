@@ -8,7 +8,7 @@ from rclpy.serialization import serialize_message
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import CameraInfo
 
-from pbvs_ros import msgdefs
+from pbvs_ros.rosbag import msgdefs
 
 DESIGN_TYPES = [
     "sensor_msgs/msg/Image",

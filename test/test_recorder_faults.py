@@ -23,7 +23,7 @@ import rosproc
 from test_bag import write_demo_bag
 from test_bag_damage import chunk_messages, chunk_offsets, flipped, full_disk
 from test_recorder_player import RELIABLE, trigger, wait_recorded, wait_subscribed
-from pbvs_ros import bag, exit_status
+from pbvs_ros import exit_status, rosbag
 
 pytestmark = pytest.mark.dds
 ROOT = rosproc.ROOT
@@ -45,7 +45,7 @@ def test_sigkill_loses_at_most_the_last_max_chunk_interval(tmp_path):
             assert wait_recorded(listener, {"/kill/chatter": len(sent)})["/kill/chatter"] == len(sent)
             process.kill()
             process.wait()
-    metadata, (recovery,) = bag.reindex(out)
+    metadata, (recovery,) = rosbag.reindex(out)
     with RosbagsReader(out) as reader:
         recovered = [deserialize_message(raw, String) for _, _, raw in reader.messages()]
     assert recovered == sent[: len(recovered)] and len(recovered) == metadata["message_count"]
@@ -70,7 +70,7 @@ def test_a_full_disk_fails_the_launch_and_closes_the_bag_with_what_was_written(s
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["recording"]["ok"] is False and summary["recording"]["lost"] > 0
     # the bag is closed: metadata.yaml matches the MCAP, which both outside readers read in full
-    metadata = bag.read_metadata_file(out)
+    metadata = rosbag.read_metadata_file(out)
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in metadata["topics_with_message_count"]}
     with RosbagsReader(out) as reader:
         by_rosbags: dict[str, int] = {}
@@ -107,7 +107,7 @@ def test_the_standalone_recorder_subscribes_to_every_topic_of_a_graph_started_af
     finally:
         assert rosproc.stop(recorder) == exit_status.SIGINT
     # the truth: every topic the launcher's own recorder holds in the sample recording
-    with bag.Bag(Path(ROOT) / "bags" / "sample_demo") as sample:
+    with rosbag.Bag(Path(ROOT) / "bags" / "sample_demo") as sample:
         expected = {t.name for t in sample.topics} - {"/rosout", "/parameter_events"}
         silent = {t.name for t in sample.topics if t.message_count == 0}
     with RosbagsReader(out) as reader:

@@ -25,7 +25,8 @@ from std_srvs.srv import Trigger
 
 import rosproc
 from test_bag import T0, TOPICS, write_demo_bag
-from pbvs_ros import bag, exit_status, msgdefs
+from pbvs_ros import exit_status, rosbag
+from pbvs_ros.rosbag import msgdefs
 
 pytestmark = pytest.mark.dds
 
@@ -93,7 +94,7 @@ def test_recorder_records_every_message_with_the_publishers_qos_and_type_hash(tm
             assert rosproc.stop(process) == exit_status.SIGINT
         stopped = time.time_ns()
     assert counts == {"/rt/reliable": 100, "/rt/latched": 1, "/rt/sensor": 25}
-    with bag.Bag(out) as recorded:  # complete: summary and metadata.yaml written on SIGINT
+    with rosbag.Bag(out) as recorded:  # complete: summary and metadata.yaml written on SIGINT
         topics = {t.name: t for t in recorded.topics}
         assert set(topics) == {"/rt/reliable", "/rt/latched", "/rt/sensor"}
         messages = list(recorded.messages())
@@ -111,8 +112,8 @@ def test_recorder_records_every_message_with_the_publishers_qos_and_type_hash(tm
     live = [m for m in messages if m.topic != "/rt/latched"]
     assert all(started <= m.log_time <= stopped for m in live)
     assert all(m.publish_time <= m.log_time for m in live)  # DDS source time precedes receipt
-    metadata = bag.read_metadata_file(out)
-    with bag.Bag(out) as recorded:
+    metadata = rosbag.read_metadata_file(out)
+    with rosbag.Bag(out) as recorded:
         assert metadata["message_count"] == 126 and metadata == recorded.metadata()
     # and against an independent reader: rosbags' counts of the bag's messages
     with RosbagsReader(out) as reader:
@@ -150,7 +151,7 @@ def test_sigterm_finalizes_a_sim_time_recording_split_on_request(tmp_path):
     assert len(times) == 20
     # log_time is the node clock: /clock's 1000 + k s, not the wall time
     assert [t // 1_000_000_000 for t in times] == [1000 + k for k in range(20)]
-    files = bag.read_metadata_file(out)["files"]
+    files = rosbag.read_metadata_file(out)["files"]
     assert [(f["path"], f["message_count"]) for f in files] == [("simtime_0.mcap", 10), ("simtime_1.mcap", 10)]
 
 
@@ -168,9 +169,9 @@ def test_sigkill_then_reindex_recovers_every_complete_chunk(tmp_path):
             assert wait_recorded(listener, {"/kill/chatter": 60})["/kill/chatter"] == 60
             process.kill()
             process.wait()
-    with pytest.raises(bag.TruncatedBagError, match="killed_0.mcap"):
-        bag.Bag(out)
-    metadata, (recovery,) = bag.reindex(out)
+    with pytest.raises(rosbag.TruncatedBagError, match="killed_0.mcap"):
+        rosbag.Bag(out)
+    metadata, (recovery,) = rosbag.reindex(out)
     with RosbagsReader(out) as reader:
         recovered = [deserialize_message(raw, String) for _, _, raw in reader.messages()]
     # every finished 4 KiB chunk is kept: only the one being built (< 13 messages of 320 B) is lost
@@ -183,8 +184,8 @@ def timing_bag(path) -> np.ndarray:
     """40 messages at irregular intervals of 20..60 ms; their log times [ns]."""
     intervals = np.random.default_rng(6).uniform(0.020, 0.060, 39)
     times = T0 + np.concatenate([[0], np.cumsum(intervals * 1e9)]).astype(np.int64)
-    with bag.BagWriter(path) as writer:
-        writer.add_topic("/timing", "std_msgs/msg/String", [bag.qos_profile()])
+    with rosbag.BagWriter(path) as writer:
+        writer.add_topic("/timing", "std_msgs/msg/String", [rosbag.qos_profile()])
         for k, t in enumerate(times):
             writer.write("/timing", serialize_message(String(data=str(k))), int(t))
     return times
@@ -237,7 +238,7 @@ def test_replay_while_recording_gives_byte_identical_payloads_per_topic(tmp_path
                 assert player.wait(20) == 0
             assert wait_recorded(listener, counts) == counts
             assert rosproc.stop(recorder) == exit_status.SIGINT
-    with bag.Bag(first) as recorded, bag.Bag(second) as replayed:
+    with rosbag.Bag(first) as recorded, rosbag.Bag(second) as replayed:
         original = {t: [m.data for m in recorded.messages([t])] for t in TOPICS}
         again = {t: [m.data for m in replayed.messages([t])] for t in TOPICS}
         durability = {t.name: t.offered_qos_profiles[0]["durability"] for t in replayed.topics}
@@ -283,10 +284,10 @@ def test_pause_holds_playback_and_resume_releases_it(tmp_path):
 
 
 def test_clock_follows_bag_time_and_remap_and_topics_select_what_is_played(tmp_path):
-    with bag.BagWriter(tmp_path / "two") as writer:
-        writer.add_topic("/chatter", "std_msgs/msg/String", [bag.qos_profile()])
-        writer.add_topic("/ignored", "std_msgs/msg/String", [bag.qos_profile()])
-        writer.add_topic("/fast", "std_msgs/msg/String", [bag.qos_profile()])
+    with rosbag.BagWriter(tmp_path / "two") as writer:
+        writer.add_topic("/chatter", "std_msgs/msg/String", [rosbag.qos_profile()])
+        writer.add_topic("/ignored", "std_msgs/msg/String", [rosbag.qos_profile()])
+        writer.add_topic("/fast", "std_msgs/msg/String", [rosbag.qos_profile()])
         for k in range(25):
             writer.write("/chatter", serialize_message(String(data=f"c{k}")), T0 + k * 40_000_000)
             writer.write("/ignored", serialize_message(String(data=f"i{k}")), T0 + k * 40_000_000 + 1)
@@ -329,8 +330,8 @@ def test_cli_refuses_a_truncated_bag_and_an_existing_output_naming_them(tmp_path
 
 
 def chatter_bag(path, n: int = 10, period_ns: int = 20_000_000) -> None:
-    with bag.BagWriter(path) as writer:
-        writer.add_topic("/chatter", "std_msgs/msg/String", [bag.qos_profile()])
+    with rosbag.BagWriter(path) as writer:
+        writer.add_topic("/chatter", "std_msgs/msg/String", [rosbag.qos_profile()])
         for k in range(n):
             writer.write("/chatter", serialize_message(String(data=f"c{k}")), T0 + k * period_ns)
 

@@ -133,12 +133,12 @@ def test_a_waiting_pbvs_command_exits_130_or_143_on_a_signal(signal_name):
     assert "Traceback" not in out, out
 
 
-# a real signal sent to the process itself the moment `pbvs bag`'s arguments import the bag
-# module, while pbvs builds its argument parser (the first ~0.2 s of every command, when a Ctrl-C is typical)
+# a real signal sent to the process itself the moment `pbvs bag`'s arguments import the rosbag
+# package, while pbvs builds its argument parser (the first ~0.2 s of every command, when a Ctrl-C is typical)
 SIGNAL_WHILE_PARSING = """
 import os, signal, sys
 def hook(event, args):
-    if event == "import" and args[0] == "pbvs_ros.bag":
+    if event == "import" and args[0] == "pbvs_ros.rosbag":
         os.kill(os.getpid(), signal.{name})
 sys.addaudithook(hook)
 from pbvs_ros import cli

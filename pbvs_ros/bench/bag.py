@@ -12,7 +12,7 @@ over MB/s). Wall-time figures on a shared machine vary from run to run; CPU per 
 Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
 |received interval - recorded interval| per consecutive pair, received in this process.
 
-Opening: every reader first checks each file record by record (pbvs_ros.bag_integrity); on a bag
+Opening: every reader first checks each file record by record (pbvs_ros.rosbag.integrity); on a bag
 of `open_messages` 64-byte messages its CPU time is set against the baseline of decoding every
 message of the same chunks with the mcap library (`open_check_to_decode_ratio`).
 """
@@ -37,7 +37,7 @@ HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pbvs_ros.bag import COMPRESSIONS  # ~35 ms of the CLI's start-up (mcap), for one list of choices
+    from pbvs_ros.rosbag import COMPRESSIONS  # ~35 ms of the CLI's start-up (mcap), for one list of choices
 
     parser.add_argument("--frames", type=positive_int, default=300, help="images published to the recorder")
     parser.add_argument("--play-frames", type=int_at_least(2), default=75, help="images at 25 Hz in the playback bag")
@@ -66,7 +66,7 @@ def _raw_mcap(payloads: list[bytes], compression: str, directory: str) -> tuple[
     """(MB/s, CPU seconds per message) of the mcap library writing the payloads to a file."""
     from mcap.writer import CompressionType, Writer
 
-    from pbvs_ros import msgdefs
+    from pbvs_ros.rosbag import msgdefs
 
     path = os.path.join(directory, "raw.mcap")
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -145,7 +145,7 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Image
 
-    from pbvs_ros import bag
+    from pbvs_ros import rosbag
 
     topic = "/bench/image_raw"
     images = [_image(k) for k in range(frames)]
@@ -168,7 +168,7 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
     finally:
         stop_process(recorder, timeout=20.0)
     times, size = [], 0
-    with bag.Bag(out) as recorded:
+    with rosbag.Bag(out) as recorded:
         for message in recorded.messages():
             times.append(message.log_time)
             size += len(message.data)
@@ -195,13 +195,13 @@ def _playback(probe: _Probe, frames: int, directory: str) -> dict:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Image
 
-    from pbvs_ros import bag
+    from pbvs_ros import rosbag
 
     topic = "/bench/playback"
     path = os.path.join(directory, "playback")
     start = time.time_ns()
-    with bag.BagWriter(path) as writer:
-        writer.add_topic(topic, "sensor_msgs/msg/Image", [bag.qos_profile()])
+    with rosbag.BagWriter(path) as writer:
+        writer.add_topic(topic, "sensor_msgs/msg/Image", [rosbag.qos_profile()])
         for k in range(frames):
             writer.write(topic, serialize_message(_image(k)), start + k * 40_000_000)
     arrivals: list[float] = []
@@ -226,9 +226,10 @@ def _playback(probe: _Probe, frames: int, directory: str) -> dict:
 def _opening(messages: int, directory: str) -> dict:
     from mcap.reader import make_reader
 
-    from pbvs_ros import bag, bag_integrity
+    from pbvs_ros import rosbag
+    from pbvs_ros.rosbag import integrity
 
-    with bag.BagWriter(os.path.join(directory, "small")) as writer:
+    with rosbag.BagWriter(os.path.join(directory, "small")) as writer:
         writer.add_topic("/p", "geometry_msgs/msg/PoseStamped")
         for k in range(messages):
             writer.write("/p", bytes(64), k * 1_000_000)
@@ -238,7 +239,7 @@ def _opening(messages: int, directory: str) -> dict:
         decoded = sum(1 for _ in make_reader(stream).iter_messages())
     decoding = time.process_time() - started
     started = time.process_time()
-    check = bag_integrity.check_file(path)
+    check = integrity.check_file(path)
     checking = time.process_time() - started
     if not check.intact_message_count == decoded == messages:
         raise RuntimeError(f"opening counted {check.intact_message_count} messages, decoding {decoded}, of {messages} written")

@@ -27,7 +27,7 @@ def existing_bag(text: str) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pbvs_ros.bag import COMPRESSIONS, DEFAULT_CHUNK_SIZE  # the writer's own choices and default
+    from pbvs_ros.rosbag import COMPRESSIONS, DEFAULT_CHUNK_SIZE  # the writer's own choices and default
 
     sub = parser.add_subparsers(dest="bag_command", metavar="VERB", required=True)
 
@@ -81,11 +81,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pbvs_ros import bag, exit_status
+    from pbvs_ros import exit_status, rosbag
 
     try:
         return args.bag_run(args)
-    except bag.BagError as error:
+    except rosbag.BagError as error:
         print(f"error: {error}", file=sys.stderr)
         return exit_status.FAILURE
 
@@ -162,7 +162,7 @@ def _stamp(ns: int) -> str:
 
 
 def format_info(bag_: Any) -> str:
-    """The text of `ros2 bag info` for an open bag.Bag."""
+    """The text of `ros2 bag info` for an open rosbag.Bag."""
     label = 19
     lines = [""]
     names = [str(p.relative_to(bag_.directory)) for p in bag_.files]
@@ -190,7 +190,7 @@ def format_info(bag_: Any) -> str:
 
 
 def format_damage(bag_: Any) -> list[str]:
-    """One line per damaged or cut file region of an open bag.Bag (empty when every chunk checks)."""
+    """One line per damaged or cut file region of an open rosbag.Bag (empty when every chunk checks)."""
     lines = []
     for check in bag_.checks():
         if not check.complete:
@@ -200,9 +200,9 @@ def format_damage(bag_: Any) -> list[str]:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from pbvs_ros import bag, exit_status
+    from pbvs_ros import exit_status, rosbag
 
-    with bag.Bag(args.bag, skip_damaged=True) as opened:
+    with rosbag.Bag(args.bag, skip_damaged=True) as opened:
         print(format_info(opened))
         damage = format_damage(opened)
         opened_checks = opened.checks()
@@ -223,9 +223,9 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _reindex(args: argparse.Namespace) -> int:
-    from pbvs_ros import bag
+    from pbvs_ros import rosbag
 
-    metadata, recoveries = bag.reindex(args.bag, recover=not args.no_recover)
+    metadata, recoveries = rosbag.reindex(args.bag, recover=not args.no_recover)
     for r in recoveries:
         print(
             f"recovered {r.path}: {r.messages_kept} messages in {r.chunks_kept} intact chunks, "
@@ -233,5 +233,5 @@ def _reindex(args: argparse.Namespace) -> int:
         )
         for problem in r.problems:
             print(f"  {problem}")
-    print(f"wrote {args.bag}/{bag.METADATA_FILE}: {metadata['message_count']} messages in {len(metadata['files'])} files")
+    print(f"wrote {args.bag}/{rosbag.METADATA_FILE}: {metadata['message_count']} messages in {len(metadata['files'])} files")
     return 0

@@ -21,7 +21,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from pbvs_ros import bag, exit_status, msgdefs
+from pbvs_ros import exit_status, rosbag
+from pbvs_ros.rosbag import msgdefs
 from pbvs_ros.nodes._ros import START_REFUSALS, keep_freed_memory, rcl_reason, refuse_undeclared_parameters
 from pbvs_ros.stopping import StopSignals, watch_parent
 
@@ -91,10 +92,10 @@ def run(
         except (*START_REFUSALS, ParameterException) as error:  # a parameter refused at start
             print(f"error: {error}", file=sys.stderr)
             code = exit_status.USAGE
-        except bag.BagExistsError as error:  # an output that exists: a bad value, as in `pbvs launch --record`
+        except rosbag.BagExistsError as error:  # an output that exists: a bad value, as in `pbvs launch --record`
             print(f"error: {error}", file=sys.stderr)
             code = exit_status.USAGE
-        except (bag.BagError, OSError) as error:  # a damaged bag, an unwritable output
+        except (rosbag.BagError, OSError) as error:  # a damaged bag, an unwritable output
             print(f"error: {error}", file=sys.stderr)
             code = exit_status.FAILURE
         finally:

@@ -88,7 +88,7 @@ def config_values(config: dict, node: str) -> dict[str, Any]:
 
 def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]], Any] | None]]:
     """Per node of a run: its declared parameters and the check its constructor makes of them."""
-    from pbvs_ros import bag, scenario
+    from pbvs_ros import rosbag, scenario
     from pbvs_ros.nodes import controller, led_detector, pose_estimator, recorder, sim
 
     def sim_check(values: dict[str, Any]) -> None:
@@ -98,7 +98,7 @@ def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]],
     def recorder_check(values: dict[str, Any]) -> None:
         recorder.pattern(values["regex"], "regex")
         recorder.pattern(values["exclude_regex"], "exclude_regex")
-        bag.check_writer_options(values["compression"], values["chunk_size"], values["max_bag_size"],
+        rosbag.check_writer_options(values["compression"], values["chunk_size"], values["max_bag_size"],
                                  int(values["max_bag_duration"] * 1e9))
 
     # recorder: `topics` is declared apart (an empty string array has no default to type it)

@@ -32,7 +32,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from pbvs_ros import bag, exit_status
+from pbvs_ros import exit_status, rosbag
 from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 
@@ -83,7 +83,7 @@ class Player(GuardedNode):
         wanted = declare_string_array(self, "topics", "topics to play (recorded names); empty: all", read_only=True)
         if not self.p["bag"]:
             raise ValueError("no bag to play: set the parameter bag:=<directory or .mcap>")
-        self.bag = bag.Bag(self.p["bag"], skip_damaged=self.p["skip_damaged"])
+        self.bag = rosbag.Bag(self.p["bag"], skip_damaged=self.p["skip_damaged"])
         unknown = sorted(set(wanted) - {t.name for t in self.bag.topics})
         if unknown:
             self.bag.close()
@@ -252,7 +252,7 @@ class Player(GuardedNode):
     def _play(self) -> None:
         try:
             self._play_all()
-        except bag.BagError as error:  # a chunk that no longer checks: say which file, exit 1
+        except rosbag.BagError as error:  # a chunk that no longer checks: say which file, exit 1
             self.get_logger().error(str(error))
             self.exit_code = exit_status.FAILURE
         finally:

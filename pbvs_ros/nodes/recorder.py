@@ -42,7 +42,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from std_srvs.srv import Trigger
 
-from pbvs_ros import bag, exit_status
+from pbvs_ros import exit_status, rosbag
 from pbvs_ros.nodes._bagnode import declare_string_array, explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 
@@ -52,8 +52,8 @@ _PARAMS = [
     Param("regex", "", "also record the topics whose full name matches this regular expression"),
     Param("exclude_regex", "", "do not record the topics whose full name matches this regular expression"),
     Param("include_hidden_topics", False, "with all_topics or regex, also record hidden topics (a name part starting with _)"),
-    Param("compression", "none", "MCAP chunk compression", choices=bag.COMPRESSIONS),
-    Param("chunk_size", bag.DEFAULT_CHUNK_SIZE, "MCAP chunk size [bytes]; a SIGKILL loses at most the chunk being built", 1, 2**31),
+    Param("compression", "none", "MCAP chunk compression", choices=rosbag.COMPRESSIONS),
+    Param("chunk_size", rosbag.DEFAULT_CHUNK_SIZE, "MCAP chunk size [bytes]; a SIGKILL loses at most the chunk being built", 1, 2**31),
     Param("max_chunk_interval", 1.0, "close the chunk being built at least this often [s, wall]: what a SIGKILL can lose", 0.01, 3600.0),
     Param("max_bag_size", 0, "start the next .mcap file beyond this size [bytes]; 0: never split by size", 0, 2**62),
     Param("max_bag_duration", 0.0, "start the next .mcap file beyond this span of log time [s]; 0: never", 0.0, 1e9),
@@ -72,7 +72,7 @@ def default_output() -> str:
 
 def offered_profile(qos: QoSProfile) -> dict[str, Any]:
     """A publisher's QoS as rclpy reports it -> rosbag2 version-9 profile dict."""
-    return bag.qos_profile(
+    return rosbag.qos_profile(
         history=int(qos.history),
         depth=int(qos.depth),
         reliability=int(qos.reliability),
@@ -102,7 +102,7 @@ class Recorder(GuardedNode):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__("recorder", **node_kwargs)
-        self.writer: bag.BagWriter | None = None
+        self.writer: rosbag.BagWriter | None = None
         self.p = declare(self, PARAMS)
         topics = declare_string_array(self, "topics", "topics to record (full names); empty: see all_topics and regex", read_only=True)
         self.topics = {self._topic_name(t) for t in topics}
@@ -110,7 +110,7 @@ class Recorder(GuardedNode):
         self.exclude = pattern(self.p["exclude_regex"], "exclude_regex")
         if not (self.topics or self.p["all_topics"] or self.regex):
             raise ValueError("nothing to record: give topics, all_topics:=true or a regex")
-        self.writer = bag.BagWriter(
+        self.writer = rosbag.BagWriter(
             self.p["output"] or default_output(),
             compression=self.p["compression"],
             chunk_size=self.p["chunk_size"],
@@ -181,9 +181,9 @@ class Recorder(GuardedNode):
         hashes = {str(info.topic_type_hash) for info in publishers} - {"INVALID"}
         try:
             self.writer.add_topic(topic, type_name, [offered_profile(q) for q in offers], sorted(hashes)[0] if hashes else "")
-        except bag.BagWriteError:
+        except rosbag.BagWriteError:
             self._report_loss()  # subscribed all the same: its messages are counted as lost
-        except bag.BagError as error:
+        except rosbag.BagError as error:
             self.get_logger().error(f"not recording {topic}: {error}")
             self._skipped.add(topic)
             return
@@ -203,9 +203,9 @@ class Recorder(GuardedNode):
             self.writer.write(
                 topic, data, now, info.get("source_timestamp") or now, info.get("publication_sequence_number") or 0
             )
-        except bag.BagWriteError:
+        except rosbag.BagWriteError:
             self._report_loss()
-        except bag.BagError as error:
+        except rosbag.BagError as error:
             self.get_logger().error(f"lost a message on {topic}: {error}")
 
     def _check_first(self, topic: str, sequence: int) -> None:
@@ -222,9 +222,9 @@ class Recorder(GuardedNode):
     def _close_chunk(self) -> None:
         try:
             self.writer.flush()
-        except bag.BagWriteError:
+        except rosbag.BagWriteError:
             self._report_loss()
-        except bag.BagError:
+        except rosbag.BagError:
             pass  # closed: nothing to flush
 
     def _report_loss(self) -> None:
@@ -253,8 +253,8 @@ class Recorder(GuardedNode):
     def _on_split(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
             self.writer.split()
-        except bag.BagError as error:
-            if isinstance(error, bag.BagWriteError):
+        except rosbag.BagError as error:
+            if isinstance(error, rosbag.BagWriteError):
                 self._report_loss()
             response.success = False
             response.message = str(error)
@@ -275,7 +275,7 @@ class Recorder(GuardedNode):
                 print(file=sys.stderr)
             try:
                 metadata = self.writer.close()
-            except bag.BagWriteError:
+            except rosbag.BagWriteError:
                 metadata = None
             if self.writer.failure:
                 self._report_loss()

@@ -1,0 +1,395 @@
+"""Writing a bag: BagWriter, one MCAP file per split, the disk reserve and a write that fails.
+
+Each file is written as rosbag2_storage_mcap writes it: MCAP profile `ros2`, one `ros2msg`
+schema per type (msgdefs.py), one `cdr` channel per topic with its `offered_qos_profiles` and
+`topic_type_hash`, chunks with message indexes, summary and statistics, and a `rosbag2` metadata
+record holding the bag's metadata.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import threading
+from pathlib import Path
+from typing import Any, Sequence
+
+from mcap.writer import CompressionType, Writer
+
+from pbvs_ros.rosbag import integrity, msgdefs
+from pbvs_ros.rosbag.errors import BagError, BagExistsError, BagWriteError
+from pbvs_ros.rosbag.metadata import METADATA_FILE, FileInfo, TopicInfo, bag_metadata, dump_metadata, write_metadata_file
+from pbvs_ros.rosbag.qos import dump_qos_profiles, normalize_qos
+from pbvs_ros.rosbag.reader import Bag, mcap_files
+
+PROFILE = "ros2"
+LIBRARY = "pbvs_ros bag 0.1.0 (python mcap writer)"
+COMPRESSIONS = ("none", "zstd")
+MIN_SPLIT_SIZE = 1024  # bytes; rosbag2_storage_mcap's get_minimum_split_file_size()
+DEFAULT_CHUNK_SIZE = 1024 * 1024  # the mcap library's default
+# kept free in the bag directory while recording, and released when a write fails (disk full), so
+# that the summary of the file and metadata.yaml still fit: a few kB, ~80 B per chunk
+RESERVE_FILE = ".pbvs_reserve"
+RESERVE_SIZE = 256 * 1024
+
+
+class _DiskFile:
+    """The bytes of an MCAP file being written, unbuffered: the mcap Writer writes whole records
+    (a chunk and its message indexes at a time), and a write that fails (disk full) is cut back,
+    so the file on disk always ends after a whole record and can be finished in place."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        self.position = 0
+
+    def write(self, data: bytes) -> int:
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[os.write(self._fd, view):]
+        except OSError:
+            os.ftruncate(self._fd, self.position)
+            raise
+        self.position += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.position
+
+    def flush(self) -> None:
+        """Nothing is buffered here: every write is already the kernel's."""
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+class McapFile:
+    """One MCAP file of a bag being written: schemas, channels, messages, statistics."""
+
+    def __init__(self, path: Path, compression: str, chunk_size: int, library: str) -> None:
+        self.path = path
+        self._stream = _DiskFile(path)
+        self._writer = Writer(
+            self._stream,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE,
+            enable_data_crcs=True,
+        )
+        self._writer.start(profile=PROFILE, library=library)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.info = FileInfo(path.name)
+        self._end = 0
+
+    def add_topic(self, topic: TopicInfo, schema: tuple[str, str]) -> None:
+        encoding, text = schema
+        if topic.type not in self._schemas:
+            self._schemas[topic.type] = self._writer.register_schema(topic.type, encoding, text.encode())
+        self._channels[topic.name] = self._writer.register_channel(
+            topic.name,
+            topic.serialization_format,
+            self._schemas[topic.type],
+            {
+                "offered_qos_profiles": dump_qos_profiles(topic.offered_qos_profiles),
+                "topic_type_hash": topic.type_description_hash,
+            },
+        )
+
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
+        # a finished chunk goes straight to the OS (_DiskFile), so that a SIGKILL loses at most
+        # the chunk being built
+        self._writer.add_message(self._channels[topic], log_time, data, publish_time, sequence & 0xFFFFFFFF)
+        if self.info.message_count == 0:
+            self.info.starting_time = self._end = log_time
+        self.info.starting_time = min(self.info.starting_time, log_time)
+        self._end = max(self._end, log_time)
+        self.info.duration = self._end - self.info.starting_time
+        self.info.message_count += 1
+
+    def flush(self) -> None:
+        """Close the chunk being built (if it holds a message) and hand it to the OS."""
+        self._writer.flush()
+
+    def size(self) -> int:
+        """Bytes in the file so far (finished chunks only, like rosbag2's bagfile size)."""
+        return self._stream.tell()
+
+    def close(self, metadata: dict[str, Any]) -> None:
+        try:
+            self._writer.flush()  # the last chunk before the rosbag2 record, which counts it
+            self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(metadata)})
+            self._writer.finish()
+        finally:
+            self._stream.close()
+
+    def abandon(self) -> None:
+        """After a failed write: the file ends after its last whole record; the writer is not used again."""
+        self._stream.close()
+
+
+def _bag_entry(path: Path) -> bool:
+    """Whether `path`, in a directory to overwrite, is a file a bag holds: its metadata, its
+    `.mcap` files, what reindex keeps of them, the recorder's reserve. A typo such as `-o .` must
+    not remove a directory of other files."""
+    return path.is_file() and not path.is_symlink() and (
+        path.name in (METADATA_FILE, METADATA_FILE + ".tmp", RESERVE_FILE)
+        or path.name.endswith((".mcap", ".mcap.truncated", ".mcap.damaged", ".mcap.recovered"))
+    )
+
+
+def default_schema(type_name: str) -> tuple[str, str]:
+    """(encoding, text) from the installed definitions; ("", "") when none is installed."""
+    try:
+        return msgdefs.definition(type_name)
+    except (msgdefs.DefinitionNotFound, ValueError):
+        return "", ""
+
+
+def check_writer_options(compression: str, chunk_size: int, max_bag_size: int, max_bag_duration: int) -> None:
+    """ValueError naming the option a BagWriter refuses (also checked before a run starts its recorder)."""
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression {compression!r}: expected one of {', '.join(COMPRESSIONS)}")
+    if max_bag_size and max_bag_size < MIN_SPLIT_SIZE:
+        raise ValueError(f"max_bag_size {max_bag_size} B is below the MCAP minimum of {MIN_SPLIT_SIZE} B")
+    if chunk_size <= 0 or max_bag_size < 0 or max_bag_duration < 0:
+        raise ValueError("chunk_size must be > 0; max_bag_size and max_bag_duration >= 0")
+
+
+class BagWriter:
+    """Writes a bag directory `<path>/<name>_<i>.mcap` + metadata.yaml; thread-safe.
+
+    compression: "none" or "zstd" (MCAP chunk compression, rosbag2's `zstd_fast` storage preset).
+    max_bag_size [bytes] / max_bag_duration [ns]: start `<name>_<i+1>.mcap` when exceeded (0: never).
+    overwrite: remove an existing bag at `path` first (a directory holding anything but a bag's
+    files is refused all the same); otherwise an existing path is refused.
+
+    A write that fails (ENOSPC, EIO) closes the bag at once with what was on disk before it: the
+    file is finished in place (its summary fits in the space RESERVE_FILE held), metadata.yaml
+    matches it, `failure` says what happened, and every later write raises BagWriteError and is
+    counted in `lost` per topic (so are the messages of the chunk that could not be written).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        compression: str = "none",
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        max_bag_size: int = 0,
+        max_bag_duration: int = 0,
+        overwrite: bool = False,
+        custom_data: dict[str, str] | None = None,
+        library: str = LIBRARY,
+    ) -> None:
+        check_writer_options(compression, chunk_size, max_bag_size, max_bag_duration)
+        self.path = Path(path)
+        if self.path.exists() or self.path.is_symlink():
+            if not overwrite:
+                raise BagExistsError(f"{self.path}: exists; choose another output or allow overwriting")
+            if self.path.is_dir() and not self.path.is_symlink():
+                foreign = sorted(p.name for p in self.path.iterdir() if not _bag_entry(p))
+                if foreign:
+                    raise BagExistsError(f"{self.path}: not a bag directory (it holds {', '.join(foreign[:3])}"
+                                         f"{', ...' if len(foreign) > 3 else ''}); overwriting removes only a bag")
+                shutil.rmtree(self.path)
+            elif self.path.is_symlink():
+                self.path.unlink()  # the link, not what it names
+            else:
+                raise BagExistsError(f"{self.path}: a file, not a bag directory; overwriting removes only a bag")
+        self.path.mkdir(parents=True)
+        (self.path / RESERVE_FILE).write_bytes(bytes(RESERVE_SIZE))
+        self.name = self.path.name
+        self.compression = compression
+        self.chunk_size = chunk_size
+        self.max_bag_size = max_bag_size
+        self.max_bag_duration = max_bag_duration
+        self.custom_data = dict(custom_data or {})
+        self.library = library
+        self.topics: dict[str, TopicInfo] = {}
+        self._schemas: dict[str, tuple[str, str]] = {}
+        self.files: list[FileInfo] = []
+        self._lock = threading.Lock()
+        self._file: McapFile | None = None
+        self._closed_size = 0  # bytes of the files already closed
+        self.closed = False
+        self.failure = ""  # what made writing fail; "" while it has not
+        self.lost: dict[str, int] = {}  # messages per topic not in the bag because of the failure
+        self._metadata: dict[str, Any] | None = None  # as written to metadata.yaml at the close
+        self._open_next_file()
+
+    def _open_next_file(self) -> None:
+        path = self.path / f"{self.name}_{len(self.files)}.mcap"
+        self._file = McapFile(path, self.compression, self.chunk_size, self.library)
+        self.files.append(self._file.info)
+        for topic in self.topics.values():
+            self._file.add_topic(topic, self._schemas[topic.type])
+        self._write_progress()
+
+    def _write_progress(self) -> None:
+        """metadata.yaml as of now (files and topics; counts so far), rewritten at the close: after
+        a SIGKILL it still names every topic, and reindex finds the channels of a file whose first
+        chunk is damaged in it (their ids follow its order)."""
+        write_metadata_file(self.path, bag_metadata(self.topics.values(), self.files, self.custom_data))
+    def add_topic(
+        self,
+        name: str,
+        type_name: str,
+        offered_qos_profiles: Sequence[dict[str, Any]] = (),
+        type_description_hash: str = "",
+        serialization_format: str = "cdr",
+        schema: tuple[str, str] | None = None,
+    ) -> TopicInfo:
+        """Register a topic (once); schema (encoding, text) defaults to the installed definition."""
+        with self._lock:
+            self._check_open()
+            if name in self.topics:
+                if self.topics[name].type != type_name:
+                    raise BagError(f"{self._file.path}: topic {name} already recorded as {self.topics[name].type}, not {type_name}")
+                return self.topics[name]
+            if type_name not in self._schemas:
+                self._schemas[type_name] = schema if schema is not None else default_schema(type_name)
+            topic = TopicInfo(
+                name, type_name, serialization_format, [normalize_qos(p) for p in offered_qos_profiles], type_description_hash
+            )
+            self.topics[name] = topic
+            self._file.add_topic(topic, self._schemas[type_name])
+            try:
+                self._write_progress()
+            except OSError as error:
+                self._fail(error)
+            return topic
+
+    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None, sequence: int = 0) -> None:
+        """Append one serialized message of a registered topic (times in ns)."""
+        with self._lock:
+            if self.failure:
+                self.lost[topic] = self.lost.get(topic, 0) + 1
+            self._check_open()
+            if topic not in self.topics:
+                raise BagError(f"{self._file.path}: topic {topic} was not added")
+            try:
+                info = self._file.info
+                if self.max_bag_duration and info.message_count and log_time - info.starting_time > self.max_bag_duration:
+                    self._split()
+                self._file.write(topic, bytes(data), int(log_time), int(log_time if publish_time is None else publish_time), sequence)
+                self.topics[topic].message_count += 1
+                if self.max_bag_size and self._file.size() >= self.max_bag_size:
+                    self._split()
+            except OSError as error:
+                self._fail(error, topic)
+
+    def flush(self) -> None:
+        """Close the chunk being built and hand it to the OS: what a SIGKILL cannot take away."""
+        with self._lock:
+            self._check_open()
+            try:
+                self._file.flush()
+            except OSError as error:
+                self._fail(error)
+
+    def _split(self) -> None:
+        self._close_file()
+        self._open_next_file()
+
+    def split(self) -> None:
+        """Close the current file and continue in the next one."""
+        with self._lock:
+            self._check_open()
+            try:
+                self._split()
+            except OSError as error:
+                self._fail(error)
+
+    def _close_file(self) -> dict[str, Any]:
+        """Finish the current file; returns the metadata written to its rosbag2 record."""
+        assert self._file is not None
+        metadata = bag_metadata(self.topics.values(), self.files, self.custom_data)
+        self._file.close(metadata)
+        self._closed_size += self._file.path.stat().st_size
+        self._file = None
+        return metadata
+
+    def _fail(self, error: OSError, topic: str | None = None) -> None:
+        """A write failed: finish the file in place with its whole chunks, write metadata.yaml to
+        match the files, count what is not in them as lost, and raise BagWriteError."""
+        path = self._file.path if self._file is not None else None  # None: failed opening the next file
+        accepted = {name: t.message_count for name, t in self.topics.items()}
+        if topic is not None:
+            accepted[topic] = accepted.get(topic, 0) + 1  # the message being written
+        if self._file is not None:
+            self._file.abandon()
+            self._file = None
+        (self.path / RESERVE_FILE).unlink(missing_ok=True)
+        self.closed = True
+        reason = error.strerror or str(error)
+        listed = {f.path for f in self.files}
+        try:
+            for stray in mcap_files(self.path):  # a next file whose header did not fit
+                if stray.name not in listed:
+                    stray.unlink()
+            if path is not None:
+                integrity.finish_in_place(path)
+            with Bag(self.path, use_metadata_file=False) as written:
+                self._metadata = bag_metadata(written.topics, written.file_infos(), self.custom_data)
+            write_metadata_file(self.path, self._metadata)
+            kept = {t["topic_metadata"]["name"]: t["message_count"] for t in self._metadata["topics_with_message_count"]}
+            self.failure = f"{path or self.path}: write failed ({reason}); the bag was closed with the {self._metadata['message_count']} messages written before"
+        except (OSError, BagError) as second:
+            kept = {}
+            self.failure = f"{path or self.path}: write failed ({reason}) and the bag could not be closed ({second}); `pbvs bag reindex {self.path}` recovers its whole chunks"
+        for name, count in accepted.items():
+            if count > kept.get(name, 0):
+                self.lost[name] = self.lost.get(name, 0) + count - kept.get(name, 0)
+        for name, t in self.topics.items():
+            t.message_count = kept.get(name, 0)
+        raise BagWriteError(self.failure) from error
+
+    def _check_open(self) -> None:
+        if self.failure:
+            raise BagWriteError(self.failure)
+        if self.closed:
+            raise BagError(f"{self.path}: bag already closed")
+
+    @property
+    def message_count(self) -> int:
+        return sum(t.message_count for t in self.topics.values())
+
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        with self._lock:
+            return {name: t.message_count for name, t in self.topics.items()}
+
+    def size(self) -> int:
+        """Bytes written to disk so far (all files)."""
+        with self._lock:
+            return self._closed_size + (self._file.size() if self._file else 0)
+
+    def close(self) -> dict[str, Any]:
+        """Finish the last file (summary, statistics, rosbag2 record) and write metadata.yaml.
+
+        After a failed write: the metadata written then (BagWriteError if even that failed)."""
+        with self._lock:
+            if self.failure:
+                if self._metadata is None:
+                    raise BagWriteError(self.failure)
+                return self._metadata
+            if self.closed:
+                return bag_metadata(self.topics.values(), self.files, self.custom_data)
+            try:
+                metadata = self._close_file()
+                self.closed = True
+                (self.path / RESERVE_FILE).unlink(missing_ok=True)
+                write_metadata_file(self.path, metadata)
+            except OSError as error:
+                self._fail(error)
+            return metadata
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+# --- reading ------------------------------------------------------------------------------------
