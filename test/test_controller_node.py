@@ -10,6 +10,8 @@ from scipy.linalg import logm
 from scipy.spatial.transform import Rotation
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterValue
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -43,7 +45,32 @@ def graph():
         listener.params = AsyncParameterClient(listener.node, "/controller")
         assert listener.params.wait_for_services(timeout_sec=20.0)
         assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+        listener.initial = parameter_values(listener)
         yield listener
+
+
+def parameter_values(graph) -> dict[str, ParameterValue]:
+    """Every parameter of the controller, as its parameter service gives it."""
+    listed = graph.params.list_parameters()
+    assert graph.wait_for(listed.done, 5.0)
+    names = list(listed.result().result.names)
+    got = graph.params.get_parameters(names)
+    assert graph.wait_for(got.done, 5.0)
+    return dict(zip(names, got.result().values))
+
+
+@pytest.fixture(autouse=True)
+def node(graph):
+    """The module's one controller process, every parameter back at its start-up value (tests
+    change the law, the output, the goal, ...): each test starts from the same state, checked."""
+    changed = {name: value for name, value in parameter_values(graph).items() if value != graph.initial[name]}
+    if changed:
+        future = graph.params.set_parameters_atomically(
+            [Parameter.from_parameter_msg(ParameterMsg(name=name, value=graph.initial[name])) for name in changed]
+        )
+        assert graph.wait_for(future.done, 5.0) and future.result().result.successful, future.result()
+    assert parameter_values(graph) == graph.initial
+    return graph
 
 
 def expected_twist(law: str, gain: float = 1.5, lam: float = 0.5, dt: float = 0.04) -> np.ndarray:
@@ -201,15 +228,25 @@ def test_joint_velocity_output_moves_the_camera_with_the_law_twist(graph):
     state = JointState(name=robot.joint_names, position=q.tolist())
     assert set_params(graph, output="joint_velocity")[0].successful
     try:
-        for _ in range(20):
+        # the joint states and the poses are two topics, with no order between them: until the
+        # controller holds a joint state it answers a pose with zero joint speeds, as designed;
+        # both are sent, stamped anew, until an answer moves
+        assert graph.wait_for(lambda: graph.joints.get_subscription_count() > 0, 10.0)
+        topic = "/joint_velocity_controller/commands"
+        graph.messages[topic].clear()
+        moving = lambda: any(np.any(m.data) for m in graph.received(topic))  # noqa: E731
+        deadline = time.monotonic() + 5.0
+        while not moving() and time.monotonic() < deadline:
             graph.joints.publish(state)
-            time.sleep(0.02)
-        graph.messages["/joint_velocity_controller/commands"].clear()
-        msg = pose_msg(C_M_O)
-        msg.header.stamp = graph.node.get_clock().now().to_msg()
-        graph.poses.publish(msg)
-        commands = graph.wait_for_count("/joint_velocity_controller/commands", 1, 5.0)
-        qdot = np.array(commands[0].data)
+            msg = pose_msg(C_M_O)
+            msg.header.stamp = graph.node.get_clock().now().to_msg()
+            graph.poses.publish(msg)
+            graph.wait_for(moving, 0.2)
+        assert moving(), "no joint command moved in 5 s"
+        commands = graph.received(topic)
+        first = next(i for i, m in enumerate(commands) if np.any(m.data))
+        assert all(not np.any(m.data) for m in commands[:first])  # before the joint state: zero
+        qdot = np.array(commands[first].data)
         expected = expected_twist("task_function")
         np.testing.assert_allclose(robot.jacobian(q) @ qdot, expected, atol=1e-6)
     finally:

@@ -1,4 +1,10 @@
-"""led_detector and pose_estimator as real processes on DDS, fed synthetic camera images."""
+"""led_detector and pose_estimator as real processes on DDS, fed synthetic camera images.
+
+The two nodes run once for the module; before each test that uses them, the estimator is put
+back to its start-up state (method, undistorted intrinsics) and that state checked, so that
+the tests hold in any order.
+"""
+import itertools
 import time
 
 import cv2
@@ -31,9 +37,9 @@ INITIAL = scenario.load("paper-exp").c_M_o  # the paper's initial pose
 
 
 
-def stamp(k: int) -> Time:
-    """Stamp of frame k at 25 Hz, starting at 100 s (clear of zero)."""
-    nanoseconds = 100_000_000_000 + k * 40_000_000
+def stamp(k: float) -> Time:
+    """Stamp of frame k at 25 Hz, starting at 100 s (clear of zero); k - 0.5 is between two frames."""
+    nanoseconds = 100_000_000_000 + round(k * 40_000_000)
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -84,8 +90,9 @@ def trajectory(frames: int) -> list[np.ndarray]:
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     logs = tmp_path_factory.mktemp("logs")
+    # log_period 0 (1 ms): each refused camera_info is logged, so that a test can wait for it
     with running_node("led_detector", log_path=str(logs / "led_detector.log")) as detector, \
-            running_node("pose_estimator", log_path=str(logs / "pose_estimator.log")) as estimator, \
+            running_node("pose_estimator", log_path=str(logs / "pose_estimator.log"), params={"log_period": 0.0}) as estimator, \
             listening([("/leds/points", PolygonStamped), ("/target/pose", PoseStamped)]) as listener:
         image_pub = listener.publisher("/camera/image_raw", Image)
         info_pub = listener.publisher("/camera/camera_info", CameraInfo)
@@ -100,6 +107,26 @@ def graph(tmp_path_factory):
         assert listener.received("/target/pose"), "the nodes never answered (see their logs in " + str(logs) + ")"
         yield {"listener": listener, "image": image_pub, "info": info_pub, "points": points_pub,
                "processes": (detector, estimator), "logs": logs}
+
+
+_RESET_FRAMES = itertools.count(2000)
+
+
+@pytest.fixture(autouse=True)
+def known_state(request):
+    """For a test of the module's graph: the estimator's method back to posit and its intrinsics
+    back to the undistorted camera, checked by a pose from pinhole points (each try a frame stamped
+    before every test frame, so the track restarts)."""
+    if "graph" not in request.fixturenames:
+        return
+    graph = request.getfixturevalue("graph")
+    assert _set_method(graph["listener"], "posit").successful
+    in_use = False
+    deadline = time.monotonic() + 10.0
+    while not in_use and time.monotonic() < deadline:
+        k = -next(_RESET_FRAMES)
+        in_use = _pose_through(graph, [camera_info(k)], k, INITIAL, np.zeros(5), timeout=1.0)
+    assert in_use, "the estimator did not take the undistorted camera back"
 
 
 def messages_at(listener, topic: str, k: int) -> list:
@@ -222,7 +249,9 @@ def test_dark_image_gives_empty_points_and_no_pose(graph):
     graph["image"].publish(dark)
     (points,) = wait_for_stamp(listener, "/leds/points", 50)
     assert len(points.polygon.points) == 0
-    time.sleep(0.3)
+    # the next image's pose comes after frame 50's points were taken (one chain, in order)
+    graph["image"].publish(led_image(INITIAL, 51))
+    assert wait_for_stamp(listener, "/target/pose", 51)
     assert not messages_at(listener, "/target/pose", 50)
 
 
@@ -252,9 +281,7 @@ def _set_parameter(listener, node: str, name: str, value: ParameterValue):
     client = listener.node.create_client(SetParameters, f"/{node}/set_parameters")
     assert client.wait_for_service(timeout_sec=10.0)
     future = client.call_async(SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)]))
-    deadline = time.monotonic() + 10.0
-    while not future.done() and time.monotonic() < deadline:
-        time.sleep(0.02)
+    listener.wait_for(future.done, 10.0)
     listener.node.destroy_client(client)
     return future.result().results[0]
 
@@ -289,30 +316,42 @@ def test_detector_refuses_inconsistent_area_limits_and_keeps_detecting(graph):
 
 
 def test_distorted_camera_points_are_undistorted_before_the_pose(graph):
-    # it leaves the estimator with a distorted camera (for the test after it)
     distortion = np.array([-0.2, 0.05, 0.001, -0.001, 0.0])
     info = camera_info(90)
     info.d = distortion.tolist()
     _assert_pose_through(graph, [info], 90, se3.transform(se3.so3_exp([0.05, 0.1, 0.0]), [0.15, 0.1, 1.0]), distortion)
 
 
-def _assert_pose_through(graph, infos: list, k: int, c_M_o: np.ndarray, distortion: np.ndarray, why: str = "") -> None:
-    """The estimator, sent `infos` and then the LEDs at c_M_o as OpenCV's lens model with
-    `distortion` images them in frame k, finds c_M_o."""
+def _pose_through(graph, infos: list, k: int, c_M_o: np.ndarray, distortion: np.ndarray, timeout: float = 5.0) -> bool:
+    """Send `infos`, then the LEDs at c_M_o as OpenCV's lens model with `distortion` images them
+    in frame k: whether the estimator's one pose of frame k is c_M_o."""
     for info in infos:
         graph["info"].publish(info)
-    time.sleep(0.3)
     rvec = cv2.Rodrigues(c_M_o[:3, :3])[0]
     uv = cv2.projectPoints(MODEL.points, rvec, c_M_o[:3, 3], CAMERA.K, distortion)[0].reshape(-1, 2)
     _, z = pinhole(c_M_o)
     graph["points"].publish(_points(k, uv, np.pi * (CAMERA.fx * MODEL.led_radii / z) ** 2))
-    (pose,) = wait_for_stamp(graph["listener"], "/target/pose", k)
-    translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(pose.pose))
-    assert translation < 1e-4 and rotation < 1e-3, why
+    poses = wait_for_stamp(graph["listener"], "/target/pose", k, timeout)
+    if len(poses) != 1:
+        return False
+    translation, rotation = se3.pose_error(c_M_o, pose_to_matrix(poses[0].pose))
+    return translation < 1e-4 and rotation < 1e-3
+
+
+def _assert_pose_through(graph, infos: list, k: int, c_M_o: np.ndarray, distortion: np.ndarray, why: str = "") -> None:
+    """The estimator, sent `infos` (a new camera: taken before frame k) and then the LEDs at c_M_o
+    as OpenCV's lens model with `distortion` images them in frame k, finds c_M_o.
+
+    camera_info and the points are two topics with no order between them: the infos are sent
+    again, with the LEDs of earlier frames, until the estimator's pose shows the camera in use."""
+    tries = itertools.count(1)
+    if infos:
+        assert graph["listener"].wait_for(
+            lambda: _pose_through(graph, infos, k - 0.5 / next(tries), c_M_o, distortion, timeout=0.5), 10.0), why
+    assert _pose_through(graph, [], k, c_M_o, distortion), why
 
 
 def test_camera_info_of_a_length_opencv_refuses_is_refused_and_the_previous_intrinsics_stay(graph):
-    # after test_distorted_camera_points_are_undistorted_before_the_pose: runs last, leaves a distorted camera
     log = graph["logs"] / "pose_estimator.log"
     c_M_o = se3.transform(se3.so3_exp([-0.05, 0.08, 0.02]), [-0.1, 0.12, 1.1])
     rational = np.array([-0.2, 0.05, 0.001, -0.001, 0.002, 0.01, -0.005, 0.003])  # 8: rational_polynomial
@@ -320,7 +359,6 @@ def test_camera_info_of_a_length_opencv_refuses_is_refused_and_the_previous_intr
     info.distortion_model, info.d = "rational_polynomial", rational.tolist()
     _assert_pose_through(graph, [info], 100, c_M_o, rational)
 
-    time.sleep(1.1)  # past the warning throttle (log_period 1 s)
     start = len(log.read_text())
     bad_infos = []
     for d in ([0.1, 0.01, 0.001], [0.01] * 20, [0.1]):
@@ -333,7 +371,16 @@ def test_camera_info_of_a_length_opencv_refuses_is_refused_and_the_previous_intr
         k[index] = value
         bad.k = k
         bad_infos.append(bad)
-    _assert_pose_through(graph, bad_infos, 101, c_M_o, rational, "the rational_polynomial camera is still the one in use")
+    # each refusal is logged (log_period 0): every bad camera_info is taken before the LEDs are sent
+    for n, bad in enumerate(bad_infos, start=1):
+        before = log.read_text().count("camera_info refused")
+        refused = lambda: log.read_text().count("camera_info refused") > before  # noqa: E731
+        deadline = time.monotonic() + 10.0
+        while not refused() and time.monotonic() < deadline:
+            graph["info"].publish(bad)  # again only if lost (best effort)
+            graph["listener"].wait_for(refused, 0.5)
+        assert refused(), f"bad camera_info {n} not refused"
+    _assert_pose_through(graph, [], 101, c_M_o, rational, "the rational_polynomial camera is still the one in use")
     text = log.read_text()[start:]
     assert "camera_info refused: D has 3 coefficients; plumb_bob takes one of 4, 5, 8, 12, 14; the previous intrinsics stay in use" in text
     assert all(process.poll() is None for process in graph["processes"])
