@@ -15,6 +15,7 @@ from collections import defaultdict
 from typing import Any, Callable, Iterator, Sequence
 
 import rclpy
+from rcl_interfaces.srv import ListParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -65,6 +66,16 @@ def running_node(name: str, *, log_path: str | None = None, **kwargs: Any) -> It
 stop = stop_process
 
 
+def wait_until(condition: Callable[[], Any], timeout: float, period: float = 0.02) -> bool:
+    """Poll `condition` until it holds or `timeout` [s] passes; whether it holds (checked once more at the end)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(period)
+    return bool(condition())
+
+
 class Listener:
     """An rclpy node in the test process, spun in a thread, that records messages per topic."""
 
@@ -102,12 +113,22 @@ class Listener:
 
     def wait_for(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Poll `predicate` until it holds or `timeout` [s] passes."""
+        return wait_until(predicate, timeout)
+
+    def wait_spinning(self, nodes: Sequence[str], timeout: float = 60.0) -> bool:
+        """Whether every node of `nodes` (names such as "/controller") answers its parameter
+        service within `timeout` [s]: started, its constructor done, its executor spinning."""
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.02)
-        return predicate()
+        for name in nodes:
+            client = self.node.create_client(ListParameters, f"{name}/list_parameters")
+            try:
+                if not client.wait_for_service(timeout_sec=max(deadline - time.monotonic(), 0.0)):
+                    return False
+                if not self.wait_for(client.call_async(ListParameters.Request()).done, max(deadline - time.monotonic(), 0.0)):
+                    return False
+            finally:
+                self.node.destroy_client(client)
+        return True
 
     def wait_for_count(self, topic: str, count: int, timeout: float) -> list[Any]:
         self.wait_for(lambda: len(self.messages[topic]) >= count, timeout)

@@ -55,10 +55,11 @@ def test_unknown_executor_is_refused_with_the_reason(monkeypatch):
 def test_an_idle_node_sleeps(tmp_path):
     # rclpy 7.1.6's EventsExecutor.spin() takes a whole core while idle; the nodes' spin must not
     with running_node("led_detector", log_path=str(tmp_path / "detector.log")) as process:
-        time.sleep(3.0)  # imports and start-up done
+        with listening(name="idle_probe") as listener:  # gone before the idle spell: no DDS traffic in it
+            assert listener.wait_spinning(["/led_detector"]), (tmp_path / "detector.log").read_text()
         assert process.poll() is None, (tmp_path / "detector.log").read_text()
         before = cpu_seconds(process.pid)
-        time.sleep(3.0)
+        time.sleep(3.0)  # the idle spell measured: a duration, not a wait
         idle = cpu_seconds(process.pid) - before
     assert idle < 0.3, f"an idle detector used {idle:.2f} s of CPU in 3 s"
 

@@ -71,7 +71,6 @@ def test_launch_file_parses_and_takes_its_parameters_from_the_graph_module():
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
     import signal
-    import time
 
     from pbvs_ros import exit_status, graph
 
@@ -84,7 +83,10 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
         extra = extras.get(node, [])
         processes[node] = subprocess.Popen(graph.node_argv(node, extra_args=extra), cwd=ROOT,
                                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(4.0)  # up and spinning (the sim waits for its readers)
+    from rosproc import listening
+
+    with listening(name="shutdown_probe") as listener:  # up and spinning, each answering its parameter service
+        assert listener.wait_spinning([f"/{node}" for node in processes], 60.0)
     for process in processes.values():
         process.send_signal(getattr(signal, signal_name))
     for node, process in processes.items():

@@ -89,7 +89,8 @@ def test_no_node_outlives_a_sigkilled_pbvs_launch_but_one_from_a_shell_outlives_
     nodes = {}
     try:
         nodes = wait_for_nodes(launch, (*graph.NODES, graph.RECORDER_NODE))
-        time.sleep(2.0)
+        with listening(name="orphan_probe") as listener:  # every node spinning, its stop handlers set
+            assert listener.wait_spinning([f"/{name}" for name in nodes], 60.0)
         launch.kill()
         launch.wait(10)
         left = wait_gone(nodes.values(), 5.0)
@@ -110,9 +111,12 @@ def test_a_node_stopped_by_sigint_exits_130_and_0_under_ros2_launch(node, tmp_pa
     processes = {}
     for expected, extra in ((exit_status.SIGINT, {}), (exit_status.OK, {stopping.SIGNAL_STOP_IS_SUCCESS_ENV: "1"})):
         params = {"output": str(tmp_path / f"bag{expected}"), "all_topics": True} if node == "recorder" else None
-        processes[expected] = subprocess.Popen(node_command(node, params=params), cwd=ROOT, env={**os.environ, **extra},
-                                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(3.0)
+        # a node name each (the same node twice otherwise), so that the wait below sees both
+        remaps = {"__node": f"{node}_{expected}"}
+        processes[expected] = subprocess.Popen(node_command(node, params=params, remaps=remaps), cwd=ROOT,
+                                               env={**os.environ, **extra}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with listening(name="sigint_probe") as listener:  # both spinning, their signal handlers set
+        assert listener.wait_spinning([f"/{node}_{expected}" for expected in processes], 60.0)
     for process in processes.values():
         process.send_signal(signal.SIGINT)
     for expected, process in processes.items():
@@ -126,7 +130,8 @@ def test_a_waiting_pbvs_command_exits_130_or_143_on_a_signal(signal_name):
     # `pbvs param` waiting for a node that is not there: the signal ends the wait, not rclpy's context
     argv = [sys.executable, "-m", "pbvs_ros.cli", "param", "get", "/pbvs_test_absent_node", "x", "--timeout", "60"]
     process = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    time.sleep(3.0)
+    with listening(name="param_probe") as listener:  # its client node is up: the command waits for the absent node
+        assert listener.wait_for(lambda: "pbvs_param_client" in listener.node.get_node_names(), 60.0)
     process.send_signal(getattr(signal, signal_name))
     out, _ = process.communicate(timeout=20)
     assert process.returncode == getattr(exit_status, signal_name), out
