@@ -64,8 +64,22 @@ def commands_within_limits(commands: list[TwistStamped]) -> None:
         assert np.linalg.norm(c_T[:3]) <= MAX_LINEAR + 1e-9 and np.linalg.norm(c_T[3:]) <= laws.DEFAULT_MAX_ANGULAR_SPEED + 1e-9
 
 
-@pytest.mark.parametrize("theta_x", scenario.load("paper-exp").theta_x_deg)
-@pytest.mark.parametrize("law", ["task_function", "screw"])
+# The paper's case, 15 deg, runs in `make test` for both laws: task_function here, screw in
+# test_lockstep_runs_are_identical (the same run, twice, with every assertion of this test). The
+# other angles of the paper's table are `slow`: every angle and law also converges in the
+# closed-loop tests of the same laws without DDS (test_closed_loop.py), and pbvs launch's screw
+# run at -15 deg (test_pbvs_launch_prints_one_json_object_of_the_ground_truth) is in `make test`.
+PAPER_CASE = 15.0
+
+
+def paper_case(law: str, theta_x: float):
+    marks = () if (law, theta_x) == ("task_function", PAPER_CASE) else (pytest.mark.slow,)
+    return pytest.param(law, theta_x, marks=marks)
+
+
+@pytest.mark.parametrize("law,theta_x", [
+    paper_case(law, theta_x) for law in ("task_function", "screw") for theta_x in scenario.load("paper-exp").theta_x_deg
+])
 def test_paper_experiment_converges(law, theta_x, tmp_path):
     with listening() as listener:
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
@@ -160,10 +174,15 @@ def test_bad_input_never_makes_a_bad_command(tmp_path):
 
 
 def test_lockstep_runs_are_identical(tmp_path):
+    # the paper's case with the screw law: each run also asserts what test_paper_experiment_converges does
     trajectories = []
     for i in range(2):
-        with GraphRun(graph.RunSpec(law="screw"), tmp_path / str(i)) as run:
-            status = run.wait(max_iterations=200, timeout=120)
+        with listening() as listener:
+            listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+            with heard_by_listener(listener, tmp_path / str(i), theta_x_deg=PAPER_CASE, law="screw") as run:
+                status = run.wait(max_iterations=200, timeout=120)
+            assert_converged_within_limits(run, status)
+            commands_within_limits(listener.received("/cmd_twist"))
         assert status == EXIT_CONVERGED
         trajectories.append(np.array([pose for _, pose in run.progress.history]))
         assert run.progress.history[0][0] == 0.0  # the monitor saw frame 0
@@ -234,7 +253,8 @@ def test_replayed_bag_on_target_pose_next_to_a_realtime_graph_does_not_drive_the
     try:
         if player_first:
             player = subprocess.Popen(play, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            time.sleep(2.0)
+            with listening([("/target/pose", PoseStamped)], name="player_probe") as probe:  # playing before the graph
+                assert probe.wait_for_count("/target/pose", 1, 60.0)
         with GraphRun(graph.RunSpec(lockstep=False), tmp_path) as run:
             if not player_first:
                 assert run.wait_until(lambda: run.progress.frames >= 10, timeout=60)

@@ -215,7 +215,7 @@ def _refused_after(graph, bad: Image, k: int) -> str:
     """Publish `bad`, then a good image k; the detector's log lines written meanwhile (after its
     1 s warning throttle has let earlier warnings pass)."""
     log = graph["logs"] / "led_detector.log"
-    time.sleep(1.1)
+    time.sleep(1.1)  # a duration, not a wait: the detector's image warnings are throttled to one a second (fixed)
     start = len(log.read_text())
     graph["image"].publish(bad)
     graph["image"].publish(led_image(INITIAL, k))

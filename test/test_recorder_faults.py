@@ -99,7 +99,8 @@ def test_the_standalone_recorder_subscribes_to_every_topic_of_a_graph_started_af
     record = [sys.executable, "-m", "pbvs_ros.cli", "bag", "record", "-a", "-o", str(out), "-x", "/rosout|/parameter_events"]
     recorder = subprocess.Popen(record, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.0)  # the recorder's graph is empty when it starts
+        with rosproc.listening(name="recorder_probe") as probe:  # spinning, on a graph with none of the run's topics
+            assert probe.wait_spinning(["/recorder"], 60.0)
         launch = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--max-iterations", "120", "--json",
                   "--translation-tolerance", "1e-9", "--rotation-tolerance-deg", "1e-9"]
         done = subprocess.run(launch, cwd=ROOT, capture_output=True, text=True, timeout=180)
