@@ -3,12 +3,29 @@ import os
 import sys
 
 
+def domain_id() -> int:
+    """A DDS domain of this pytest process's own, in 1..200 (the ports Fast DDS can open for a domain).
+
+    One per test run, so that parallel runs on one machine never cross-talk; under pytest-xdist
+    (`-n N`) the run is keyed by the controlling process and each worker takes its own slot of
+    it, so two workers of one run never share a domain."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers <= 1:
+        return 1 + os.getpid() % 200
+    worker = int(os.environ["PYTEST_XDIST_WORKER"].removeprefix("gw"))
+    return 1 + (os.getppid() % (200 // workers)) * workers + worker
+
+
 def pytest_configure(config):
-    # One domain per test run (pytest process), so parallel runs on one machine never cross-talk;
-    # 1..200 stays within the ports Fast DDS can open for a domain.
-    os.environ["ROS_DOMAIN_ID"] = str(1 + os.getpid() % 200)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id())
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    # Hypothesis's per-example deadline (200 ms) is a timing assert: on a loaded 2-core machine a
+    # pure test failed by it ("Unreliable test timings!"). Tests assert behaviour, not speed.
+    from hypothesis import settings
+
+    settings.register_profile("pbvs", deadline=None)
+    settings.load_profile("pbvs")
 
 
 def pytest_collection_modifyitems(config, items):
