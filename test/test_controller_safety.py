@@ -79,6 +79,8 @@ def test_in_sim_time_only_fresh_ordered_camera_frame_poses_servo(tmp_path):
 
         def at(clock_ns: int) -> None:
             now[0] = clock_ns
+            # a settle (30 ticks of /clock): the controller's clock shows from outside only in its
+            # answers to poses, and a probe pose would change what it has acted on
             time.sleep(0.3)
 
         def pose(stamp: int, frame: str = "camera_optical_frame") -> PoseStamped:
