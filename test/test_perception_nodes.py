@@ -220,8 +220,13 @@ def _refused_after(graph, bad: Image, k: int) -> str:
     graph["image"].publish(bad)
     graph["image"].publish(led_image(INITIAL, k))
     assert wait_for_stamp(graph["listener"], "/leds/points", k), "a good image after a refused one is answered"
+    refused = lambda: "image refused" in log.read_text()[start:]  # noqa: E731
+    for _ in range(2):  # a 300 kB frame over best effort may be lost whole on a loaded machine: sent again
+        if graph["listener"].wait_for(refused, 2.0):
+            break
+        graph["image"].publish(bad)
+    graph["listener"].wait_for(refused, 2.0)
     assert not messages_at(graph["listener"], "/leds/points", k - 1)
-    graph["listener"].wait_for(lambda: "image refused" in log.read_text()[start:], 2.0)
     return log.read_text()[start:]
 
 
