@@ -191,9 +191,10 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
     from rosproc import listening, stop
 
     try:
-        # up: every node in the graph (a fixed sleep was too short for cv2's import on a loaded machine)
-        with listening(name="shutdown_probe") as probe:
-            up = probe.wait_for(lambda: set(NODES) <= {n for n, _ in probe.node.get_node_names_and_namespaces()}, 120.0)
+        # up and spinning, each answering its parameter service (a fixed sleep was too short for
+        # cv2's import on a loaded machine, and a signal during an import is a traceback)
+        with listening(name="shutdown_probe") as listener:
+            up = listener.wait_spinning([f"/{node}" for node in processes], 120.0)
         assert up, {node: p.poll() for node, p in processes.items()}
         for process in processes.values():
             process.send_signal(getattr(signal, signal_name))

@@ -33,10 +33,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from pbvs_ros import bag, exit_status
+from pbvs_ros import exit_status, names, rosbag
 from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
-from pbvs_ros import names
 
 _PARAMS = [
     Param("bag", "", "bag directory or .mcap file to play", per_run=True),
@@ -86,7 +85,7 @@ class Player(GuardedNode):
         wanted = self.p["topics"]
         if not self.p["bag"]:
             raise ValueError("no bag to play: set the parameter bag:=<directory or .mcap>")
-        self.bag = bag.Bag(self.p["bag"], skip_damaged=self.p["skip_damaged"])
+        self.bag = rosbag.Bag(self.p["bag"], skip_damaged=self.p["skip_damaged"])
         unknown = sorted(set(wanted) - {t.name for t in self.bag.topics})
         if unknown:
             self.bag.close()
@@ -255,7 +254,7 @@ class Player(GuardedNode):
     def _play(self) -> None:
         try:
             self._play_all()
-        except bag.BagError as error:  # a chunk that no longer checks: say which file, exit 1
+        except rosbag.BagError as error:  # a chunk that no longer checks: say which file, exit 1
             self.get_logger().error(str(error))
             self.exit_code = exit_status.FAILURE
         finally:
