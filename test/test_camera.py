@@ -1,4 +1,4 @@
-"""Camera model checks and undistortion (pbvs_ros/camera.py) against OpenCV's own lens models."""
+"""Camera model checks and undistortion (pbvs_ros/perception/camera.py) against OpenCV's own lens models."""
 import cv2
 import numpy as np
 import pytest

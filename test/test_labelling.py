@@ -1,4 +1,4 @@
-"""LED labelling (pbvs_ros/labelling.py): the true labels or no pose, along servo trajectories."""
+"""LED labelling (pbvs_ros/perception/labelling.py): the true labels or no pose, along servo trajectories."""
 import numpy as np
 import pytest
 from scipy.linalg import expm

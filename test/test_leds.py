@@ -1,4 +1,4 @@
-"""LED detection (pbvs_ros/leds.py) against synthetic images whose sub-pixel centres are known."""
+"""LED detection (pbvs_ros/perception/leds.py) against synthetic images whose sub-pixel centres are known."""
 import numpy as np
 import pytest
 from hypothesis import given, settings

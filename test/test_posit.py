@@ -1,4 +1,4 @@
-"""Pose estimation (pbvs_ros/posit.py) against synthetic projections of known poses, and OpenCV."""
+"""Pose estimation (pbvs_ros/perception/posit.py) against synthetic projections of known poses, and OpenCV."""
 import cv2
 import numpy as np
 import pytest
