@@ -7,6 +7,7 @@ command line say. Topic names are pbvs_ros.names' relative ones: a run in a name
 """
 from __future__ import annotations
 
+import json
 import re
 import signal
 import subprocess
@@ -156,6 +157,11 @@ def write_run_params(params: dict[str, dict[str, Any]], path: Path) -> Path:
     sections = {f"/**/{node}": {"ros__parameters": values} for node, values in params.items() if values}
     path.write_text(yaml.safe_dump(sections, sort_keys=True))
     return path
+
+
+def parameter_args(params: dict[str, Any]) -> list[str]:
+    """`-p name:=value` for each parameter, the value as JSON (which the ROS parameter parser reads as YAML)."""
+    return [arg for name, value in params.items() for arg in ("-p", f"{name}:={json.dumps(value)}")]
 
 
 def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] | None = None,

@@ -30,7 +30,7 @@ import numpy as np
 
 from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands._arguments import int_at_least, positive_int
-from pbvs_ros.commands.bag import ros_args
+from pbvs_ros import graph
 from pbvs_ros.graph import stop_process
 
 HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback timing error"
@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _node_process(name: str, params: dict) -> subprocess.Popen:
     # only these parameters: graph.node_argv would add config/pbvs.yaml, whose recorder section
     # outranks -p values
-    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", *ros_args(params)]
+    argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args", *graph.parameter_args(params)]
     return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 

@@ -7,7 +7,6 @@ behave the same.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from datetime import datetime
@@ -91,10 +90,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def ros_args(params: dict[str, Any], remaps: list[str] = ()) -> list[str]:
-    """--ros-args for a node: each value as JSON, which the ROS parameter parser reads as YAML."""
-    argv = ["--ros-args"]
-    for name, value in params.items():
-        argv += ["-p", f"{name}:={json.dumps(value)}"]
+    """--ros-args for a node: its parameters (graph.parameter_args), then the remapping rules."""
+    from pbvs_ros.graph import parameter_args
+
+    argv = ["--ros-args", *parameter_args(params)]
     for rule in remaps:
         if ":=" not in rule:
             raise UsageError(f"--remap {rule!r} is not OLD:=NEW")
