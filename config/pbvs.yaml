@@ -73,7 +73,7 @@
     labelling.gate_px: 20.0       # tracking: largest distance of a blob from its predicted LED [px]; range [0.001, 10000]
     labelling.ambiguity_ratio: 2.0 # tracking: second-nearest blob at least this many times farther [-]; range [1, 1000]
     labelling.max_lost_frames: 5  # frames without a pose before the track is dropped [-]; range [0, 100000]
-    labelling.max_acquire_blobs: 5 # acquisition: most blobs whose assignments to the LEDs are tried (5: 120 fits, ~30 ms) [-]; range [1, 10]
+    labelling.max_acquire_blobs: 5 # acquisition: most blobs whose assignments to the LEDs are tried (4: 24 fits, 5: 120, 6: 360; their times: docs/benchmarks.md) [-]; range [1, 10]
     log_period: 1.0               # at most one 'no pose' log line per this period [s]; range [0, 3600]
 
 /**/controller:

@@ -75,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         description="rebuild metadata.yaml from the .mcap files; a truncated or damaged file is rewritten from its intact chunks",
     )
     reindex.add_argument("bag", type=existing_bag, help="bag directory")
-    reindex.add_argument("--no-recover", action="store_true", help="fail on a truncated file instead of recovering it")
+    reindex.add_argument("--no-recover", action="store_true", help="fail on a truncated or damaged file instead of rewriting it")
     reindex.set_defaults(bag_run=_reindex)
 
 

@@ -49,7 +49,7 @@ PARAMS = [
     Param("labelling.gate_px", _LABELLING.gate_px, "tracking: largest distance of a blob from its predicted LED [px]", 1e-3, 10000.0),
     Param("labelling.ambiguity_ratio", _LABELLING.ambiguity_ratio, "tracking: second-nearest blob at least this many times farther [-]", 1.0, 1000.0),
     Param("labelling.max_lost_frames", _LABELLING.max_lost_frames, "frames without a pose before the track is dropped [-]", 0, 100000),
-    Param("labelling.max_acquire_blobs", _LABELLING.max_acquire_blobs, "acquisition: most blobs whose assignments to the LEDs are tried (5: 120 fits, ~30 ms) [-]", 1, 10),
+    Param("labelling.max_acquire_blobs", _LABELLING.max_acquire_blobs, "acquisition: most blobs whose assignments to the LEDs are tried (4: 24 fits, 5: 120, 6: 360; their times: docs/benchmarks.md) [-]", 1, 10),
     Param("log_period", 1.0, "at most one 'no pose' log line per this period [s]", 0.0, 3600.0),
 ]
 

@@ -60,7 +60,7 @@ class LabellingConfig:
     gate_px: float = 20.0  # tracking: an LED's blob lies within this distance of its prediction
     ambiguity_ratio: float = 2.0  # tracking: second-nearest blob at least this many times farther
     max_lost_frames: int = 5  # frames without a pose before the track is dropped
-    max_acquire_blobs: int = 5  # acquisition: most blobs whose assignments are tried (120 fits, ~30 ms, for 5)
+    max_acquire_blobs: int = 5  # acquisition: most blobs whose assignments are tried (120 fits for 5; times in docs/benchmarks.md)
 
     def validate(self) -> None:
         positive = (self.max_reprojection_px, self.pixel_sigma_px, self.size_sigma, self.max_size_chi2, self.gate_px)
