@@ -110,3 +110,60 @@ def test_every_pbvs_command_is_described():
     assert {"pbvs launch", "pbvs bag record", "pbvs bench laws"} <= set(commands)
     text = documentation()
     assert [command for command in commands if not re.search(re.escape(command) + r"\b", text)] == []
+
+
+# --- docs/design.md's parameter lists are the nodes' declarations ----------------------------
+
+TOKEN = re.compile(r"`([^`]+)`")
+
+
+def design_parameter_lists() -> dict[str, str]:
+    """node -> the text of its item in docs/design.md's "Parameters" section."""
+    section = (ROOT / "docs" / "design.md").read_text().split("\n## Parameters\n", 1)[1].split("\n## ", 1)[0]
+    items = {}
+    for item in re.split(r"\n- ", "\n" + section.split("\n\n")[1])[1:]:  # the list: the section's second paragraph
+        head, text = re.match(r"\*\*(\w+)\*\*(?: and \*\*\w+\*\*)?:(.*)", item, re.DOTALL).groups()
+        if head == "recorder":  # one item for both: "Recorder: ... Player: ..."
+            items["recorder"], items["player"] = re.search(r"Recorder:(.*)Player:(.*)", text, re.DOTALL).groups()
+            continue
+        items[head] = text
+    return items
+
+
+def named_parameters(text: str, declared: set[str]) -> set[str]:
+    """The declared parameters a list names: `name`, `prefix.*`, or a short `fy` after `camera.fx`."""
+    tokens = [t for t in TOKEN.findall(text) if "/" not in t and " " not in t and ":" not in t]
+    named = set()
+    for token in tokens:
+        if token.endswith(".*"):
+            found = {name for name in declared if name.startswith(token[:-1])}
+        elif token in declared:
+            found = {token}
+        else:  # a sibling's short name: `fy` of `camera.fx`, `fy`, ...
+            found = {name for name in declared if "." in name and name.rsplit(".", 1)[1] == token
+                     and any(t.startswith(name.rsplit(".", 1)[0] + ".") for t in tokens)}
+        assert found, f"`{token}` is not a parameter of the node: {sorted(declared)}"
+        named |= found
+    return named
+
+
+def test_design_md_lists_every_parameter_of_every_node_and_only_those():
+    from pbvs_ros.nodes._params_file import NODES, node_params
+
+    items = design_parameter_lists()
+    assert set(items) == set(NODES)
+    for node in NODES:
+        declared = {p.name for p in node_params(node)}
+        assert named_parameters(items[node], declared) == declared, node
+
+
+def test_design_md_says_which_parameters_are_read_only():
+    from pbvs_ros.nodes._params_file import node_params
+
+    read_only = {node: {p.name for p in node_params(node) if p.read_only} for node in design_parameter_lists()}
+    every = {node: {p.name for p in node_params(node)} for node in read_only}
+    assert read_only["sim"] == every["sim"] - {"lockstep_timeout", "command_timeout"}  # "All but ... read at start only"
+    assert read_only["led_detector"] == {"image_qos"}  # "(`image_qos`, read at start)"
+    assert read_only["pose_estimator"] == set()
+    assert read_only["controller"] == set()  # "Every one can be set while the node runs"
+    assert read_only["recorder"] == every["recorder"] and read_only["player"] == every["player"]  # "every parameter is read-only"
