@@ -167,3 +167,18 @@ def test_design_md_says_which_parameters_are_read_only():
     assert read_only["pose_estimator"] == set()
     assert read_only["controller"] == set()  # "Every one can be set while the node runs"
     assert read_only["recorder"] == every["recorder"] and read_only["player"] == every["player"]  # "every parameter is read-only"
+
+
+def test_design_md_topic_table_is_names_py():
+    from pbvs_ros import names
+
+    section = (ROOT / "docs" / "design.md").read_text().split("\n## Topics\n", 1)[1].split("\n## ", 1)[0]
+    table = re.findall(r"^\| `(/[^`]+)` \| (\S+) \|", section, re.MULTILINE)
+    topics = [value for key, value in vars(names).items() if key.isupper() and isinstance(value, str)
+              and not value.startswith("~") and key != "ROOT"]
+    assert sorted(topic for topic, _ in table) == sorted(names.resolve(topic) for topic in topics)
+    services = re.findall(r"`(/\w+/\w+)`", section.split("Services,", 1)[1])
+    private = {value for key, value in vars(names).items() if isinstance(value, str) and value.startswith("~/")}
+    node_of = {"learn_reference": "controller", "counts": "recorder", "split": "recorder", "status": "recorder"}
+    expected = {names.resolve(name, node=node_of.get(name[2:], "player")) for name in private}
+    assert set(services) == expected
