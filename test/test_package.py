@@ -1,5 +1,6 @@
 """The package builds with colcon like any ament_python package and installs its executables."""
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -213,3 +214,20 @@ def test_sources_have_no_undefined_names_or_unused_imports():
     result = subprocess.run([sys.executable, "-m", "pyflakes", "pbvs_ros", "test", "launch"], cwd=ROOT,
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_package_xml_declares_every_ros_package_the_code_imports():
+    """rosdep installs what package.xml names: each ROS package imported by pbvs_ros/ or launch/."""
+    import ast
+    import xml.etree.ElementTree as ElementTree
+
+    root = Path(__file__).resolve().parents[1]
+    declared = {e.text for e in ElementTree.parse(root / "package.xml").getroot() if e.tag == "exec_depend"}
+    ros = re.compile(r"(rclpy|launch|launch_ros|ament_index_python|builtin_interfaces|\w+_msgs|\w+_srvs|\w+_interfaces)\Z")
+    imported = set()
+    for path in [*(root / "pbvs_ros").rglob("*.py"), *(root / "launch").glob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            modules = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else []
+            imported |= {m.split(".")[0] for m in modules if ros.match(m.split(".")[0])}
+    assert imported - declared == set()
