@@ -174,7 +174,7 @@ class AttributedSubscription(Waitable):
 
         The executors run `execute` later, as a Task in a further turn of their loop (the
         EventsExecutor's spin_once returns in between); running the callback at take time saves
-        that turn, about 0.04 ms per message.
+        that turn on every message (docs/benchmarks.md).
         """
         taken = self.take()
         if taken is not None:

@@ -283,9 +283,8 @@ def make_executor() -> Executor:
     """The executor every pbvs process spins: rclpy's EventsExecutor, else SingleThreadedExecutor.
 
     The EventsExecutor (rclpy.experimental, since rclpy 7.1.4) queues ready entities in C++
-    instead of rebuilding a wait set in Python for every callback: on `pbvs bench loop` it cuts
-    the pipeline nodes' CPU per message by about 40 % and the image -> command latency by
-    about 0.7 ms. PBVS_EXECUTOR=single_threaded selects rclpy's standard executor; an rclpy
+    instead of rebuilding a wait set in Python for every callback, which saves the pipeline nodes
+    CPU on every message and the loop latency (`pbvs bench loop`, docs/benchmarks.md). PBVS_EXECUTOR=single_threaded selects rclpy's standard executor; an rclpy
     without the EventsExecutor falls back to it.
     """
     if executor_choice() == "events":
@@ -321,8 +320,8 @@ def keep_freed_memory() -> bool:
     Every 640x480 frame allocates a few 300 kB blocks (the DDS sample, the message, the threshold
     image); above glibc's mmap threshold each one is a fresh mapping, page-faulted on first
     touch and unmapped when freed. With these thresholds (the ROS 2 real-time practice of rttest:
-    no mmap for working buffers, no trimming) the loop's latency drops by about 0.4 ms on
-    `pbvs bench loop`. Returns whether glibc took both settings (False elsewhere: nothing to do).
+    no mmap for working buffers, no trimming) those faults are gone and the loop's latency drops
+    (`pbvs bench loop`, docs/benchmarks.md). Returns whether glibc took both settings (False elsewhere: nothing to do).
     """
     try:
         libc = ctypes.CDLL("libc.so.6")
