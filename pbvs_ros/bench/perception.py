@@ -24,7 +24,7 @@ from pbvs_ros import scenario
 from pbvs_ros.commands._arguments import non_negative_int, positive_int
 from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics
-from pbvs_ros.perception.labelling import LedLabeller
+from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
 from pbvs_ros.perception.leds import detect_image
 from pbvs_ros.perception.posit import PoseError, PoseEstimator, reprojection, sqpnp
 from pbvs_ros.perception.target import TargetModel
@@ -114,6 +114,20 @@ def run(args: argparse.Namespace) -> dict:
         labeller.update(uv, areas, 0.0, camera)
 
     acquire_s = time_call(acquire, max(args.repeats // 4, 1))
+    # acquisition with extra blobs (a reflection, another light) of the LEDs' mean area, away from
+    # them: every assignment of distinct blobs to the LEDs is fitted, 120 for 5 blobs, 360 for 6
+    extras = np.array([[100.0, 100.0], [540.0, 380.0]])
+    acquire_more_s = {}
+    for blobs in (5, 6):
+        more = LedLabeller(model, LabellingConfig(max_acquire_blobs=blobs))
+        more_uv = np.vstack([uv, extras[: blobs - 4]])
+        more_areas = np.concatenate([areas, np.full(blobs - 4, areas.mean())])
+
+        def acquire_more() -> None:
+            more.reset()
+            more.update(more_uv, more_areas, 0.0, camera)
+
+        acquire_more_s[blobs] = time_call(acquire_more, max(args.repeats // 20, 1))
     labeller.update(uv, areas, 0.0, camera)
     track_s = time_call(lambda: labeller.update(uv, areas, 0.04, camera), args.repeats * 5)
 
@@ -130,6 +144,8 @@ def run(args: argparse.Namespace) -> dict:
         "posit_over_sqpnp": us["posit"] / us["sqpnp"],
         "label_track_us_median": 1e6 * float(np.median(track_s)),
         "label_acquire_ms_median": 1e3 * float(np.median(acquire_s)),
+        "label_acquire_5_blobs_ms_median": 1e3 * float(np.median(acquire_more_s[5])),
+        "label_acquire_6_blobs_ms_median": 1e3 * float(np.median(acquire_more_s[6])),
         "sqpnp_failures": sqpnp_failures,
         "poses": args.poses,
     }
