@@ -268,10 +268,16 @@ def test_clock_going_back_after_a_pose_commands_zero(tmp_path):
     restart = [None]  # wall time of the restart; from then on the clock runs from 1 s at wall pace
     clock_ns = lambda: T if restart[0] is None else S + round((time.monotonic() - restart[0]) * S)  # noqa: E731
     with controller_on_test_clock(log, clock_ns) as listener:
-        time.sleep(0.3)
         msg = pose_msg(C_M_O)
         msg.header.stamp = time_of(T)
-        assert np.any(twist_to_array(answer(listener, msg).twist))
+        # until the controller has taken the listener's /clock, a pose stamped T is from the future:
+        # a zero command that acts on nothing; sent again until one is acted on (a non-zero twist)
+        acted = lambda: any(stamp_ns(m) == T and np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        deadline = time.monotonic() + 10.0
+        while not acted() and time.monotonic() < deadline:
+            listener.poses.publish(msg)
+            listener.wait_for(acted, 0.2)
+        assert acted()
         restart[0] = time.monotonic()
         listener.messages["/cmd_twist"].clear()
         zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
