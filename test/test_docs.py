@@ -182,3 +182,13 @@ def test_design_md_topic_table_is_names_py():
     node_of = {"learn_reference": "controller", "counts": "recorder", "split": "recorder", "status": "recorder"}
     expected = {names.resolve(name, node=node_of.get(name[2:], "player")) for name in private}
     assert set(services) == expected
+
+
+def test_design_md_layout_names_every_module_of_the_library():
+    layout = (ROOT / "docs" / "design.md").read_text().split("## Layout of the package", 1)[1].split("\n## ", 1)[0]
+    package = ROOT / "pbvs_ros"
+    modules = [p for folder in ("", "perception", "control", "robot", "sim", "rosbag", "nodes")
+               for p in sorted((package / folder).glob("*.py")) if p.name != "__init__.py"
+               and not (folder == "nodes" and not p.name.startswith("_"))]  # the nodes: the executables' table
+    assert len(modules) > 30
+    assert [str(p.relative_to(package)) for p in modules if not re.search(rf"\b{re.escape(p.name)}\b", layout)] == []
