@@ -18,11 +18,18 @@ $(STAMP): requirements.txt setup.py setup.cfg $(wildcard pbvs_ros/nodes/*.py)
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
 	@touch $(STAMP)
 
+# Two pytest-xdist workers, one test file at a time each (--dist loadfile): a file's tests keep
+# their order and module fixtures, and each worker has a DDS domain of its own (conftest.py).
+# Most tests wait on processes and DDS, so two workers on two cores take about 2/3 of one's time.
+# PYTEST_WORKERS=0 runs them in this process, one after the other.
+PYTEST_WORKERS ?= 2
+PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
+
 test: setup
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)
 
 test-all: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PYTEST_PARALLEL)
 
 # a DDS domain of the demo's own unless one is set, so two demos on one machine never cross
 demo: setup
