@@ -49,19 +49,25 @@ def namespace(text: str) -> str:
     with a digit, separated by single slashes, no trailing slash (rmw_validate_namespace's rules).
     """
     full = text if text.startswith("/") else "/" + text
-    if full == ROOT:
-        return ROOT
+    return ROOT if full == ROOT else checked_full_name(full, f"namespace {text!r}")
+
+
+def checked_full_name(full: str, what: str) -> str:
+    """`full`, an absolute topic, node or namespace name, if rmw would take it; ValueError
+    starting with `what` otherwise (rmw_validate_full_topic_name's rules, as `namespace`'s)."""
+    if not full.startswith("/"):
+        raise ValueError(f"{what} must be absolute")
     if full.endswith("/"):
-        raise ValueError(f"namespace {text!r} must not end with '/'")
+        raise ValueError(f"{what} must not end with '/'")
     if len(full) > MAX_NAMESPACE_LENGTH:
-        raise ValueError(f"namespace {text!r} is longer than {MAX_NAMESPACE_LENGTH} characters")
+        raise ValueError(f"{what} is longer than {MAX_NAMESPACE_LENGTH} characters")
     for token in full[1:].split("/"):
         if not token:
-            raise ValueError(f"namespace {text!r} has an empty part ('//')")
+            raise ValueError(f"{what} has an empty part ('//')")
         if token[0].isdigit():
-            raise ValueError(f"namespace {text!r}: part {token!r} must not start with a digit")
+            raise ValueError(f"{what}: part {token!r} must not start with a digit")
         if not _TOKEN.match(token):
-            raise ValueError(f"namespace {text!r}: part {token!r} may hold only letters, digits and '_'")
+            raise ValueError(f"{what}: part {token!r} may hold only letters, digits and '_'")
     return full
 
 

@@ -41,11 +41,26 @@ def test_the_empty_entry_of_a_params_file_is_no_reader():
     ("=2", "topic name"),
     ("~/private@recorder", "topic name"),
     ("/camera/image_raw @recorder", "topic name"),
+    # names rcl refuses: refused here, not by a sim dying with a traceback after the graph started
+    ("/camera//image_raw", "'//'"),
+    ("camera/image_raw=1@recorder", "may hold only"),
+    ("{node}/image_raw", "may hold only"),
+    ("camera/1image", "must not start with a digit"),
+    ("camera/image_raw/", "must not end with '/'"),
+    ("/camera/image_raw@~", "node name"),
+    ("/camera/image_raw@~/x", "node name"),
+    ("/camera/image_raw@/tools//probe", "'//'"),
+    ("/camera/image_raw@1probe", "must not start with a digit"),
+    ("/camera/image_raw@probe-1", "may hold only"),
 ])
 def test_bad_reader_specs_are_refused_naming_the_entry(text, says):
     with pytest.raises(ValueError) as error:
         parse_readers(["", text])
     assert repr(text) in str(error.value) and says in str(error.value)
+
+
+def test_a_node_in_a_sub_namespace_of_the_sims_is_a_valid_reader():
+    assert ReaderSpec.parse("cmd_twist@tools/probe", "/robot1") == ReaderSpec("/robot1/cmd_twist", "/robot1/tools/probe")
 
 
 def test_a_bad_namespace_is_refused_by_the_reader_spec_too():

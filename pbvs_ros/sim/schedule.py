@@ -53,10 +53,14 @@ class ReaderSpec:
                 raise ValueError(f"startup reader {text!r}: N of TOPIC=N must be at least 1")
         if not topic or topic.startswith("~") or any(c.isspace() for c in text):
             raise ValueError(f"startup reader {text!r}: expected TOPIC@NODE, TOPIC or TOPIC=N with a topic name")
-        topic = names.resolve(topic, namespace)
+        namespace = names.namespace(namespace)
+        if node is not None and node.startswith("~"):
+            raise ValueError(f"startup reader {text!r}: expected TOPIC@NODE with a node name after '@', not a private name")
+        # names rcl would refuse, refused here (the sim's graph queries raise on them)
+        topic = names.checked_full_name(names.resolve(topic, namespace), f"startup reader {text!r}: topic")
         if node is not None:
-            node = node if node.startswith("/") else names.resolve(node, namespace)
-        return cls(topic, node, count, names.namespace(namespace))
+            node = names.checked_full_name(names.resolve(node, namespace), f"startup reader {text!r}: node")
+        return cls(topic, node, count, namespace)
 
     def missing(self, subscribers: Sequence[str]) -> str | None:
         """What is missing given the fully qualified names of the nodes subscribed to `topic`, or None."""
