@@ -40,6 +40,7 @@ PLAYER_IS_PAUSED = "~/is_paused"
 ROOT = "/"
 _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 MAX_NAMESPACE_LENGTH = 245  # rmw's RMW_NAMESPACE_MAX_NAME_LENGTH
+MAX_TOPIC_LENGTH = 247  # rmw's RMW_TOPIC_MAX_NAME_LENGTH
 
 
 def namespace(text: str) -> str:
@@ -49,18 +50,18 @@ def namespace(text: str) -> str:
     with a digit, separated by single slashes, no trailing slash (rmw_validate_namespace's rules).
     """
     full = text if text.startswith("/") else "/" + text
-    return ROOT if full == ROOT else checked_full_name(full, f"namespace {text!r}")
+    return ROOT if full == ROOT else checked_full_name(full, f"namespace {text!r}", MAX_NAMESPACE_LENGTH)
 
 
-def checked_full_name(full: str, what: str) -> str:
+def checked_full_name(full: str, what: str, max_length: int = MAX_TOPIC_LENGTH) -> str:
     """`full`, an absolute topic, node or namespace name, if rmw would take it; ValueError
     starting with `what` otherwise (rmw_validate_full_topic_name's rules, as `namespace`'s)."""
     if not full.startswith("/"):
         raise ValueError(f"{what} must be absolute")
     if full.endswith("/"):
         raise ValueError(f"{what} must not end with '/'")
-    if len(full) > MAX_NAMESPACE_LENGTH:
-        raise ValueError(f"{what} is longer than {MAX_NAMESPACE_LENGTH} characters")
+    if len(full) > max_length:
+        raise ValueError(f"{what} is longer than {max_length} characters")
     for token in full[1:].split("/"):
         if not token:
             raise ValueError(f"{what} has an empty part ('//')")

@@ -13,9 +13,10 @@ import pytest
 import rclpy
 from mcap.reader import make_reader
 from geometry_msgs.msg import PoseStamped
-from rclpy.exceptions import InvalidNamespaceException
+from rclpy.exceptions import InvalidNamespaceException, InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_namespace import validate_namespace
 from rosgraph_msgs.msg import Clock
 
@@ -126,6 +127,22 @@ def test_namespaces_are_refused_as_rcl_refuses_them(text):
     else:
         with pytest.raises(ValueError, match="namespace"):
             names.namespace(text)
+
+
+@pytest.mark.parametrize("full", ["/cmd_twist", "/a/b_2/c", "/_x", "/1x", "/a/", "//a", "/a//b", "/a b", "/a-b", "/a=1",
+                                  "/{x}", "/~/a", "/ä", "/" + "a" * 246, "/" + "a" * 247])
+def test_full_topic_names_are_refused_as_rcl_refuses_them(full):
+    # the startup readers' check (pbvs_ros.sim.schedule), so that the sim's graph queries take them
+    try:
+        validate_full_topic_name(full)
+        valid = True
+    except InvalidTopicNameException:
+        valid = False
+    if valid:
+        assert names.checked_full_name(full, "topic") == full
+    else:
+        with pytest.raises(ValueError, match="^topic"):
+            names.checked_full_name(full, "topic")
 
 
 def test_a_nested_namespace_is_appended_to_the_pushed_one_unless_absolute():
