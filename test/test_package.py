@@ -140,6 +140,8 @@ def launch_argv(node: dict) -> list[str]:
     ({"law": "screw", "theta_x": "-15", "namespace": "robot1"}, None, "/robot1"),
     ({"law": "screw", "theta_x": "-15"}, "/robot1", "/robot1"),  # wrapped in PushRosNamespace('robot1')
     ({"law": "screw", "namespace": "arm"}, "/robot1", "/robot1/arm"),
+    ({"record": "bag_dir", "namespace": "robot1"}, "/lab", "/lab/robot1"),  # the recorder records /lab/robot1/.*
+    ({"namespace": "/robot9"}, "/lab", "/robot9"),  # absolute: launch_ros does not prefix it either
 ])
 def test_launch_file_starts_the_graphs_nodes_with_its_parameters_in_any_namespace(arguments, pushed, namespace, monkeypatch):
     import yaml
@@ -170,6 +172,11 @@ def test_launch_file_starts_the_graphs_nodes_with_its_parameters_in_any_namespac
     sim = node_overrides("sim", launch_argv(by_name["sim"]))
     assert sim["lockstep"] is True and sim["use_sim_time"] is True
     assert "sim/target_pose_true@pbvs_launch_monitor" not in sim["startup_readers"]  # no monitor under ros2 launch
+    if "record" in arguments:
+        recorder = node_overrides("recorder", launch_argv(by_name["recorder"]))
+        assert recorder["output"] == "bag_dir"
+        assert (recorder.get("all_topics"), recorder.get("regex")) == \
+            ((True, None) if namespace == "/" else (None, f"{namespace}/.*"))
 
 
 @pytest.mark.dds
