@@ -118,6 +118,10 @@ ROWS: list[Row] = [
     row("param-mapping-value", "param set /controller desired.translation", USAGE, "desired.translation", "{a: 1}"),
     row("param-nested-list", "param set /controller desired.translation [[1]]", USAGE, "desired.translation"),
     row("param-no-such-node", "param get /nonode law --timeout 0.5", FAILURE, "/nonode"),
+    # a node name rcl refuses: a usage error naming it, not rclpy's traceback (exit 1)
+    row("param-node-double-slash", "param get /robot1//controller law", USAGE, "'/robot1//controller'"),
+    row("param-node-trailing-slash", "param get robot1/controller/ law", USAGE, "'robot1/controller/'"),
+    row("param-node-digit", "param list 1robot/controller", USAGE, "must not start with a digit"),
     # nodes: refused at start, before spinning
     row("node-unparsable-override", "run controller --ros-args -p bad", USAGE, "-p bad"),
     row("node-unreadable-params-file", "run led_detector --ros-args --params-file {tmp}/binary.yaml", USAGE, "binary.yaml"),

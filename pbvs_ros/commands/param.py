@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from pbvs_ros import exit_status
+from pbvs_ros import exit_status, names
 from pbvs_ros.commands import UsageError
 
 HELP = "list, get, set or describe a running node's parameters (like `ros2 param`); print the defaults file"
@@ -107,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("set: a value is required")
     value = parse_value(args.value, args.name) if args.verb == "set" else None
     node_name = args.node if args.node.startswith("/") else "/" + args.node
+    try:
+        names.checked_full_name(node_name, f"node {args.node!r}")
+    except ValueError as error:
+        raise UsageError(str(error)) from None
     # without rclpy's signal handlers, which would invalidate the context under a waiting call:
     # Ctrl-C is then a KeyboardInterrupt, SIGTERM pbvs's own (exit 130 / 143)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
@@ -128,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
             descriptors = call(client.describe_parameters([name])).descriptors
             if descriptors and descriptors[0].type != 0:
                 return descriptors[0]
-            names = call(client.list_parameters()).result.names
-            close = difflib.get_close_matches(name, names, n=1)
+            known = call(client.list_parameters()).result.names
+            close = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {close[0]}?)" if close else ""
             raise UsageError(f"unknown parameter {name!r}{hint}: not declared by {node_name} (`pbvs param list {node_name}`)")
 
