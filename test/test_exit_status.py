@@ -66,6 +66,8 @@ ROWS: list[Row] = [
     row("launch-bad-namespace", "launch --namespace robot/1x", USAGE, "--namespace: namespace 'robot/1x': part '1x' must not start with a digit"),
     row("launch-namespace-trailing-slash", "launch --namespace robot1/", USAGE, "must not end with '/'"),
     row("launch-bad-wait-for", "launch --wait-for camera/image_raw=many", USAGE, "N a whole number"),
+    row("launch-wait-for-bad-topic", "launch --wait-for /camera//image_raw", USAGE, "'/camera//image_raw'"),
+    row("launch-wait-for-bad-node", "launch --wait-for cmd_twist@1probe", USAGE, "'cmd_twist@1probe'"),
     row("launch-unknown-scenario", "launch --scenario nope", USAGE, "nope"),
     row("launch-binary-scenario", "launch --scenario {tmp}/binary.yaml", USAGE, "binary.yaml"),
     row("launch-scenario-without-initial", "launch --scenario {tmp}/no_initial.yaml", USAGE, "initial"),
@@ -89,6 +91,7 @@ ROWS: list[Row] = [
     row("launch-sim-unknown-scenario", "launch -p sim.scenario:=nope", USAGE, "nope"),
     row("launch-sim-empty-list", "launch -p sim.startup_readers:=[]", USAGE, "startup_readers"),
     row("launch-sim-bad-reader", "launch -p", USAGE, "whole number", "sim.startup_readers:=[camera/image_raw=two]"),
+    row("launch-sim-bad-reader-name", "launch -p", USAGE, "'{x}/y'", "sim.startup_readers:=['{x}/y']"),
     row("launch-detector-float-for-int", "launch -p led_detector.threshold:=1.5", USAGE, "threshold"),
     row("launch-estimator-two-points", "launch -p", USAGE, "target.points", "pose_estimator.target.points:=[1, 2]"),
     row("launch-recorder-without-record", "launch -p recorder.chunk_size:=4096", USAGE, "--record"),
@@ -115,6 +118,10 @@ ROWS: list[Row] = [
     row("param-mapping-value", "param set /controller desired.translation", USAGE, "desired.translation", "{a: 1}"),
     row("param-nested-list", "param set /controller desired.translation [[1]]", USAGE, "desired.translation"),
     row("param-no-such-node", "param get /nonode law --timeout 0.5", FAILURE, "/nonode"),
+    # a node name rcl refuses: a usage error naming it, not rclpy's traceback (exit 1)
+    row("param-node-double-slash", "param get /robot1//controller law", USAGE, "'/robot1//controller'"),
+    row("param-node-trailing-slash", "param get robot1/controller/ law", USAGE, "'robot1/controller/'"),
+    row("param-node-digit", "param list 1robot/controller", USAGE, "must not start with a digit"),
     # nodes: refused at start, before spinning
     row("node-unparsable-override", "run controller --ros-args -p bad", USAGE, "-p bad"),
     row("node-unreadable-params-file", "run led_detector --ros-args --params-file {tmp}/binary.yaml", USAGE, "binary.yaml"),
