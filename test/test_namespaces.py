@@ -22,7 +22,7 @@ from rosgraph_msgs.msg import Clock
 
 from pbvs_ros import exit_status, names
 
-from rosproc import ROOT, listening, stop
+from rosproc import ROOT, listening, running_node, stop, wait_until
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 PROBE = "namespace_probe"  # this test's graph-introspection node, at the root
@@ -214,3 +214,23 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
     with open(mcap_file, "rb") as stream:
         recorded = {c.topic for c in make_reader(stream).get_summary().channels.values()}
     assert recorded == {f"/{RECORDED}/{topic}" for topic in TOPICS}
+
+
+@pytest.mark.dds
+def test_a_namespaced_node_names_its_own_topics_in_its_warnings(tmp_path):
+    # a refused pose is logged under the topic the node really subscribes, not the root name
+    log = tmp_path / "controller.log"
+    with running_node("controller", log_path=str(log), remaps={"__ns": "/robot1"}), \
+            listening(name="namespaced_pose_source") as source:
+        assert source.wait_spinning(["/robot1/controller"], 60.0)
+        publish = source.publisher("/robot1/target/pose", PoseStamped)
+        pose = PoseStamped()
+        pose.header.frame_id = "not_the_camera"
+        pose.pose.orientation.w = 1.0
+
+        def logged() -> bool:
+            publish.publish(pose)
+            return "/robot1/target/pose refused" in log.read_text()
+
+        assert wait_until(logged, 30.0, period=0.2), log.read_text()
+    assert "/target/pose refused" not in log.read_text().replace("/robot1/target/pose refused", "")

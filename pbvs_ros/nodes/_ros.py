@@ -147,7 +147,15 @@ class GuardedNode(Node):
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         # before Node.__init__: it creates the parameter services through create_service
         self._callback_failures: dict[str, tuple[float, int]] = {}
+        self._resolved_topics: dict[str, str] = {}
         super().__init__(node_name, **kwargs)
+
+    def topic(self, name: str) -> str:
+        """`name` (pbvs_ros.names) as this node resolves it, namespace and remaps included: what its logs say."""
+        resolved = self._resolved_topics.get(name)
+        if resolved is None:
+            resolved = self._resolved_topics[name] = self.resolve_topic_name(name)
+        return resolved
 
     def _guarded(self, callback: Callable, describe: Callable[[], str], answer: Callable[..., Any] | None = None) -> Callable:
         """`callback` wrapped; functools.wraps keeps its signature, from which rclpy decides

@@ -175,13 +175,13 @@ class Controller(GuardedNode):
         missing = [name for name in self.robot.joint_names if name not in msg.name]
         if missing:
             # another publisher's joints (a gripper's, say) may share the topic: keep the last q
-            self.warnings.warn("joint_states name", f"/joint_states ignored (name: no {', '.join(missing)})")
+            self.warnings.warn("joint_states name", f"{self.topic(names.JOINT_STATES)} ignored (name: no {', '.join(missing)})")
             return
         try:
             self.q = joint_positions(msg, self.robot.joint_names)
         except ValueError as error:
             self.q = None  # no joint command from an unknown configuration
-            self.warnings.warn(f"joint_states {error}", f"/joint_states refused ({error}): joint commands are zero until a good one")
+            self.warnings.warn(f"joint_states {error}", f"{self.topic(names.JOINT_STATES)} refused ({error}): joint commands are zero until a good one")
 
     def on_pose(self, msg: PoseStamped, publisher: bytes, arrival_ns: int) -> None:
         now = self.get_clock().now()
@@ -189,13 +189,13 @@ class Controller(GuardedNode):
         if not self.source.admit(publisher, now.nanoseconds, arrival_ns):
             self.warnings.warn(
                 f"ignored {publisher.hex()}",
-                lambda: f"/target/pose from {self.pose_sub.publisher_name(publisher)} ignored: following "
+                lambda: f"{self.topic(names.TARGET_POSE)} from {self.pose_sub.publisher_name(publisher)} ignored: following "
                 f"{self.pose_sub.publisher_name(followed)} (one source, heard within pose_timeout)",
             )
             return
         if publisher != followed:
             # throttled per publisher: publishers none of whose poses are acted on take turns, message by message
-            self.warnings.info(f"following {publisher.hex()}", lambda: f"/target/pose: following {self.pose_sub.publisher_name(publisher)}")
+            self.warnings.info(f"following {publisher.hex()}", lambda: f"{self.topic(names.TARGET_POSE)}: following {self.pose_sub.publisher_name(publisher)}")
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         refusal = self.freshness.refusal(stamp_ns, msg.header.frame_id, now.nanoseconds)
         if refusal is None:
@@ -210,7 +210,7 @@ class Controller(GuardedNode):
                     refusal = f"behind the camera: z = {c_M_o[2, 3]:.3f} m"
         if refusal is not None:
             rule = refusal.split(":")[0]  # every refusal reads "RULE: details"
-            self.warnings.warn(rule, f"/target/pose refused, {refusal}: commanding zero")
+            self.warnings.warn(rule, f"{self.topic(names.TARGET_POSE)} refused, {refusal}: commanding zero")
             self.publish_command(np.zeros(6), msg.header.stamp)
             return
         # only poses acted on keep the source followed: not stale ones, nor fresh-stamped garbage
@@ -247,7 +247,7 @@ class Controller(GuardedNode):
             self.twist_pub.publish(msg)
             return
         if self.q is None:
-            self.warnings.warn("no joint_states", "no good /joint_states yet: cannot resolve joint velocities, commanding zero")
+            self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
             qdot = np.zeros(self.robot.dof)
         else:
             try:

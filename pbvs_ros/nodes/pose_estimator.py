@@ -151,7 +151,7 @@ class PoseEstimatorNode(GuardedNode):
 
     def on_points(self, msg: PolygonStamped) -> None:
         if self.intrinsics is None:
-            self.no_pose("no /camera/camera_info received yet")
+            self.no_pose(f"no {self.topic(names.CAMERA_INFO)} received yet")
             return
         stamp = stamp_seconds(msg.header.stamp)
         if self.last_stamp is not None and stamp < self.last_stamp:

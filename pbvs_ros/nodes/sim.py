@@ -224,19 +224,19 @@ class SimNode(GuardedNode):
         if not self.schedule.twist_heard(stamp_ns):
             # not heard: a looping bag player's twists, answering no frame, would keep the controller out
             self.get_logger().warn(
-                f"lockstep: /cmd_twist stamped {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} answers no "
+                f"lockstep: {self.topic(names.CMD_TWIST)} stamped {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} answers no "
                 "pending frame: ignored", throttle_duration_sec=1.0,
             )
             return
         self.heard(self.command_subs[0], arrival_ns)
         if msg.header.frame_id not in ("", CAMERA_FRAME):
-            self.get_logger().warn(f"/cmd_twist in frame {msg.header.frame_id!r}, not {CAMERA_FRAME}: refused, robot stops")
+            self.get_logger().warn(f"{self.topic(names.CMD_TWIST)} in frame {msg.header.frame_id!r}, not {CAMERA_FRAME}: refused, robot stops")
             self.world.stop()
         else:
             try:
                 self.world.command_twist(twist_to_array(msg.twist))
             except ValueError as error:
-                self.get_logger().warn(f"/cmd_twist refused ({error}): robot holds still")
+                self.get_logger().warn(f"{self.topic(names.CMD_TWIST)} refused ({error}): robot holds still")
         self.schedule.twist_executed(stamp_ns)
 
     def on_joint_command(self, msg: Float64MultiArray, publisher: bytes, arrival_ns: int) -> None:
