@@ -28,9 +28,9 @@ import time
 
 import numpy as np
 
+from pbvs_ros import graph, names
 from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands._arguments import int_at_least, positive_int
-from pbvs_ros import graph
 from pbvs_ros.graph import stop_process
 
 HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback timing error"
@@ -116,7 +116,7 @@ class _Probe:
         from std_srvs.srv import Trigger
 
         if self._counts_client is None:
-            self._counts_client = self.node.create_client(Trigger, "recorder/counts")
+            self._counts_client = self.node.create_client(Trigger, names.resolve(names.RECORDER_COUNTS, names.ROOT, "recorder"))
         return self._counts_client.wait_for_service(timeout_sec=timeout)
 
     def recorded(self, topic: str) -> int:
