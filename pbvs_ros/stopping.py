@@ -12,6 +12,10 @@ exit status 143), also after a SIGKILL of the supervisor. A pidfd, not PR_SET_PD
 death signal fires when the parent's forking *thread* ends, which need not be the parent's end.
 A node started without the variable (`ros2 run`, a shell, `ros2 launch`) is not watched. The ROS
 wheels' bootstrapper re-executes the interpreter with execve, in place: same PID, same parent.
+
+`held_signals` holds SIGINT and SIGTERM over a step that must not be cut mid-way (importing rclpy,
+whose C extension's initialisation turns a KeyboardInterrupt into an ImportError and a traceback;
+rclpy.init and create_node) and delivers the first one, to the handlers in place, when it is done.
 """
 from __future__ import annotations
 
@@ -19,7 +23,8 @@ import os
 import select
 import signal
 import threading
-from typing import Any, Callable
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator
 
 from pbvs_ros import exit_status
 
@@ -71,6 +76,18 @@ class StopSignals:
         if self.received is not None and os.environ.get(SIGNAL_STOP_IS_SUCCESS_ENV) == "1":
             return exit_status.OK
         return self.status(otherwise)
+
+
+@contextmanager
+def held_signals() -> Iterator[StopSignals]:
+    """SIGINT and SIGTERM held during the block, the first one then raised with the previous handlers back.
+
+    A block that raises delivers no held signal: its own exception goes on.
+    """
+    with StopSignals() as held:
+        yield held
+    if held.received is not None:
+        signal.raise_signal(held.received)
 
 
 def child_environment() -> dict[str, str]:

@@ -125,19 +125,31 @@ def test_a_node_stopped_by_sigint_exits_130_and_0_under_ros2_launch(node, tmp_pa
         assert "Traceback" not in out
 
 
+PARAM_CLIENT_NODE = "pbvs_param_client"
+# after its node shows in the graph: the first of its client's wait (and, on a slower discovery,
+# its rclpy.init and create_node before it), the window a Ctrl-C right after starting falls in
+SIGNAL_DELAYS_AFTER_NODE = (0.0, 0.1, 0.3, 0.6, 1.0)
+
+
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_a_waiting_pbvs_command_exits_130_or_143_on_a_signal(signal_name):
     # `pbvs param` waiting for a node that is not there: the signal ends the wait, not rclpy's context
     argv = [sys.executable, "-m", "pbvs_ros.cli", "param", "get", "/pbvs_test_absent_node", "x", "--timeout", "60"]
-    process = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    # a settle, not an event: waiting on its node and clients in the graph instead, a signal within
-    # ~1 s of them left the command hung past 20 s, 1 run in 3 here (SIGINT and SIGTERM alike):
-    # a start-up window of `pbvs param` of its own, not this test's case
-    time.sleep(3.0)
-    process.send_signal(getattr(signal, signal_name))
-    out, _ = process.communicate(timeout=20)
-    assert process.returncode == getattr(exit_status, signal_name), out
-    assert "Traceback" not in out, out
+    with listening(name="param_signal_probe") as listener:
+        for delay in SIGNAL_DELAYS_AFTER_NODE:
+            process = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            try:
+                assert listener.wait_for(lambda: PARAM_CLIENT_NODE in listener.node.get_node_names(), 60.0), \
+                    f"{PARAM_CLIENT_NODE} never in the graph"
+                time.sleep(delay)  # the swept time of the signal, not a settle
+                process.send_signal(getattr(signal, signal_name))
+                out, _ = process.communicate(timeout=20)
+            finally:
+                stop(process)
+            assert process.returncode == getattr(exit_status, signal_name), (delay, out)
+            assert "Traceback" not in out, (delay, out)
+            # gone from the graph before the next start, so that the wait above sees the next one
+            assert listener.wait_for(lambda: PARAM_CLIENT_NODE not in listener.node.get_node_names(), 30.0)
 
 
 # a real signal sent to the process itself the moment `pbvs bag`'s arguments import the rosbag

@@ -103,7 +103,10 @@ def ros_args(params: dict[str, Any], remaps: list[str] = ()) -> list[str]:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from pbvs_ros.nodes import recorder
+    from pbvs_ros.stopping import held_signals
+
+    with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+        from pbvs_ros.nodes import recorder
 
     params: dict[str, Any] = {
         "all_topics": args.all,
@@ -125,7 +128,10 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _play(args: argparse.Namespace) -> int:
-    from pbvs_ros.nodes import player
+    from pbvs_ros.stopping import held_signals
+
+    with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+        from pbvs_ros.nodes import player
 
     params: dict[str, Any] = {
         "bag": args.bag,

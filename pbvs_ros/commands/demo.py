@@ -19,7 +19,7 @@ from pbvs_ros.commands import UsageError
 from pbvs_ros.commands.kinematic import add_law_arguments, law_config, load_scenario
 from pbvs_ros.control import laws
 from pbvs_ros.control.closed_loop import run_loop
-from pbvs_ros.stopping import StopSignals
+from pbvs_ros.stopping import StopSignals, held_signals
 
 HELP = "the paper's experiment (theta_x = 15 deg) with both laws: node graph and perfect robot, as tables"
 
@@ -65,8 +65,9 @@ def run(args: argparse.Namespace) -> int:
           f"convergence: graph 1 mm / 0.2 deg (ground truth), perfect robot 0.1 mm / 1e-4 rad\n")
     status = 0
     if not args.kinematic_only:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
+        with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+            import rclpy
+            from rclpy.signals import SignalHandlerOptions
 
         from pbvs_ros.run import EXIT_CONVERGED, GraphRun
 

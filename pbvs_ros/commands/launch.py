@@ -24,7 +24,7 @@ from pbvs_ros.commands._report import print_summary
 from pbvs_ros.control import laws
 from pbvs_ros.run import GraphRun, Progress
 from pbvs_ros.sim import schedule
-from pbvs_ros.stopping import StopSignals
+from pbvs_ros.stopping import StopSignals, held_signals
 
 HELP = "run the node graph (sim, led_detector, pose_estimator, controller) until it converges"
 
@@ -104,8 +104,9 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
 
 
 def run(args: argparse.Namespace) -> int:
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
+    with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
 
     spec = spec_from_args(args)
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-launch-"))

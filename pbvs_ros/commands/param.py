@@ -14,6 +14,7 @@ import yaml
 
 from pbvs_ros import exit_status
 from pbvs_ros.commands import UsageError
+from pbvs_ros.stopping import held_signals
 
 HELP = "list, get, set or describe a running node's parameters (like `ros2 param`); print the defaults file"
 
@@ -96,10 +97,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.verb}: a node name is required")
     if args.output is not None:
         raise UsageError("-o/--output is for defaults only")
-    import rclpy
-    from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-    from rclpy.signals import SignalHandlerOptions
+    with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+        import rclpy
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+        from rclpy.signals import SignalHandlerOptions
 
     if args.verb in ("get", "set", "describe") and not args.name:
         raise UsageError(f"{args.verb}: a parameter name is required")
@@ -107,12 +109,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("set: a value is required")
     value = parse_value(args.value, args.name) if args.verb == "set" else None
     node_name = args.node if args.node.startswith("/") else "/" + args.node
-    # without rclpy's signal handlers, which would invalidate the context under a waiting call:
-    # Ctrl-C is then a KeyboardInterrupt, SIGTERM pbvs's own (exit 130 / 143)
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("pbvs_param_client")
+    node = None
     try:
-        client = AsyncParameterClient(node, node_name)
+        # without rclpy's signal handlers, which would invalidate the context under a waiting call:
+        # Ctrl-C is then a KeyboardInterrupt, SIGTERM pbvs's own (exit 130 / 143); held until the
+        # node and its clients are made, raised here, inside the try that destroys them
+        with held_signals():
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node("pbvs_param_client")
+            client = AsyncParameterClient(node, node_name)
         if not client.wait_for_services(timeout_sec=args.timeout):
             print(f"node {node_name} not found (no parameter services within {args.timeout} s)", file=sys.stderr)
             return exit_status.FAILURE
@@ -162,5 +167,6 @@ def run(args: argparse.Namespace) -> int:
             print("Set parameter successful")
         return exit_status.OK
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
