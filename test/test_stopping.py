@@ -192,3 +192,30 @@ def test_pbvs_demo_stopped_during_a_graph_run_reports_it_and_exits_130_or_143(si
     assert "Traceback" not in out and "terminate called" not in out, out
     assert "node graph over DDS" in out and "task_function" in out, out
     assert "perfect robot, perfect poses" not in out, out  # interrupted: the rest of the demo does not run
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_a_signal_held_during_a_step_is_raised_once_it_is_done(signal_name):
+    # a real signal to this process: not raised inside the block (an import, rclpy.init), raised after it
+    number = getattr(signal, signal_name)
+
+    class Raised(Exception):
+        pass
+
+    def raise_it(received: int, frame: object) -> None:
+        raise Raised(received)
+
+    previous = signal.signal(number, raise_it)
+    steps = []
+    try:
+        with pytest.raises(Raised) as raised:
+            with stopping.held_signals():
+                os.kill(os.getpid(), number)
+                steps.append("after the signal")
+                os.kill(os.getpid(), signal.SIGINT if number == signal.SIGTERM else signal.SIGTERM)  # not the first
+                steps.append("block done")
+        assert signal.getsignal(number) is raise_it  # the handlers in place are back
+    finally:
+        signal.signal(number, previous)
+    assert steps == ["after the signal", "block done"]
+    assert raised.value.args == (number,)
