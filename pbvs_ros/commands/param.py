@@ -14,6 +14,7 @@ import yaml
 
 from pbvs_ros import exit_status, names
 from pbvs_ros.commands import UsageError
+from pbvs_ros.stopping import held_signals
 
 HELP = "list, get, set or describe a running node's parameters (like `ros2 param`); print the defaults file"
 
@@ -96,10 +97,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.verb}: a node name is required")
     if args.output is not None:
         raise UsageError("-o/--output is for defaults only")
-    import rclpy
-    from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-    from rclpy.signals import SignalHandlerOptions
+    with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
+        import rclpy
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+        from rclpy.signals import SignalHandlerOptions
 
     if args.verb in ("get", "set", "describe") and not args.name:
         raise UsageError(f"{args.verb}: a parameter name is required")
@@ -111,12 +113,15 @@ def run(args: argparse.Namespace) -> int:
         names.checked_full_name(node_name, f"node {args.node!r}")
     except ValueError as error:
         raise UsageError(str(error)) from None
-    # without rclpy's signal handlers, which would invalidate the context under a waiting call:
-    # Ctrl-C is then a KeyboardInterrupt, SIGTERM pbvs's own (exit 130 / 143)
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("pbvs_param_client")
+    node = None
     try:
-        client = AsyncParameterClient(node, node_name)
+        # without rclpy's signal handlers, which would invalidate the context under a waiting call:
+        # Ctrl-C is then a KeyboardInterrupt, SIGTERM pbvs's own (exit 130 / 143); held until the
+        # node and its clients are made, raised here, inside the try that destroys them
+        with held_signals():
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+            node = rclpy.create_node("pbvs_param_client")
+            client = AsyncParameterClient(node, node_name)
         if not client.wait_for_services(timeout_sec=args.timeout):
             print(f"node {node_name} not found (no parameter services within {args.timeout} s)", file=sys.stderr)
             return exit_status.FAILURE
@@ -166,5 +171,6 @@ def run(args: argparse.Namespace) -> int:
             print("Set parameter successful")
         return exit_status.OK
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
