@@ -21,13 +21,18 @@ OUTSIDE_BRIEFS = re.compile(r"\b(?:" + "|".join(name + r"\.md" for name in ("DES
 LINK = re.compile(r"\[[^\]\n]*\]\(([^)\s]+)\)")
 
 
+UNTRACKED_DIRS = {".git", ".venv", "build", "install", "log", ".pytest_cache", ".hypothesis", "__pycache__"}
+
+
 def tracked_text_files() -> list[Path]:
-    if shutil.which("git") is None or not (ROOT / ".git").exists():
-        pytest.skip("not a git checkout")
-    names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout.split(b"\0")
+    """The repository's text files: git's list in a checkout, else every file outside the build's folders."""
+    if shutil.which("git") is not None and (ROOT / ".git").exists():
+        names = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout.split(b"\0")
+        paths = [ROOT / name.decode() for name in filter(None, names)]
+    else:
+        paths = [p for p in ROOT.rglob("*") if not UNTRACKED_DIRS & set(p.relative_to(ROOT).parts) and ".egg-info" not in str(p)]
     files = []
-    for name in filter(None, names):
-        path = ROOT / name.decode()
+    for path in paths:
         if not path.is_file():
             continue  # deleted in the work tree, not yet in the index
         data = path.read_bytes()
