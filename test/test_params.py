@@ -237,9 +237,21 @@ def test_the_description_says_where_the_descriptor_range_is_open(node, param):
     description = param.descriptor().description
     (low, high), = [(r.from_value, r.to_value) for r in [*param.descriptor().floating_point_range,
                                                           *param.descriptor().integer_range]]
-    assert (low, high) == param.descriptor_range()
+    # the declared bounds, widened to the value that turns the feature off
+    bounds = [param.low, param.high] + ([param.off] if param.off is not None else [])
+    assert (low, high) == (min(bounds), max(bounds))
     if param.open_low or param.open_high or param.off is not None:
         assert param.interval() in description  # the descriptor's closed range cannot say it
+    # an open end is written as the ISO interval brackets it in words the user reads: ]low or high[
+    def number(v: float) -> str:
+        return str(v) if isinstance(v, int) else f"{v:g}"
+
+    if param.open_low:
+        assert f"]{number(param.low)}," in description, description
+    if param.open_high:
+        assert f", {number(param.high)}[" in description, description
+    if param.off is not None:
+        assert f"{number(param.off)} or [" in description, description
 
 
 def test_screw_lambda_is_the_papers_open_interval():
