@@ -103,6 +103,25 @@ def test_pbvs_launch_checks_a_run_on_top_of_the_files_any_namespace_sections(tmp
     check_run_parameters(graph.node_parameters(graph.RunSpec()), str(CONFIG))
 
 
+@pytest.mark.parametrize("key,refused_in", [
+    ("controller", {"/"}),                 # rcl: a plain key is the node at the root only
+    ("/controller", {"/"}),
+    ("/robot1/controller", {"/robot1"}),   # the fully qualified name, in its namespace only
+    ("/**/controller", {"/", "/robot1", "/robot2"}),
+])
+def test_the_pre_start_check_reads_the_sections_rcl_gives_the_node_in_its_namespace(tmp_path, key, refused_in):
+    # as test_a_params_file_section_applies_under_a_namespace_as_keyed shows with a real node
+    config = tmp_path / "pbvs.yaml"
+    config.write_text(yaml.safe_dump({key: {"ros__parameters": {"lower_singularity_threshold": 300.0}}}))
+    for namespace in ("/", "/robot1", "/robot2"):
+        run = graph.node_parameters(graph.RunSpec(namespace=namespace))
+        if namespace in refused_in:
+            with pytest.raises(ValueError, match="lower_singularity_threshold must be below"):
+                check_run_parameters(run, str(config), namespace)
+        else:
+            check_run_parameters(run, str(config), namespace)
+
+
 def test_pbvs_launch_refuses_physics_below_240_hz_before_the_sim_starts():
     # the sim's world refuses it at construction: a launch would start the graph and lose the sim
     spec = graph.RunSpec(overrides={"sim": {"physics_substeps": 2}})

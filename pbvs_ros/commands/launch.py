@@ -90,7 +90,7 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
                              record=args.record, record_compression=args.record_compression, overrides=overrides,
                              namespace=namespace, extra_readers=tuple(args.wait_for))
-        checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()))
+        checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()), spec.namespace)
     except ValueError as error:
         raise UsageError(str(error)) from error
     if "output" in overrides.get(graph.RECORDER_NODE, {}):

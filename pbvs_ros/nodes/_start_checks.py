@@ -78,10 +78,12 @@ def checked_values(node: str, params: Sequence[Param], values: dict[str, Any]) -
     return checked
 
 
-def config_values(config: dict, node: str) -> dict[str, Any]:
-    """A node's values in a ROS params file's contents (nested keys joined by dots).
+def config_values(config: dict, node: str, namespace: str = "/") -> dict[str, Any]:
+    """A node's values in a ROS params file's contents (nested keys joined by dots), as rcl
+    applies them to NODE in `namespace`.
 
-    Its sections keyed NODE, /NODE or /**/NODE (any namespace), in file order (a later one wins)."""
+    Its sections keyed /**/NODE (any namespace) and its fully qualified name (NODE and /NODE at
+    the root, /NS/NODE in /NS), in file order (a later one wins)."""
     def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
         flat = {}
         for key, value in tree.items():
@@ -91,9 +93,11 @@ def config_values(config: dict, node: str) -> dict[str, Any]:
                 flat[f"{prefix}{key}"] = value
         return flat
 
+    full_name = f"{namespace.rstrip('/')}/{node}"
+    keys = {full_name, f"/**/{node}"} | ({node} if namespace == "/" else set())
     values: dict[str, Any] = {}
     for key, section in (config or {}).items():
-        if key in (node, f"/{node}", f"/**/{node}"):
+        if key in keys:
             values.update(flatten((section or {}).get("ros__parameters") or {}))
     return values
 
@@ -125,7 +129,7 @@ def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]],
     }
 
 
-def check_run_parameters(run: dict[str, dict[str, Any]], config_file: str) -> dict[str, dict[str, Any]]:
+def check_run_parameters(run: dict[str, dict[str, Any]], config_file: str, namespace: str = "/") -> dict[str, dict[str, Any]]:
     """A run's per-node values as the nodes will take them (an integer for a double as a double).
 
     ValueError, naming the node and parameter, for what a node would refuse at start: an unknown
@@ -141,7 +145,7 @@ def check_run_parameters(run: dict[str, dict[str, Any]], config_file: str) -> di
         checked[node] = checked_values(node, params, values)
         if construct is not None:
             full = {p.name: p.default for p in params}
-            full.update(config_values(config, node))
+            full.update(config_values(config, node, namespace))
             full.update(checked[node])
             try:
                 construct(full)
