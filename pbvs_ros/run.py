@@ -109,9 +109,8 @@ class GraphRun:
             # without rclpy's signal handlers: a Ctrl-C is a KeyboardInterrupt (or the launcher's
             # StopSignals), and rclpy stays up for the stop, the recorder's drain included
             rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        # in the run's namespace, its clock remapped as the nodes' are (pbvs_ros.names.node_ros_args)
-        remap = ["--ros-args", "-r", f"{names.CLOCK}:={names.clock_topic(self.namespace)}"] if self.namespace != names.ROOT else None
-        self.node = rclpy.create_node(graph.MONITOR_NODE, namespace=self.namespace, cli_args=remap)
+        # in the run's namespace, its clock remapped, with the nodes' own arguments
+        self.node = rclpy.create_node(graph.MONITOR_NODE, cli_args=["--ros-args", *names.node_ros_args(self.namespace)])
         self.node.create_subscription(
             PoseStamped,
             names.TRUE_POSE,
