@@ -5,11 +5,13 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from scipy.linalg import expm, logm
 
 from pbvs_ros import cli, exit_status, scenario
 
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.closed_loop import move_camera, noisy_signal, run_loop, translation_closed_form
+from pbvs_ros.control.delay import delayed_error, stability_bound
 
 unit = st.floats(-2.0, 2.0, allow_nan=False)
 vectors = st.tuples(unit, unit, unit).map(np.array)
@@ -79,3 +81,78 @@ def test_cli_every_paper_experiment_converges_within_200_iterations(law, capsys)
 def test_cli_refuses_screw_lambda_outside_0_2(capsys):
     assert cli.main(["kinematic", "--law", "screw", "--gain", "2.0"]) == exit_status.USAGE
     assert "]0, 2[" in capsys.readouterr().err
+
+
+# --- a delay between a pose and its motion (pbvs_ros.control.delay) ---------------------------
+
+UNSATURATED = laws.SpeedLimits(1e6, 1e6)
+
+
+def test_a_delayed_twist_is_the_one_computed_d_iterations_before_and_none_moves_before():
+    case = scenario.load("paper-exp")
+    config = laws.LawConfig(law="screw")
+    result = run_loop(case.c_M_o, case.cd_M_o, config, case.dt, 30, delay_frames=2, stop_at_convergence=False)
+    assert np.all(result.twists[:2] == 0.0)
+    for k in range(28):
+        np.testing.assert_array_equal(result.twists[k + 2], laws.camera_twist(result.poses[k], case.cd_M_o, config, case.dt))
+
+
+@pytest.mark.parametrize("d", [1, 2])
+@pytest.mark.parametrize("side", [0.9, 1.1])
+def test_screw_law_with_delay_stays_on_one_screw_whose_power_follows_the_scalar_recursion(d, side):
+    """Unsaturated, E_k = M_k M_*^-1 is exactly E_0^(a_k) with a_{k+1} = a_k - lambda a_{k-d}: each
+    command is a power of the same screw, so they commute. The truth: SciPy's expm and logm."""
+    case = scenario.load("paper-exp")
+    lam = side * stability_bound(d)
+    log_E0 = logm(case.c_M_o @ np.linalg.inv(case.cd_M_o)).real
+    theta0 = np.linalg.norm([log_E0[2, 1], log_E0[0, 2], log_E0[1, 0]])
+    a = delayed_error(lam, d, 400)
+    # while the angles of E_k and of its command, a_k theta_0 and lambda a_k theta_0, stay below pi (log's branch)
+    n = int(np.argmax(np.abs(a) * max(lam, 1.0) * theta0 > 2.5)) or 400
+    result = run_loop(case.c_M_o, case.cd_M_o, laws.LawConfig(law="screw", screw_lambda=lam, limits=UNSATURATED),
+                      case.dt, n, delay_frames=d, stop_at_convergence=False)
+    for k, c_M_o in enumerate(result.poses):
+        np.testing.assert_allclose(c_M_o, expm(a[k] * log_E0) @ case.cd_M_o, atol=1e-9)
+    if side < 1:
+        assert result.converged and np.abs(a[-1]) < 1e-4
+    else:
+        assert not result.converged and np.abs(a[:n]).max() > 2.0  # beyond the start, and growing
+
+
+@pytest.mark.parametrize("d", [1, 2])
+@pytest.mark.parametrize("side", [0.9, 1.1])
+def test_task_function_with_delay_follows_the_scalar_recursion_of_gain_times_dt(d, side):
+    """A translation to the goal's orientation: e_theta = 0, so the paper's L at S* gives V = gain e_X
+    and Omega = 0, and e_X,k+1 = e_X,k - gain dt e_X,k-d exactly."""
+    case = scenario.load("paper-exp")
+    lam = side * stability_bound(d)
+    c_M_o = se3.transform(case.cd_M_o[:3, :3], case.cd_M_o[:3, 3] + [0.2, -0.1, 0.3])
+    config = laws.LawConfig(gain=lam / case.dt, limits=UNSATURATED)
+    result = run_loop(c_M_o, case.cd_M_o, config, case.dt, 200, delay_frames=d, stop_at_convergence=False)
+    a = delayed_error(lam, d, 200)
+    np.testing.assert_allclose(result.errors[:, :3], np.outer(a, [0.2, -0.1, 0.3]), rtol=1e-9, atol=1e-12)
+    decay = np.linalg.norm(result.errors[-1, :3]) / np.linalg.norm(result.errors[0, :3])
+    assert decay < 1e-2 if side < 1 else decay > 1e2
+
+
+@pytest.mark.parametrize("law", laws.LAWS)
+def test_paper_experiment_with_one_frame_of_delay_converges_below_the_bound_and_not_above_it(law):
+    """With the paper's speed limits the loop is nonlinear while saturated (the screw law keeps its
+    screw, with a smaller lambda); lambda = 0.9 still converges within the paper's 200 iterations for
+    every theta_x. lambda = 1.1 does not converge in 1000: the linear loop grows until the speed
+    limit caps it, a limit cycle of about max_linear_speed * dt = 4 cm; it passes through the goal
+    (within tolerance at one iteration) without staying there, which the delayed convergence test
+    (this iteration and the d before it) does not count as converged."""
+    base = scenario.load("paper-exp")
+    for theta_x in base.theta_x_deg:
+        case = base.with_theta_x(theta_x)
+
+        def run(lam: float, iterations: int):
+            config = laws.LawConfig(law=law, screw_lambda=lam, gain=lam / case.dt)
+            return run_loop(case.c_M_o, case.cd_M_o, config, case.dt, iterations, delay_frames=1)
+
+        assert run(0.9, case.max_iterations).converged, theta_x
+        unstable = run(1.1, 1000)
+        assert not unstable.converged and unstable.iterations == 1000, theta_x
+        tail = np.linalg.norm(unstable.errors[-200:, :3], axis=1)
+        assert 0.01 < tail.max() <= 1.5 * laws.DEFAULT_MAX_LINEAR_SPEED * case.dt, theta_x

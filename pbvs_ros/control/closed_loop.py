@@ -7,6 +7,7 @@ used: it holds only when Omega is parallel to theta.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,26 +98,36 @@ def run_loop(
     rotation_tolerance: float = 1e-4,
     stop_at_convergence: bool = True,
     scenario: str = "",
+    delay_frames: int = 0,
 ) -> LoopResult:
     """Servo from c_M_o toward cd_M_o for at most `iterations` periods of dt.
 
     errors[k] = (X - X* [m], the rotation angle of R*^T R [rad]), shape (4,), at iteration k,
-    measured on the true pose. Converged: both within their tolerances.
+    measured on the true pose. `delay_frames` d: the twist computed from the pose of iteration k
+    moves the camera during period k + d, none moves it before d (pbvs_ros.control.delay);
+    twists[k] is the twist applied in period k. Converged: both errors within their tolerances at
+    this iteration and the d before it, whose twists are still to be applied.
     """
     config.validate()
+    if isinstance(delay_frames, bool) or not isinstance(delay_frames, (int, np.integer)) or delay_frames < 0:
+        raise ValueError(f"delay_frames must be a whole number >= 0, got {delay_frames!r}")
     rng = np.random.default_rng(seed)
     signals, errors, twists, poses = [], [], [], [c_M_o]
     S_desired = se3.signal_from_pose(cd_M_o)
+    pending = deque(np.zeros(6) for _ in range(delay_frames))
+    within = deque(maxlen=delay_frames + 1)
     converged = False
     for k in range(iterations + 1):
         translation, rotation = se3.pose_error(c_M_o, cd_M_o)
         errors.append([*(c_M_o[:3, 3] - cd_M_o[:3, 3]), rotation])
         signals.append(se3.signal_from_pose(c_M_o))
-        converged = translation <= translation_tolerance and rotation <= rotation_tolerance
+        within.append(translation <= translation_tolerance and rotation <= rotation_tolerance)
+        converged = len(within) == within.maxlen and all(within)
         if k == iterations or (converged and stop_at_convergence):
             break
         measured = se3.pose_from_signal(noisy_signal(signals[-1], noise, rng)) if noise else c_M_o
-        c_T = camera_twist(measured, cd_M_o, config, dt, S_desired)
+        pending.append(camera_twist(measured, cd_M_o, config, dt, S_desired))
+        c_T = pending.popleft()
         twists.append(c_T)
         c_M_o = move_camera(c_M_o, c_T, dt)
         poses.append(c_M_o)
