@@ -94,6 +94,10 @@
     converged.translation: 0.001  # converged when |X - X*| is below this [m]; range [0, 10]
     converged.rotation: 0.003490658503988659 # converged when the rotation error is below this [rad] (0.2 deg); range [0, 3.2]
     watchdog_rate: 25.0           # rate of the pose-timeout check [Hz]; a change restarts the check's timer; range [0.1, 1000]
+    command_delay_frames: 0       # the plant's delay the controller is told of, as the sim's parameter of that name: the command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or task_function.gain * sample_period) at or beyond 2 sin(pi / (2 (2d + 1))) is taken with a warning; range [0, 100]
+    max_linear_acceleration: 0.0  # limit of the change of V between commands [m/s^2], along the line to the law's twist; 0: none (within 0 or [0.001, 1000])
+    max_angular_acceleration: 0.0 # limit of the change of Omega between commands [rad/s^2], with the same common factor as the linear one; 0: none (within 0 or [0.001, 1000])
+    enabled: true                 # false: zero commands answering every pose while the poses are still checked, the status published and learn_reference served (the robot taught by other means)
     # Chosen per run (by `pbvs launch`, or by you with -p, which a section here would outrank),
     # so listed as comments, defaults shown:
     # law: task_function          # control law: the paper's first (task_function) or second (screw) approach (one of: task_function, screw)

@@ -10,6 +10,7 @@ from scipy.linalg import logm
 from scipy.spatial.transform import Rotation
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rcl_interfaces.msg import Log
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterValue
 from rclpy.parameter import Parameter
@@ -22,6 +23,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros import exit_status
 
 from pbvs_ros.control import laws, se3
+from pbvs_ros.control.delay import stability_bound
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 from pbvs_ros.robot.kinematics import RobotModel
 
@@ -40,6 +42,7 @@ def graph():
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
         listener.subscribe("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
         listener.subscribe("/controller/status", DiagnosticStatus, RELIABLE)
+        listener.subscribe("/rosout", Log, RELIABLE)
         listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
         listener.joints = listener.publisher("/joint_states", JointState, RELIABLE)
         listener.params = AsyncParameterClient(listener.node, "/controller")
@@ -150,6 +153,7 @@ def test_law_swap_at_run_time_takes_effect_on_next_pose(graph):
     ("max_linear_speed", -1.0, ""),
     ("output", "torque", "output must be one of"),
     ("hard_stop_singularity_threshold", 50.0, "lower_singularity_threshold must be below hard_stop_singularity_threshold"),
+    ("max_linear_acceleration", 0.0005, "max_linear_acceleration must be 0 (no limit) or within [0.001, 1000]"),
 ])
 def test_refused_parameter_keeps_old_value_and_says_why(graph, name, value, reason):
     before = graph.params.get_parameters([name])
@@ -261,3 +265,108 @@ def test_quaternion_far_from_unit_norm_commands_zero_not_identity(graph):
     assert np.all(twist_to_array(command_for(graph, msg).twist) == 0.0)
     reply = command_for(graph, pose_msg(C_M_O))  # and the next good pose servos
     np.testing.assert_allclose(twist_to_array(reply.twist), expected_twist("task_function"), atol=1e-6)
+
+
+# --- command shaping: acceleration limits, enabled, the delay bound --------------------------
+
+
+def answers(graph, msgs: list) -> list:
+    """The commands answering each pose of `msgs`, sent one after the other, each once answered, in
+    the order the controller published them. Told apart by stamp from the watchdog's zeros. A pose
+    not answered within 1 s is sent again, stamped anew (best effort): every answer is kept, since
+    every pose taken is one step of the controller."""
+    sent: set[int] = set()
+    for msg in msgs:
+        mine: set[int] = set()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            msg.header.stamp = graph.node.get_clock().now().to_msg()
+            mine.add(stamp_ns(msg))
+            graph.poses.publish(msg)
+            if graph.wait_for(lambda: any(stamp_ns(m) in mine for m in graph.received("/cmd_twist")), 1.0):
+                break
+        sent |= mine
+        assert any(stamp_ns(m) in mine for m in graph.received("/cmd_twist")), "a pose not answered in 10 s"
+    return [m for m in graph.received("/cmd_twist") if stamp_ns(m) in sent]
+
+
+def bad_pose() -> PoseStamped:
+    msg = pose_msg(C_M_O)
+    msg.pose.position.x = math.nan
+    return msg
+
+
+def test_acceleration_limits_ramp_each_command_from_the_last_and_a_stop_is_at_once(graph):
+    # the watchdog would stop (and restart the ramp) if a loaded machine held a pose up 0.3 s
+    assert all(r.successful for r in set_params(graph, pose_timeout=30.0, max_linear_acceleration=2.0,
+                                                max_angular_acceleration=5.0))
+    steps = np.array([2.0 * 0.04, 5.0 * 0.04])  # the largest change per command [m/s], [rad/s], sample_period 0.04 s
+    target = expected_twist("task_function")
+    # the fraction of the law's twist gained per command: the binding one of the two limits
+    alpha = min(steps[0] / np.linalg.norm(target[:3]), steps[1] / np.linalg.norm(target[3:]))
+    assert 1.0 / alpha > 5  # the ramp takes several commands
+    # a refused pose first: a stop, whatever the last command was, from which the ramp starts
+    commands = [twist_to_array(m.twist) for m in answers(graph, [bad_pose()] + [pose_msg(C_M_O) for _ in range(int(1 / alpha) + 3)])]
+    assert np.all(commands[0] == 0.0)
+    expected = [min(1.0, k * alpha) * target for k in range(1, len(commands))]
+    np.testing.assert_allclose(commands[1:], expected, atol=1e-9)
+    changes = np.diff(commands, axis=0)
+    assert np.all(np.linalg.norm(changes[:, :3], axis=1) <= steps[0] + 1e-9)
+    assert np.all(np.linalg.norm(changes[:, 3:], axis=1) <= steps[1] + 1e-9)
+    np.testing.assert_allclose(commands[-1], target, atol=1e-9)  # reached, held
+    # at full speed a refused pose stops at once, and the ramp restarts from zero
+    stop, restart = [twist_to_array(m.twist) for m in answers(graph, [bad_pose(), pose_msg(C_M_O)])][-2:]
+    assert np.all(stop == 0.0)
+    np.testing.assert_allclose(restart, alpha * target, atol=1e-9)
+
+
+def status_for(graph, reply: TwistStamped) -> dict[str, str]:
+    """The status published with the command `reply` (same stamp)."""
+    stamp = f"{reply.header.stamp.sec}.{reply.header.stamp.nanosec:09d}"
+    found = lambda: [m for m in graph.received("/controller/status") if {v.key: v.value for v in m.values}.get("stamp") == stamp]  # noqa: E731
+    assert graph.wait_for(found, 5.0)
+    return {v.key: v.value for v in found()[-1].values}
+
+
+def test_disabled_controller_answers_every_pose_with_zero_and_still_reports_then_servos_again(graph):
+    assert set_params(graph, enabled=False)[0].successful
+    far = se3.transform(se3.so3_exp([0.3, 0.2, -0.1]), [0.4, -0.2, 2.0])
+    for c_M_o in (C_M_O, far, C_M_O):
+        reply = command_for(graph, pose_msg(c_M_o))
+        assert np.all(twist_to_array(reply.twist) == 0.0)
+        status = status_for(graph, reply)  # the pose is still checked and its error reported
+        assert status["enabled"] == "false"
+        translation, _ = se3.pose_error(c_M_o, CD_M_O)
+        assert float(status["translation_error_m"]) == pytest.approx(translation, abs=1e-9)
+    assert set_params(graph, enabled=True)[0].successful
+    reply = command_for(graph, pose_msg(C_M_O))
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected_twist("task_function"), atol=1e-6)
+    assert status_for(graph, reply)["enabled"] == "true"
+
+
+def bound_warnings(graph) -> list[str]:
+    return [m.msg for m in graph.received("/rosout") if m.name.endswith("controller") and "stability bound" in m.msg]
+
+
+def test_a_lambda_beyond_the_delay_bound_is_taken_with_one_warning_per_change_and_the_bound_in_the_status(graph):
+    before = len(bound_warnings(graph))
+    assert set_params(graph, command_delay_frames=1)[0].successful
+    # the default task function: gain * dt = 1.5 * 0.04 = 0.06, well inside the bound 1
+    status = status_for(graph, command_for(graph, pose_msg(C_M_O)))
+    assert float(status["delay_bound"]) == pytest.approx(stability_bound(1)) == pytest.approx(1.0)
+    # screw.lambda 1.2: inside the paper's ]0, 2[, beyond 1: taken, with a warning naming both
+    assert all(r.successful for r in set_params(graph, law="screw", screw__lambda=1.2))
+    assert graph.wait_for(lambda: len(bound_warnings(graph)) == before + 1, 5.0)
+    assert "screw.lambda = 1.2" in bound_warnings(graph)[-1] and "command_delay_frames = 1" in bound_warnings(graph)[-1]
+    reply = command_for(graph, pose_msg(C_M_O))
+    np.testing.assert_allclose(twist_to_array(reply.twist), expected_twist("screw", lam=1.2), atol=1e-6)
+    # another parameter changes nothing of the bound: no second warning; two frames of delay: one more
+    assert set_params(graph, converged__translation=0.002)[0].successful
+    assert set_params(graph, command_delay_frames=2)[0].successful
+    assert graph.wait_for(lambda: len(bound_warnings(graph)) == before + 2, 5.0)
+    assert "0.618034" in bound_warnings(graph)[-1]
+    assert float(status_for(graph, command_for(graph, pose_msg(C_M_O)))["delay_bound"]) == pytest.approx(2 * math.sin(math.pi / 10))
+    # the task function's lambda is gain * sample_period: 20 * 0.04 = 0.8, beyond 0.618
+    assert all(r.successful for r in set_params(graph, law="task_function", task_function__gain=20.0))
+    assert graph.wait_for(lambda: len(bound_warnings(graph)) == before + 3, 5.0)
+    assert "task_function.gain * sample_period = 20 * 0.04 = 0.8" in bound_warnings(graph)[-1]

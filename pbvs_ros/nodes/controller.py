@@ -7,9 +7,13 @@ for `pose_timeout`, pbvs_ros.control.source_follower); a pose that is not fresh 
 non-finite, has a quaternion far from unit norm or is behind the camera -> zero command and a
 warning; no pose for `pose_timeout` -> zero command; a /joint_states with too few or non-finite
 positions -> zero joint command and a warning; nothing non-finite is ever published.
+Command shaping: acceleration limits ramp the law's twist (pbvs_ros.control.rate_limit), a stop is
+not ramped; `enabled: false` answers every pose with zero; `command_delay_frames` gives the bound of
+the delayed loop (pbvs_ros.control.delay), warned about and reported in the status.
 """
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
@@ -24,6 +28,8 @@ from std_srvs.srv import Trigger
 
 from pbvs_ros import names
 from pbvs_ros.control import laws, se3
+from pbvs_ros.control.delay import stability_bound
+from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 from pbvs_ros.control.freshness import Freshness
 from pbvs_ros.control.source_follower import SourceFollower
 from pbvs_ros.robot.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
@@ -65,6 +71,16 @@ PARAMS = [
     Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
     Param("watchdog_rate", 25.0, "rate of the pose-timeout check [Hz]; a change restarts the check's timer", 0.1, 1000.0),
+    # command shaping (docs/design.md, Delay and Command shaping)
+    Param("command_delay_frames", 0, "the plant's delay the controller is told of, as the sim's parameter of that name: the "
+          "command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or "
+          "task_function.gain * sample_period) at or beyond 2 sin(pi / (2 (2d + 1))) is taken with a warning", 0, 100),
+    Param("max_linear_acceleration", 0.0, "limit of the change of V between commands [m/s^2], along the line to the law's "
+          "twist; 0: none", 1e-3, 1000.0, off=0.0),
+    Param("max_angular_acceleration", 0.0, "limit of the change of Omega between commands [rad/s^2], with the same common "
+          "factor as the linear one; 0: none", 1e-3, 1000.0, off=0.0),
+    Param("enabled", True, "false: zero commands answering every pose while the poses are still checked, the status "
+          "published and learn_reference served (the robot taught by other means)"),
 ]
 
 
@@ -98,6 +114,9 @@ class Controller(GuardedNode):
         self.add_post_set_parameters_callback(self.after_set_parameters)
         self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
         self.last_c_M_o: np.ndarray | None = None
+        self.last_c_T = np.zeros(6)  # the last camera twist commanded; a stop resets it to zero
+        self._delay_warned: tuple | None = None
+        self._apply_command_shaping()
         self.get_logger().info(f"law {self.config.law}, output {self.values['output']}")
 
     # --- parameters ---------------------------------------------------------------------------
@@ -126,6 +145,7 @@ class Controller(GuardedNode):
         robot = None
         if values["output"] == "joint_velocity":
             robot = RobotModel(values["robot"], hand_eye(values))
+        acceleration_limits(values)
         return config, cd_M_o, robot
 
     def _apply(self, built: tuple[laws.LawConfig, np.ndarray, RobotModel | None]) -> None:
@@ -153,7 +173,29 @@ class Controller(GuardedNode):
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
+        self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
+
+    def _apply_command_shaping(self) -> None:
+        """The acceleration limits, and the delayed loop's bound: a warning when the law's lambda
+        reaches it, once per change of the law, its lambda or the delay (the set is taken all the same)."""
+        self.acceleration_limits = acceleration_limits(self.values)
+        delay = int(self.values["command_delay_frames"])
+        self.delay_bound = stability_bound(delay)
+        if self.config.law == "screw":
+            lam = self.config.screw_lambda
+            source = f"screw.lambda = {lam:g}"
+        else:
+            dt = float(self.values["sample_period"])
+            lam = self.config.gain * dt
+            source = f"task_function.gain * sample_period = {self.config.gain:g} * {dt:g} = {lam:g}"
+        beyond = lam >= self.delay_bound
+        if beyond and self._delay_warned != (self.config.law, lam, delay):
+            self.get_logger().warning(
+                f"{source} is at or beyond {self.delay_bound:.6g}, the stability bound 2 sin(pi / (2 (2d + 1))) of the "
+                f"loop with command_delay_frames = {delay}: it will oscillate without converging"
+            )
+        self._delay_warned = (self.config.law, lam, delay) if beyond else None
 
     def on_learn_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """The current pose becomes S* (the paper learns the reference by teaching)."""
@@ -211,7 +253,7 @@ class Controller(GuardedNode):
         if refusal is not None:
             rule = refusal.split(":")[0]  # every refusal reads "RULE: details"
             self.warnings.warn(rule, f"{self.topic(names.TARGET_POSE)} refused, {refusal}: commanding zero")
-            self.publish_command(np.zeros(6), msg.header.stamp)
+            self.publish_command(np.zeros(6), msg.header.stamp, stop=True)
             return
         # only poses acted on keep the source followed: not stale ones, nor fresh-stamped garbage
         self.source.hear(now.nanoseconds, arrival_ns)
@@ -234,12 +276,21 @@ class Controller(GuardedNode):
                 why = f"no pose for {age:.2f} s" if age >= 0.0 else f"the clock went back {-age:.2f} s before the last pose"
                 self.get_logger().warn(f"{why}: commanding zero")
             self.stale = True
-            self.publish_command(np.zeros(6), self.get_clock().now().to_msg())
+            self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
 
-    def publish_command(self, c_T: np.ndarray, stamp) -> None:
+    def publish_command(self, c_T: np.ndarray, stamp, stop: bool = False) -> None:
+        """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.
+
+        A stop (a refused pose, the watchdog) and a disabled controller command zero without a
+        ramp and reset the last command to zero, from which the limiter ramps up again."""
         if not np.all(np.isfinite(c_T)):
             self.get_logger().error("law produced a non-finite twist: commanding zero")
+            stop = True
+        if stop or not self.values["enabled"]:
             c_T = np.zeros(6)
+        elif not self.acceleration_limits.off:
+            c_T = rate_limited(c_T, self.last_c_T, self.acceleration_limits, float(self.values["sample_period"]))
+        self.last_c_T = c_T
         if self.values["output"] == "twist":
             msg = TwistStamped()
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
@@ -248,6 +299,7 @@ class Controller(GuardedNode):
             return
         if self.q is None:
             self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
+            self.last_c_T = np.zeros(6)
             qdot = np.zeros(self.robot.dof)
         else:
             try:
@@ -264,6 +316,8 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
+        if not np.any(qdot):
+            self.last_c_T = np.zeros(6)  # the camera was told to stand still: the next ramp starts from rest
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
 
     def destroy_node(self) -> None:
@@ -289,6 +343,8 @@ class Controller(GuardedNode):
             "stamp": f"{stamp.sec}.{stamp.nanosec:09d}",
             "translation_error_m": repr(translation),
             "rotation_error_rad": repr(rotation),
+            "enabled": str(bool(self.values["enabled"])).lower(),
+            "delay_bound": repr(self.delay_bound),
         }
         fields.update({f"e{i}": repr(float(v)) for i, v in enumerate(e)})
         status.values = [KeyValue(key=k, value=v) for k, v in fields.items()]
@@ -305,6 +361,17 @@ def joint_positions(msg: JointState, joint_names: list[str]) -> np.ndarray:
     if bad:
         raise ValueError(f"position: non-finite value of {', '.join(bad)}")
     return q
+
+
+def acceleration_limits(values: dict) -> AccelerationLimits:
+    """The max_*_acceleration parameters (0: none); ValueError unless each is 0 or in [1e-3, 1000]."""
+    limits = []
+    for name in ("max_linear_acceleration", "max_angular_acceleration"):
+        value = float(values[name])
+        if value != 0.0 and not 1e-3 <= value <= 1000.0:
+            raise ValueError(f"{name} must be 0 (no limit) or within [0.001, 1000], got {value}")
+        limits.append(value if value else math.inf)
+    return AccelerationLimits(*limits)
 
 
 main = main_for(Controller)
