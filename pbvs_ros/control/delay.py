@@ -72,8 +72,9 @@ def monotone_bound(delay_frames: int) -> float:
     is its leading term minus nonnegative ones, so (Cauchy's bound) all its roots have modulus at
     most its one positive root R, and R <= 1 because h(1) = z1 (d + 1) - d >= 0. Every
     other root thus has |z| <= z1. Above the maximum p has no positive root and every solution
-    changes sign infinitely often (the classical oscillation theorem of linear delay difference
-    equations, Gyori and Ladas 1991, Theorem 7.1.1).
+    changes sign infinitely often (linear difference equations with constant coefficients: all
+    solutions oscillate iff the characteristic polynomial has no positive root; Gyori and Ladas,
+    Oscillation Theory of Delay Differential Equations, 1991).
 
     From rest (e_j = 0 for j < 0, e_0 > 0) and lambda at or below the bound, e_k stays positive and
     never increases: by induction e_{k+1} = e_k - lambda e_{k-d} >= e_k (1 - lambda / z1^d) = z1 e_k,
