@@ -12,6 +12,7 @@ from pbvs_ros import cli, exit_status, scenario
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.closed_loop import move_camera, noisy_signal, run_loop, translation_closed_form
 from pbvs_ros.control.delay import delayed_error, stability_bound
+from pbvs_ros.control.rate_limit import AccelerationLimits
 
 unit = st.floats(-2.0, 2.0, allow_nan=False)
 vectors = st.tuples(unit, unit, unit).map(np.array)
@@ -156,3 +157,22 @@ def test_paper_experiment_with_one_frame_of_delay_converges_below_the_bound_and_
         assert not unstable.converged and unstable.iterations == 1000, theta_x
         tail = np.linalg.norm(unstable.errors[-200:, :3], axis=1)
         assert 0.01 < tail.max() <= 1.5 * laws.DEFAULT_MAX_LINEAR_SPEED * case.dt, theta_x
+
+
+@pytest.mark.parametrize("law", laws.LAWS)
+def test_paper_experiment_converges_with_acceleration_limits_that_hold_between_true_poses(law):
+    """2 m/s^2 and 5 rad/s^2: the first command is 0.08 m/s instead of 1 m/s. The twist of each
+    period is measured from the true poses, T = -log(c_M_o,k+1 c_M_o,k^-1) / dt."""
+    base = scenario.load("paper-exp")
+    limits = AccelerationLimits(2.0, 5.0)
+    for theta_x in base.theta_x_deg:
+        case = base.with_theta_x(theta_x)
+        result = run_loop(case.c_M_o, case.cd_M_o, laws.LawConfig(law=law), case.dt, case.max_iterations,
+                          acceleration_limits=limits)
+        assert result.converged, theta_x
+        moved = np.array([-se3.se3_log(b @ se3.inverse(a)) / case.dt for a, b in zip(result.poses, result.poses[1:])])
+        np.testing.assert_allclose(moved, result.twists, atol=1e-9)
+        changes = np.diff(np.vstack([np.zeros(6), moved]), axis=0)
+        assert np.linalg.norm(changes[:, :3], axis=1).max() <= 2.0 * case.dt + 1e-9
+        assert np.linalg.norm(changes[:, 3:], axis=1).max() <= 5.0 * case.dt + 1e-9
+        assert np.linalg.norm(moved[0, :3]) == pytest.approx(2.0 * case.dt) or np.linalg.norm(moved[0, 3:]) == pytest.approx(5.0 * case.dt)

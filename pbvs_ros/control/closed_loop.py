@@ -14,6 +14,7 @@ import numpy as np
 
 from pbvs_ros.control import se3
 from pbvs_ros.control.laws import LawConfig, camera_twist
+from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 
 
 def move_camera(c_M_o: np.ndarray, c_T: np.ndarray, dt: float) -> np.ndarray:
@@ -99,13 +100,15 @@ def run_loop(
     stop_at_convergence: bool = True,
     scenario: str = "",
     delay_frames: int = 0,
+    acceleration_limits: AccelerationLimits = AccelerationLimits(),
 ) -> LoopResult:
     """Servo from c_M_o toward cd_M_o for at most `iterations` periods of dt.
 
     errors[k] = (X - X* [m], the rotation angle of R*^T R [rad]), shape (4,), at iteration k,
     measured on the true pose. `delay_frames` d: the twist computed from the pose of iteration k
     moves the camera during period k + d, none moves it before d (pbvs_ros.control.delay);
-    twists[k] is the twist applied in period k. Converged: both errors within their tolerances at
+    twists[k] is the twist applied in period k. `acceleration_limits`: each command is rate limited
+    from the one before, as the controller does before the delay. Converged: both errors within their tolerances at
     this iteration and the d before it, whose twists are still to be applied.
     """
     config.validate()
@@ -116,6 +119,7 @@ def run_loop(
     S_desired = se3.signal_from_pose(cd_M_o)
     pending = deque(np.zeros(6) for _ in range(delay_frames))
     within = deque(maxlen=delay_frames + 1)
+    last_command = np.zeros(6)
     converged = False
     for k in range(iterations + 1):
         translation, rotation = se3.pose_error(c_M_o, cd_M_o)
@@ -126,7 +130,11 @@ def run_loop(
         if k == iterations or (converged and stop_at_convergence):
             break
         measured = se3.pose_from_signal(noisy_signal(signals[-1], noise, rng)) if noise else c_M_o
-        pending.append(camera_twist(measured, cd_M_o, config, dt, S_desired))
+        command = camera_twist(measured, cd_M_o, config, dt, S_desired)
+        if not acceleration_limits.off:
+            command = rate_limited(command, last_command, acceleration_limits, dt)
+        pending.append(command)
+        last_command = command
         c_T = pending.popleft()
         twists.append(c_T)
         c_M_o = move_camera(c_M_o, c_T, dt)
