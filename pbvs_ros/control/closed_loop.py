@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pbvs_ros.control import se3
+from pbvs_ros.control.delay import check_delay_frames
 from pbvs_ros.control.laws import LawConfig, camera_twist
 from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 
@@ -107,13 +108,13 @@ def run_loop(
     errors[k] = (X - X* [m], the rotation angle of R*^T R [rad]), shape (4,), at iteration k,
     measured on the true pose. `delay_frames` d: the twist computed from the pose of iteration k
     moves the camera during period k + d, none moves it before d (pbvs_ros.control.delay);
-    twists[k] is the twist applied in period k. `acceleration_limits`: each command is rate limited
-    from the one before, as the controller does before the delay. Converged: both errors within their tolerances at
-    this iteration and the d before it, whose twists are still to be applied.
+    twists[k] is the twist applied in period k. `acceleration_limits`: each command is rate
+    limited from the one before (pbvs_ros.control.rate_limit), as the controller does, before the
+    delay. Converged: both errors within their tolerances at this iteration and the d before it,
+    whose twists are still to be applied.
     """
     config.validate()
-    if isinstance(delay_frames, bool) or not isinstance(delay_frames, (int, np.integer)) or delay_frames < 0:
-        raise ValueError(f"delay_frames must be a whole number >= 0, got {delay_frames!r}")
+    check_delay_frames(delay_frames)
     rng = np.random.default_rng(seed)
     signals, errors, twists, poses = [], [], [], [c_M_o]
     S_desired = se3.signal_from_pose(cd_M_o)

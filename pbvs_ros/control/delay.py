@@ -54,7 +54,7 @@ def stability_bound(delay_frames: int) -> float:
     left never comes back and every lambda above the bound is unstable. A lambda <= 0 is unstable too
     (a real root >= 1). Hence: stable iff 0 < lambda < 2 sin(pi / (2 (2d + 1))).
     """
-    _check_delay(delay_frames)
+    check_delay_frames(delay_frames)
     return 2.0 * math.sin(math.pi / (2.0 * (2 * delay_frames + 1)))
 
 
@@ -80,14 +80,14 @@ def monotone_bound(delay_frames: int) -> float:
     never increases: by induction e_{k+1} = e_k - lambda e_{k-d} >= e_k (1 - lambda / z1^d) = z1 e_k,
     since each of the d ratios e_{j+1} / e_j since k - d is at least z1 and z1^(d+1) - z1^d + lambda = 0.
     """
-    _check_delay(delay_frames)
+    check_delay_frames(delay_frames)
     d = delay_frames
     return 1.0 if d == 0 else d**d / (d + 1) ** (d + 1)
 
 
 def delayed_error(lam: float, delay_frames: int, iterations: int, e0: float = 1.0) -> np.ndarray:
     """e_0 .. e_n (n + 1,) of e_{k+1} = e_k - lambda e_{k-d} from rest (no command before e_0)."""
-    _check_delay(delay_frames)
+    check_delay_frames(delay_frames)
     e = np.zeros(iterations + 1)
     e[0] = e0
     for k in range(iterations):
@@ -95,6 +95,7 @@ def delayed_error(lam: float, delay_frames: int, iterations: int, e0: float = 1.
     return e
 
 
-def _check_delay(delay_frames: int) -> None:
+def check_delay_frames(delay_frames: int) -> None:
+    """Raise ValueError unless the delay is a whole number of frames, 0 or more."""
     if isinstance(delay_frames, bool) or not isinstance(delay_frames, (int, np.integer)) or delay_frames < 0:
         raise ValueError(f"the delay must be a whole number of frames >= 0, got {delay_frames!r}")

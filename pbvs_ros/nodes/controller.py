@@ -29,8 +29,8 @@ from std_srvs.srv import Trigger
 from pbvs_ros import names
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.delay import stability_bound
-from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 from pbvs_ros.control.freshness import Freshness
+from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 from pbvs_ros.control.source_follower import SourceFollower
 from pbvs_ros.robot.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
 from pbvs_ros.nodes._ros import (
@@ -47,6 +47,8 @@ from pbvs_ros.msgconv import array_to_twist, pose_to_matrix
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 
 OUTPUTS = ("twist", "joint_velocity")
+# the acceleration limits a max_*_acceleration takes besides 0 (none) [m/s^2 or rad/s^2]
+ACCELERATION_RANGE = (1e-3, 1000.0)
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
@@ -76,9 +78,9 @@ PARAMS = [
           "command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or "
           "task_function.gain * sample_period) at or beyond 2 sin(pi / (2 (2d + 1))) is taken with a warning", 0, 100),
     Param("max_linear_acceleration", 0.0, "limit of the change of V between commands [m/s^2], along the line to the law's "
-          "twist; 0: none", 1e-3, 1000.0, off=0.0),
+          "twist; 0: none", *ACCELERATION_RANGE, off=0.0),
     Param("max_angular_acceleration", 0.0, "limit of the change of Omega between commands [rad/s^2], with the same common "
-          "factor as the linear one; 0: none", 1e-3, 1000.0, off=0.0),
+          "factor as the linear one; 0: none", *ACCELERATION_RANGE, off=0.0),
     Param("enabled", True, "false: zero commands answering every pose while the poses are still checked, the status "
           "published and learn_reference served (the robot taught by other means)"),
 ]
@@ -364,12 +366,13 @@ def joint_positions(msg: JointState, joint_names: list[str]) -> np.ndarray:
 
 
 def acceleration_limits(values: dict) -> AccelerationLimits:
-    """The max_*_acceleration parameters (0: none); ValueError unless each is 0 or in [1e-3, 1000]."""
+    """The max_*_acceleration parameters (0: none); ValueError unless each is 0 or within ACCELERATION_RANGE."""
+    low, high = ACCELERATION_RANGE
     limits = []
     for name in ("max_linear_acceleration", "max_angular_acceleration"):
         value = float(values[name])
-        if value != 0.0 and not 1e-3 <= value <= 1000.0:
-            raise ValueError(f"{name} must be 0 (no limit) or within [0.001, 1000], got {value}")
+        if value != 0.0 and not low <= value <= high:
+            raise ValueError(f"{name} must be 0 (no limit) or within [{low:g}, {high:g}], got {value}")
         limits.append(value if value else math.inf)
     return AccelerationLimits(*limits)
 
