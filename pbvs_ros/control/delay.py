@@ -42,12 +42,13 @@ def stability_bound(delay_frames: int) -> float:
 
         |e^(iw) - 1| = 2 |sin(w / 2)| = lambda,
 
-    and with e^(iw) - 1 = 2i sin(w / 2) e^(iw/2) (w in ]0, pi], its conjugate for the other root)
-    the phase condition e^(i (d + 1/2) w) i = -1, that is (d + 1/2) w = pi/2 + 2 pi m:
+    and with e^(iw) - 1 = 2i sin(w / 2) e^(iw/2) (w in ]0, 2 pi[, where sin(w / 2) > 0) the phase
+    condition e^(i (d + 1/2) w) i = -1, that is (d + 1/2) w = pi/2 + 2 pi m:
 
-        w_m = pi (4m + 1) / (2d + 1),    lambda_m = 2 |sin(w_m / 2)|.
+        w_m = pi (4m + 1) / (2d + 1) (mod 2 pi),    lambda_m = 2 sin(w_m / 2).
 
-    The smallest, m = 0, is lambda = 2 sin(pi / (2 (2d + 1))) at the frequency w = pi / (2d + 1)
+    Every w_m is an odd multiple of pi / (2d + 1), none nearer 0 or 2 pi than w_0 and its conjugate
+    w_d = 2 pi - w_0, so the smallest is lambda = 2 sin(pi / (2 (2d + 1))) at w = pi / (2d + 1)
     (d = 0: z = -1, the period-2 oscillation of lambda = 2; d = 1: w = pi / 3, a period of six frames).
     Each crossing goes outward: from p(z) = 0, dz/dlambda / z = (z - 1) / (lambda ((d + 1) z - d)),
     whose real part on |z| = 1 is (2d + 1)(1 - cos w) / (lambda |(d + 1) z - d|^2) > 0; so a root that
@@ -64,7 +65,7 @@ def monotone_bound(delay_frames: int) -> float:
     d = 0: 1 (the paper's monotone ]0, 1[: e_k = (1 - lambda)^k e_0, and lambda = 1 reaches the goal
     in one step); d = 1: 1/4; d = 2: 4/27 = 0.148; d = 3: 27/256 = 0.105.
 
-    Derivation. A real root z in ]0, 1[ of p satisfies lambda = z^d (1 - z) = f(z); f rises from 0
+    Derivation (d >= 1). A real root z in ]0, 1[ of p satisfies lambda = z^d (1 - z) = f(z); f rises from 0
     at z = 0 to its maximum at z = d / (d + 1), f = d^d / (d + 1)^(d + 1), and falls to 0 at z = 1.
     So p has a positive root exactly when lambda <= that maximum (two of them below it; none for
     a z >= 1, where p >= lambda > 0). The largest, z1 in [d / (d + 1), 1[, dominates: writing
