@@ -177,3 +177,56 @@ def pose_error(a_M_o: np.ndarray, b_M_o: np.ndarray) -> tuple[float, float]:
     """(translation distance [m], rotation angle [rad]) between two poses of the same frame o."""
     translation = float(np.linalg.norm(a_M_o[:3, 3] - b_M_o[:3, 3]))
     return translation, rotation_angle(a_M_o[:3, :3].T @ b_M_o[:3, :3])
+
+
+def adjoint(a_M_b: np.ndarray) -> np.ndarray:
+    """Ad(a_M_b), shape (6, 6): a twist in frame b expressed in frame a, [[R, AS(t) R], [0, R]].
+
+    a_M_b se3_exp(xi) b_M_a == se3_exp(adjoint(a_M_b) @ xi) for the (v, w) order of this module.
+    """
+    R, t = a_M_b[:3, :3], a_M_b[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = R
+    A[:3, 3:] = skew(t) @ R
+    return A
+
+
+# Q's last two coefficients cancel to x^4 and x^5 of their numerators: their series, to x^4, are
+# exact to rounding below this angle, where the closed forms would lose up to ten digits.
+_SMALL_ANGLE_Q = 1e-2
+
+
+def _q_coefficients(x: float) -> tuple[float, float]:
+    """(x^2 + 2 cos x - 2) / (2 x^4) and (2 x - 3 sin x + x cos x) / (2 x^5) of se3_left_jacobian."""
+    if x < _SMALL_ANGLE_Q:
+        x2 = x * x
+        return 1.0 / 24.0 - x2 / 720.0 + x2 * x2 / 40320.0, 1.0 / 120.0 - x2 / 2520.0 + x2 * x2 / 120960.0
+    return (x * x + 2.0 * np.cos(x) - 2.0) / (2.0 * x**4), (2.0 * x - 3.0 * np.sin(x) + x * np.cos(x)) / (2.0 * x**5)
+
+
+def se3_left_jacobian(xi: np.ndarray) -> np.ndarray:
+    """J_l(xi) = sum_k ad(xi)^k / (k+1)!, shape (6, 6): se3_exp(xi + d) ~ se3_exp(J_l(xi) d) se3_exp(xi).
+
+    [[J(w), Q(v, w)], [0, J(w)]] with Q in closed form (Barfoot and Furgale, "Associating
+    uncertainty with three-dimensional poses for use in estimation problems", IEEE T-RO 2014, eq. 102).
+    """
+    v, w = np.asarray(xi[:3], float), np.asarray(xi[3:], float)
+    angle = float(np.linalg.norm(w))
+    V, W = skew(v), skew(w)
+    b, c = _q_coefficients(angle)
+    Q = (
+        0.5 * V
+        + x_minus_sin_over_x3(angle) * (W @ V + V @ W + W @ V @ W)
+        + b * (W @ W @ V + V @ W @ W - 3.0 * W @ V @ W)
+        + c * (W @ V @ W @ W + W @ W @ V @ W)
+    )
+    J = so3_left_jacobian(w)
+    out = np.zeros((6, 6))
+    out[:3, :3] = out[3:, 3:] = J
+    out[:3, 3:] = Q
+    return out
+
+
+def se3_right_jacobian(xi: np.ndarray) -> np.ndarray:
+    """J_r(xi) = J_l(-xi), shape (6, 6): se3_exp(xi + d) ~ se3_exp(xi) se3_exp(J_r(xi) d)."""
+    return se3_left_jacobian(-np.asarray(xi, float))
