@@ -6,7 +6,7 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.stats import binom, chi2
 
-from pbvs_ros.control import se3
+from pbvs_ros.control import laws, se3
 from pbvs_ros.control.pose_filter import (
     FilterConfig,
     PoseFilter,
@@ -189,3 +189,51 @@ def test_innovation_is_the_log_of_the_relative_pose():
 def test_bad_config_is_refused_with_the_parameter_name(field, value):
     with pytest.raises(ValueError, match="pose_filter"):
         FilterConfig(**{field: value}).validate()
+
+
+# --- the feed-forward term the filter's twist feeds (pbvs_ros.control.laws.feedforward_twist) ------
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_feedforward_twist_keeps_the_pose_still_and_is_the_tracking_term(seed):
+    rng = np.random.default_rng(seed)
+    c_M_o = se3.transform(se3.so3_exp(rng.normal(size=3) * 0.5), rng.normal(size=3) * 0.2 + [0, 0, 1])
+    o_xi = rng.normal(size=6) * 0.1
+    c_T_ff = laws.feedforward_twist(c_M_o, o_xi)
+    h = 1e-6
+    drift = se3.se3_log(se3.inverse(c_M_o) @ predicted_pose(c_M_o, o_xi, c_T_ff, h))
+    assert np.linalg.norm(drift) < 1e-10  # O(h^2): the pose's rate is zero
+    # -L^-1 dS/dt, with the exact L and the signal's rate from the target's motion alone
+    S = se3.signal_from_pose(c_M_o)
+    dS = (se3.signal_from_pose(c_M_o @ se3.se3_exp(o_xi * h)) - se3.signal_from_pose(c_M_o @ se3.se3_exp(-o_xi * h))) / (2 * h)
+    np.testing.assert_allclose(-laws.interaction_inverse_exact(S) @ dS, c_T_ff, atol=1e-8)
+
+
+def tracking_error(law: str, use_filter: bool, steps: int = 250) -> float:
+    """The position error |X - X*| [m] at the end of a kinematic loop (dt 0.04 s) on a target
+    moving at 0.05 m/s in the world, the law on the raw pose or on the filter's with feedforward."""
+    dt, dt_ns, speed = 0.04, 40_000_000, np.array([0.05, 0.0, 0.0])
+    config = laws.LawConfig(law=law)
+    cd_M_o = se3.transform(se3.so3_exp([np.deg2rad(15), 0.0, 0.0]), [0.0, 0.0, 0.75])
+    w_M_c, w_M_o0 = np.eye(4), cd_M_o.copy()
+    filt, c_T = PoseFilter(FilterConfig()), np.zeros(6)
+    for k in range(steps):
+        w_M_o = se3.transform(w_M_o0[:3, :3], w_M_o0[:3, 3] + speed * k * dt)
+        c_M_o = se3.inverse(w_M_c) @ w_M_o
+        if use_filter:
+            estimate = filt.step(c_M_o, k * dt_ns, c_T)
+            c_T = laws.camera_twist(estimate.c_M_o, cd_M_o, config, dt, c_T_ff=laws.feedforward_twist(estimate.c_M_o, estimate.o_xi))
+        else:
+            c_T = laws.camera_twist(c_M_o, cd_M_o, config, dt)
+        w_M_c = w_M_c @ se3.se3_exp(c_T * dt)
+    return float(np.linalg.norm(c_M_o[:3, 3] - cd_M_o[:3, 3]))
+
+
+def test_feedforward_on_the_filtered_twist_removes_the_tracking_lag():
+    # a proportional law lags a target moving at v by v / lambda (task function, lambda 1.5 1/s);
+    # the screw law's lambda is per sample: v dt / lambda
+    lag = tracking_error("task_function", use_filter=False)
+    assert lag == pytest.approx(0.05 / 1.5, rel=0.02)
+    assert tracking_error("screw", use_filter=False) == pytest.approx(0.05 * 0.04 / 0.5, rel=0.02)
+    assert tracking_error("task_function", use_filter=True) < 1e-6
+    assert tracking_error("screw", use_filter=True) < 1e-6

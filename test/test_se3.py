@@ -117,3 +117,41 @@ def test_quaternion_far_from_unit_norm_is_refused_not_normalised(q):
 @pytest.mark.parametrize("q", [(0.0, 0.0, 0.0, 0.5), (0.0, 0.0, 0.0, 2.0), (0.1, -0.2, 0.3, 0.9)])
 def test_quaternion_within_the_norm_range_is_taken_as_its_rotation(q):
     np.testing.assert_allclose(se3.quaternion_to_matrix(se3.checked_quaternion(q)), Rotation.from_quat(q).as_matrix(), atol=1e-12)
+
+
+def ad_matrix(xi: np.ndarray) -> np.ndarray:
+    """ad(xi), shape (6, 6), from its definition [xi^, .]: [[AS(w), AS(v)], [0, AS(w)]]."""
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = se3.skew(xi[3:])
+    A[:3, 3:] = se3.skew(xi[:3])
+    return A
+
+
+@given(vectors, vectors, vectors, vectors)
+def test_adjoint_maps_a_twist_between_frames(v, w, t, theta):
+    a_M_b, xi = se3.transform(se3.so3_exp(theta), t), np.concatenate([v, w])
+    np.testing.assert_allclose(se3.se3_exp(se3.adjoint(a_M_b) @ xi), a_M_b @ expm(hat(xi)) @ np.linalg.inv(a_M_b), atol=1e-12)
+
+
+def hat(xi: np.ndarray) -> np.ndarray:
+    H = np.zeros((4, 4))
+    H[:3, :3], H[:3, 3] = se3.skew(xi[3:]), xi[:3]
+    return H
+
+
+@given(vectors, vectors, angles)
+def test_se3_left_jacobian_is_the_series_of_ad(v, direction, angle):
+    # the integral of exp(s ad(xi)) over [0, 1], from SciPy's exponential of a block matrix
+    xi = np.concatenate([v, rotvec(direction, angle)])
+    block = np.zeros((12, 12))
+    block[:6, :6], block[:6, 6:] = ad_matrix(xi), np.eye(6)
+    np.testing.assert_allclose(se3.se3_left_jacobian(xi), expm(block)[:6, 6:], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_se3_right_jacobian_is_the_derivative_of_exp(seed):
+    rng = np.random.default_rng(seed)
+    xi, h = rng.normal(size=6), 1e-6
+    numeric = np.column_stack([(se3.se3_log(se3.inverse(se3.se3_exp(xi)) @ se3.se3_exp(xi + h * e))
+                                - se3.se3_log(se3.inverse(se3.se3_exp(xi)) @ se3.se3_exp(xi - h * e))) / (2 * h) for e in np.eye(6)])
+    np.testing.assert_allclose(se3.se3_right_jacobian(xi), numeric, atol=1e-8)

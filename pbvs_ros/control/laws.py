@@ -164,10 +164,11 @@ class LawConfig:
 
 
 def camera_twist(c_M_o: np.ndarray, cd_M_o: np.ndarray, config: LawConfig, dt: float,
-                 S_desired: np.ndarray | None = None) -> np.ndarray:
+                 S_desired: np.ndarray | None = None, c_T_ff: np.ndarray | None = None) -> np.ndarray:
     """The saturated camera twist (6,) that the configured law commands for the pose c_M_o.
 
     `S_desired`: signal_from_pose(cd_M_o), for a caller that keeps it while the goal stays.
+    `c_T_ff`: a feed-forward twist (feedforward_twist) added to the law's before saturation.
     """
     if config.law == "task_function":
         c_T = task_function_twist(
@@ -181,4 +182,21 @@ def camera_twist(c_M_o: np.ndarray, cd_M_o: np.ndarray, config: LawConfig, dt: f
         c_T = screw_twist(c_M_o, cd_M_o, config.screw_lambda, dt)
     else:
         raise ValueError(f"law must be one of {LAWS}, got {config.law!r}")
-    return saturate(c_T, config.limits)
+    return saturate(c_T if c_T_ff is None else c_T + c_T_ff, config.limits)
+
+
+def feedforward_twist(c_M_o: np.ndarray, o_xi: np.ndarray) -> np.ndarray:
+    """T_ff = Ad(c_M_o) o_xi, shape (6,): the camera twist that keeps c_M_o constant while the
+    target moves with its body twist o_xi (6,) (pbvs_ros.control.pose_filter estimates it).
+
+    The camera moving with T and the target with o_xi change the pose as
+        d/dt c_M_o = -T^ c_M_o + c_M_o o_xi^,
+    zero exactly when T^ = c_M_o o_xi^ c_M_o^-1, i.e. T = Ad(c_M_o) o_xi. Added to a law's twist
+    it cancels the target's own motion, so the law sees a still target: for the task function
+    this is the classical tracking term -L^-1 de/dt of a moving target (with de/dt the part of
+    dS/dt the target's motion makes, T = -lambda L^-1 e - L^-1 de/dt; Chaumette and Hutchinson,
+    "Visual servo control, Part II: Advanced approaches", IEEE Robotics and Automation Magazine
+    14(1), 2007, section "Target tracking"), here in the exact form whatever the model of L; for
+    the screw law the command becomes log(C)/dt + T_ff.
+    """
+    return se3.adjoint(c_M_o) @ np.asarray(o_xi, float)
