@@ -94,6 +94,14 @@
     converged.translation: 0.001  # converged when |X - X*| is below this [m]; range [0, 10]
     converged.rotation: 0.003490658503988659 # converged when the rotation error is below this [rad] (0.2 deg); range [0, 3.2]
     watchdog_rate: 25.0           # rate of the pose-timeout check [Hz]; a change restarts the check's timer; range [0.1, 1000]
+    pose_filter: none             # filter of the measured pose before the law: none, or kalman (constant-velocity EKF on SE(3) fed with the commanded twist, with an innovation gate); a change resets the filter (one of: none, kalman)
+    pose_filter.process_noise.linear: 0.5 # kalman: white acceleration of the target's twist, linear part [m/s^2] (it must also cover the camera's error in executing the commanded twist); range [0, 100]
+    pose_filter.process_noise.angular: 1.0 # kalman: white acceleration of the target's twist, angular part [rad/s^2]; range [0, 100]
+    pose_filter.measurement_noise.translation: 0.002 # kalman: standard deviation of the measured position [m]; range [1e-09, 10]
+    pose_filter.measurement_noise.rotation: 0.01 # kalman: standard deviation of the measured orientation [rad]; range [1e-09, 3.2]
+    pose_filter.gate: 5.0         # kalman: a pose farther than this from the prediction [sigmas: Mahalanobis distance of the 6-dof innovation] is an outlier, not fused: the law runs on the prediction; range [0.5, 1e+06]
+    pose_filter.max_rejections: 5 # kalman: after this many consecutive outliers [poses] the next pose beyond the gate re-initialises the filter (a real jump is not refused forever); range [0, 1000000]
+    feedforward: false            # with pose_filter kalman only: add the twist Ad(c_M_o) xi that follows the target's estimated motion to the law's, before the speed limits (tracking without the lag v / lambda)
     # Chosen per run (by `pbvs launch`, or by you with -p, which a section here would outrank),
     # so listed as comments, defaults shown:
     # law: task_function          # control law: the paper's first (task_function) or second (screw) approach (one of: task_function, screw)

@@ -23,7 +23,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from pbvs_ros import names
-from pbvs_ros.control import laws, se3
+from pbvs_ros.control import laws, pose_filter, se3
 from pbvs_ros.control.freshness import Freshness
 from pbvs_ros.control.source_follower import SourceFollower
 from pbvs_ros.robot.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
@@ -37,7 +37,7 @@ from pbvs_ros.nodes._ros import (
     main_for,
     transform_param,
 )
-from pbvs_ros.msgconv import array_to_twist, pose_to_matrix
+from pbvs_ros.msgconv import array_to_twist, pose_to_matrix, twist_to_array
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 
 OUTPUTS = ("twist", "joint_velocity")
@@ -65,6 +65,20 @@ PARAMS = [
     Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
     Param("watchdog_rate", 25.0, "rate of the pose-timeout check [Hz]; a change restarts the check's timer", 0.1, 1000.0),
+    # the pose filter and the feed-forward (pbvs_ros.control.pose_filter, laws.feedforward_twist); off by default
+    Param("pose_filter", "none", "filter of the measured pose before the law: none, or kalman (constant-velocity EKF on SE(3) fed "
+          "with the commanded twist, with an innovation gate); a change resets the filter", choices=pose_filter.FILTERS),
+    Param("pose_filter.process_noise.linear", 0.5, "kalman: white acceleration of the target's twist, linear part [m/s^2] "
+          "(it must also cover the camera's error in executing the commanded twist)", 0.0, 100.0),
+    Param("pose_filter.process_noise.angular", 1.0, "kalman: white acceleration of the target's twist, angular part [rad/s^2]", 0.0, 100.0),
+    Param("pose_filter.measurement_noise.translation", 0.002, "kalman: standard deviation of the measured position [m]", 1e-9, 10.0),
+    Param("pose_filter.measurement_noise.rotation", 0.01, "kalman: standard deviation of the measured orientation [rad]", 1e-9, 3.2),
+    Param("pose_filter.gate", 5.0, "kalman: a pose farther than this from the prediction [sigmas: Mahalanobis distance of the "
+          "6-dof innovation] is an outlier, not fused: the law runs on the prediction", 0.5, 1e6),
+    Param("pose_filter.max_rejections", 5, "kalman: after this many consecutive outliers [poses] the next pose beyond the gate "
+          "re-initialises the filter (a real jump is not refused forever)", 0, 1_000_000),
+    Param("feedforward", False, "with pose_filter kalman only: add the twist Ad(c_M_o) xi that follows the target's estimated "
+          "motion to the law's, before the speed limits (tracking without the lag v / lambda)"),
 ]
 
 
@@ -73,6 +87,9 @@ class Controller(GuardedNode):
         super().__init__("controller")
         self.values = declare(self, PARAMS)
         self._apply(self._build(self.values))
+        self.target_filter = pose_filter.PoseFilter(self._filter_config(self.values))
+        self.commanded = np.zeros(6)  # the camera twist last commanded: what the filter's prediction holds over a period
+        self.gated = False  # the last pose acted on was gated by the filter
         self._pending: tuple | None = None  # the set of parameters validated, to apply after the set
         self.q: np.ndarray | None = None
         self.last_pose_time = None
@@ -121,12 +138,33 @@ class Controller(GuardedNode):
         cd_M_o = transform_param(values, "desired")
         if cd_M_o[2, 3] <= 0.0:
             raise ValueError("desired.translation must put the target in front of the camera (z > 0)")
+        Controller._filter_config(values)  # checked with the rest, applied by after_set_parameters
         if not values["lower_singularity_threshold"] < values["hard_stop_singularity_threshold"]:
             raise ValueError("lower_singularity_threshold must be below hard_stop_singularity_threshold")
         robot = None
         if values["output"] == "joint_velocity":
             robot = RobotModel(values["robot"], hand_eye(values))
         return config, cd_M_o, robot
+
+    @staticmethod
+    def _filter_config(values: dict) -> pose_filter.FilterConfig:
+        """The pose filter's configuration from parameter values; ValueError with the reason."""
+        if values["pose_filter"] not in pose_filter.FILTERS:
+            raise ValueError(f"pose_filter must be one of {pose_filter.FILTERS}, got {values['pose_filter']!r}")
+        if values["feedforward"] and values["pose_filter"] != "kalman":
+            raise ValueError("feedforward true needs pose_filter kalman (the target's motion is the filter's estimate): "
+                             "set pose_filter to kalman first, and feedforward to false before pose_filter to none")
+        config = pose_filter.FilterConfig(
+            process_linear=float(values["pose_filter.process_noise.linear"]),
+            process_angular=float(values["pose_filter.process_noise.angular"]),
+            translation=float(values["pose_filter.measurement_noise.translation"]),
+            rotation=float(values["pose_filter.measurement_noise.rotation"]),
+            gate=float(values["pose_filter.gate"]),
+            max_rejections=int(values["pose_filter.max_rejections"]),
+            max_gap=float(values["pose_timeout"]),
+        )
+        config.validate()
+        return config
 
     def _apply(self, built: tuple[laws.LawConfig, np.ndarray, RobotModel | None]) -> None:
         """Take a _build result, with the goal's signal S* (it changes only with the goal)."""
@@ -150,6 +188,9 @@ class Controller(GuardedNode):
             self.q = None  # another robot's positions, or from before a twist spell: wait for this robot's
         self.freshness.max_age_ns = round(float(self.values["pose_max_age"]) * 1e9)
         self.source.timeout = float(self.values["pose_timeout"])
+        self.target_filter.config = self._filter_config(self.values)
+        if any(p.name == "pose_filter" for p in parameters):
+            self.target_filter.reset()
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
@@ -220,9 +261,39 @@ class Controller(GuardedNode):
         self.last_c_M_o = c_M_o
         self.stale = False
         self.iteration += 1
-        c_T = laws.camera_twist(c_M_o, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired)
+        law_M, c_T_ff = self.filtered(c_M_o, stamp_ns)
+        c_T = laws.camera_twist(law_M, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired, c_T_ff)
         self.publish_command(c_T, msg.header.stamp)
-        self.publish_status(c_M_o, msg.header.stamp)
+        self.publish_status(law_M, msg.header.stamp)
+
+    def filtered(self, c_M_o: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """(the pose the law runs on, the feed-forward twist or None) for a measured pose acted on:
+        the pose itself without the filter; with it, the filter's estimate (its prediction when gated)."""
+        self.gated = False
+        if self.values["pose_filter"] == "none":
+            return c_M_o, None
+        target = self.target_filter
+        if target.time_ns is not None and stamp_ns < target.time_ns:
+            target.reset()  # admitted by freshness, so the clock went back: a new run
+        try:
+            estimate = target.step(c_M_o, stamp_ns, self.commanded)
+            if not (np.all(np.isfinite(estimate.c_M_o)) and np.all(np.isfinite(estimate.o_xi))):
+                raise ValueError("non-finite estimate")
+        except (ValueError, np.linalg.LinAlgError) as error:
+            target.reset()
+            self.warnings.warn("pose_filter", f"pose_filter failed ({error}): reset, the law runs on the measured pose")
+            return c_M_o, None
+        self.gated = estimate.gated
+        if estimate.gated:
+            self.warnings.warn("gated", f"{self.topic(names.TARGET_POSE)} gated as an outlier, {estimate.distance:.1f} sigmas from "
+                               f"the prediction (pose_filter.gate {target.config.gate:g}): the law runs on the prediction "
+                               f"({target.outliers} outliers since start)")
+        elif estimate.event is not None and estimate.distance is not None:
+            self.get_logger().warn(f"pose_filter {estimate.event}")
+        elif estimate.event not in (None, "initialised"):
+            self.get_logger().info(f"pose_filter {estimate.event}")
+        c_T_ff = laws.feedforward_twist(estimate.c_M_o, estimate.o_xi) if self.values["feedforward"] else None
+        return estimate.c_M_o, c_T_ff
 
     def on_watchdog(self) -> None:
         if self.last_pose_time is None:
@@ -245,6 +316,7 @@ class Controller(GuardedNode):
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
             msg.twist = array_to_twist(c_T)
             self.twist_pub.publish(msg)
+            self.commanded = twist_to_array(msg.twist)
             return
         if self.q is None:
             self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
@@ -265,6 +337,7 @@ class Controller(GuardedNode):
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
+        self.commanded = self.robot.jacobian(self.q) @ qdot if self.q is not None else np.zeros(6)
 
     def destroy_node(self) -> None:
         self.pose_sub.destroy()
@@ -291,8 +364,21 @@ class Controller(GuardedNode):
             "rotation_error_rad": repr(rotation),
         }
         fields.update({f"e{i}": repr(float(v)) for i, v in enumerate(e)})
+        fields.update(self.filter_status())
         status.values = [KeyValue(key=k, value=v) for k, v in fields.items()]
         self.status_pub.publish(status)
+
+    def filter_status(self) -> dict[str, str]:
+        """The status fields of the pose filter: target_velocity is c_R_o v [m/s], empty without the filter."""
+        kalman = self.values["pose_filter"] == "kalman"
+        velocity = self.target_filter.target_velocity()
+        return {
+            "pose_filter": self.values["pose_filter"],
+            "feedforward": str(bool(self.values["feedforward"])).lower(),
+            "outliers": str(self.target_filter.outliers),
+            "gated": str(self.gated).lower(),
+            "target_velocity": " ".join(repr(float(v)) for v in velocity) if kalman else "",
+        }
 
 
 def joint_positions(msg: JointState, joint_names: list[str]) -> np.ndarray:
