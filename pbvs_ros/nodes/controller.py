@@ -7,6 +7,8 @@ for `pose_timeout`, pbvs_ros.control.source_follower); a pose that is not fresh 
 non-finite, has a quaternion far from unit norm or is behind the camera -> zero command and a
 warning; no pose for `pose_timeout` -> zero command; a /joint_states with too few or non-finite
 positions -> zero joint command and a warning; nothing non-finite is ever published.
+With `pose_filter: kalman` the law runs on the estimate of pbvs_ros.control.pose_filter (its
+prediction for a pose gated as an outlier), and `feedforward` adds the target's estimated motion.
 """
 from __future__ import annotations
 
@@ -88,7 +90,7 @@ class Controller(GuardedNode):
         self.values = declare(self, PARAMS)
         self._apply(self._build(self.values))
         self.target_filter = pose_filter.PoseFilter(self._filter_config(self.values))
-        self.commanded = np.zeros(6)  # the camera twist last commanded: what the filter's prediction holds over a period
+        self.commanded_twist = np.zeros(6)  # the camera twist last commanded: what the filter's prediction holds over a period
         self.gated = False  # the last pose acted on was gated by the filter
         self._pending: tuple | None = None  # the set of parameters validated, to apply after the set
         self.q: np.ndarray | None = None
@@ -276,7 +278,7 @@ class Controller(GuardedNode):
         if target.time_ns is not None and stamp_ns < target.time_ns:
             target.reset()  # admitted by freshness, so the clock went back: a new run
         try:
-            estimate = target.step(c_M_o, stamp_ns, self.commanded)
+            estimate = target.step(c_M_o, stamp_ns, self.commanded_twist)
             if not (np.all(np.isfinite(estimate.c_M_o)) and np.all(np.isfinite(estimate.o_xi))):
                 raise ValueError("non-finite estimate")
         except (ValueError, np.linalg.LinAlgError) as error:
@@ -316,7 +318,7 @@ class Controller(GuardedNode):
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
             msg.twist = array_to_twist(c_T)
             self.twist_pub.publish(msg)
-            self.commanded = twist_to_array(msg.twist)
+            self.commanded_twist = twist_to_array(msg.twist)
             return
         if self.q is None:
             self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
@@ -337,7 +339,7 @@ class Controller(GuardedNode):
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-        self.commanded = self.robot.jacobian(self.q) @ qdot if self.q is not None else np.zeros(6)
+        self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None else np.zeros(6)
 
     def destroy_node(self) -> None:
         self.pose_sub.destroy()
