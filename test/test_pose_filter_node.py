@@ -181,3 +181,18 @@ def test_without_the_filter_the_status_says_so_and_the_law_runs_on_the_pose(grap
     c_M_o, _, c_T, status = record[-1]
     assert (status["pose_filter"], status["feedforward"], status["gated"], status["target_velocity"]) == ("none", "false", "false", "")
     np.testing.assert_allclose(c_T, laws.camera_twist(c_M_o, CD_M_O, laws.LawConfig(), 0.04), atol=1e-9)
+
+
+def test_setting_pose_filter_resets_the_filter(graph):
+    assert set_params(graph, pose_filter="kalman")[0].successful
+    record = play(graph, 20)
+    c_M_o, _, c_T, status = record[-1]
+    np.testing.assert_allclose(velocity(status), c_M_o[:3, :3] @ O_XI[:3], atol=1e-5)
+    assert set_params(graph, pose_filter="none")[0].successful
+    assert set_params(graph, pose_filter="kalman")[0].successful
+    # the next period's pose, no gap: the filter starts again from it, with xi = 0
+    c_M_o = se3.se3_exp(-c_T * PERIOD_NS * 1e-9) @ c_M_o @ se3.se3_exp(O_XI * PERIOD_NS * 1e-9)
+    graph.next_stamp_ns += PERIOD_NS
+    c_T, status = answer(graph, c_M_o, graph.next_stamp_ns)
+    assert np.all(velocity(status) == 0.0) and status["gated"] == "false"
+    np.testing.assert_allclose(c_T, laws.camera_twist(c_M_o, CD_M_O, laws.LawConfig(), 0.04), atol=1e-9)
