@@ -14,6 +14,19 @@ model's FK of q, and the LEDs live in the renderer's own PyBullet client. Comman
   limits so the direction of motion is kept), integrated with a Runge-Kutta 4 step, like a robot
   controller's Cartesian velocity interface. Away from limits and singularities the camera then
   moves by w_M_c @ se3_exp(c_T * t) within 1e-9 m and 1e-9 rad over a second (test_sim_world).
+
+`dynamics="dynamic"` (the sim's `robot_dynamics`) replaces the perfect robot by PyBullet's:
+the body is stepped with stepSimulation under gravity (GRAVITY), the links' masses and inertias
+from the URDF (URDF_USE_INERTIA_FROM_FILE), no link or joint damping, and each joint driven by
+a velocity motor (VELOCITY_CONTROL) whose force is at most the URDF's effort limit. The commanded
+joint velocity is the motor's target, so the joints follow it with the lag and saturation of
+that force; (q, qdot) are read back from PyBullet after each substep (getJointStates) and are
+what the sim reports and renders. A twist is resolved to joint velocities at every substep at
+the measured q (RobotModel.joint_velocities), as a Cartesian velocity interface does.
+
+`max_acceleration` (N,), 0 = unlimited: the commanded joint velocity is rate limited per substep
+(`rate_limited`): the motor target ramps (dynamic), or qdot does (kinematic, where a twist is
+then integrated with explicit Euler on the ramped velocity instead of RK4).
 """
 from __future__ import annotations
 
@@ -24,35 +37,85 @@ import pybullet
 
 from pbvs_ros.robot.kinematics import RobotModel
 
+DYNAMICS = ("kinematic", "dynamic")
+GRAVITY = (0.0, 0.0, -9.81)  # [m/s^2] in the world frame, z up
+
 
 @dataclass(frozen=True)
 class Command:
     """What the robot executes: `kind` "joint" (values = qdot (N,)) or "twist" (values = c_T (6,)).
 
-    `received` is the sim time [s] it arrived; the world drops it `command_timeout` seconds of sim
-    time later (SimWorld.command_timeout: the command itself holds no timeout).
+    `received` is the sim time [s] it arrived, `applies` the sim time from which it is in force
+    (received + command_delay_frames periods; None: at once); the world drops it
+    `command_timeout` seconds of sim time after `applies` (World.command_timeout: the command
+    itself holds no timeout).
     """
 
     kind: str
     values: np.ndarray
     received: float
+    applies: float | None = None
+
+    @property
+    def in_force_from(self) -> float:
+        """The sim time [s] the command takes effect."""
+        return self.received if self.applies is None else self.applies
+
+
+def rate_limited(previous: np.ndarray, target: np.ndarray, max_change: np.ndarray) -> np.ndarray:
+    """target (N,) moved from previous (N,) by at most max_change (N,) per joint (inf: unlimited)."""
+    return previous + np.clip(target - previous, -max_change, max_change)
+
+
+def acceleration_limits(max_acceleration, dof: int) -> np.ndarray:
+    """The per-joint limits (N,) [rad/s^2 or m/s^2], inf where 0 (unlimited); ValueError with the reason.
+
+    An empty sequence is no limit on any joint.
+    """
+    values = np.asarray(list(max_acceleration), float).reshape(-1)
+    if values.size == 0:
+        return np.full(dof, np.inf)
+    if values.size != dof:
+        raise ValueError(f"max_acceleration: expected {dof} values (one per joint, 0 = unlimited) or none, got {values.size}")
+    if not np.all(np.isfinite(values)) or np.any(values < 0):
+        raise ValueError("max_acceleration: every value must be finite and >= 0 (0 = unlimited)")
+    return np.where(values > 0, values, np.inf)
 
 
 class SimulatedRobot:
     """Joint state (q, qdot) of one robot model, integrated under a command, mirrored in PyBullet."""
 
-    def __init__(self, model: RobotModel, q0: np.ndarray, client: int) -> None:
+    def __init__(
+        self, model: RobotModel, q0: np.ndarray, client: int,
+        dynamics: str = "kinematic", max_acceleration=(),
+    ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"robot_dynamics must be one of {DYNAMICS}, got {dynamics!r}")
         self.model = model
+        self.dynamics = dynamics
+        self.max_acceleration = acceleration_limits(max_acceleration, model.dof)
         self.q = model.clamp_positions(np.array(q0, float))
         self.qdot = np.zeros(model.dof)
+        self.target = np.zeros(model.dof)  # the last commanded joint velocity, after the acceleration limit
         self._client = client
-        self._body = pybullet.loadURDF(model.spec.urdf_path(), useFixedBase=True, physicsClientId=client)
-        names = {
-            pybullet.getJointInfo(self._body, j, physicsClientId=client)[1].decode(): j
-            for j in range(pybullet.getNumJoints(self._body, physicsClientId=client))
-        }
+        self._time_step: float | None = None
+        self._body = pybullet.loadURDF(
+            model.spec.urdf_path(), useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client,
+        )
+        infos = [pybullet.getJointInfo(self._body, j, physicsClientId=client)
+                 for j in range(pybullet.getNumJoints(self._body, physicsClientId=client))]
+        names = {info[1].decode(): info[0] for info in infos}
         self._indices = [names[name] for name in model.joint_names]
-        self.mirror()
+        # movable joints outside the model (the panda's fingers): held still by their motors
+        self._others = [info[0] for info in infos
+                        if info[2] in (pybullet.JOINT_REVOLUTE, pybullet.JOINT_PRISMATIC) and info[0] not in self._indices]
+        self.efforts = np.array([infos[j][10] for j in self._indices])  # URDF <limit effort>, [N m] or [N]
+        self._other_efforts = [infos[j][10] for j in self._others]
+        if dynamics == "dynamic":
+            pybullet.setGravity(*GRAVITY, physicsClientId=client)
+            for link in range(-1, len(infos)):  # PyBullet's default damping (0.04) is no part of the URDF
+                pybullet.changeDynamics(self._body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
+        self._reset_body()
 
     @property
     def joint_names(self) -> list[str]:
@@ -79,11 +142,54 @@ class SimulatedRobot:
             return np.clip(command.values, -self.model.velocity_limits, self.model.velocity_limits)
         return self.model.joint_velocities(q, command.values)
 
+    @property
+    def accelerations_limited(self) -> bool:
+        return bool(np.any(np.isfinite(self.max_acceleration)))
+
     def step(self, command: Command | None, h: float) -> None:
         """Advance by one physics substep of h [s] under `command` (None: hold still).
 
-        The PyBullet body is not updated: call `mirror` once the substeps of a frame are done.
+        Kinematic: the PyBullet body is not updated, call `mirror` once the substeps of a frame
+        are done. Dynamic: PyBullet steps the body and the state is read back from it.
         """
+        if self.dynamics == "dynamic":
+            self._step_dynamic(command, h)
+        elif self.accelerations_limited:
+            self._step_ramped(command, h)
+        else:
+            self._step_exact(command, h)
+
+    def _step_dynamic(self, command: Command | None, h: float) -> None:
+        """The motors' targets from the command at the measured q, one stepSimulation, the state read back."""
+        if h != self._time_step:
+            pybullet.setTimeStep(h, physicsClientId=self._client)
+            self._time_step = h
+        self.target = rate_limited(self.target, self.joint_rates(command, self.q), self.max_acceleration * h)
+        pybullet.setJointMotorControlArray(
+            self._body, self._indices, pybullet.VELOCITY_CONTROL,
+            targetVelocities=[float(v) for v in self.target], forces=[float(f) for f in self.efforts],
+            physicsClientId=self._client,
+        )
+        if self._others:
+            pybullet.setJointMotorControlArray(
+                self._body, self._others, pybullet.VELOCITY_CONTROL,
+                targetVelocities=[0.0] * len(self._others), forces=self._other_efforts, physicsClientId=self._client,
+            )
+        pybullet.stepSimulation(physicsClientId=self._client)
+        states = pybullet.getJointStates(self._body, self._indices, physicsClientId=self._client)
+        self.q = np.array([state[0] for state in states])
+        self.qdot = np.array([state[1] for state in states])
+
+    def _step_ramped(self, command: Command | None, h: float) -> None:
+        """Kinematic with acceleration limits: qdot ramps towards the command's rates at q, explicit Euler."""
+        qdot = rate_limited(self.qdot, self.joint_rates(command, self.q), self.max_acceleration * h)
+        q_new = self.model.clamp_positions(self.q + h * qdot)
+        self.qdot = (q_new - self.q) / h
+        self.target = qdot
+        self.q = q_new
+
+    def _step_exact(self, command: Command | None, h: float) -> None:
+        """The perfect robot: the command's rates integrated exactly (RK4 for a twist)."""
         if command is None or command.kind == "joint":
             q_new = self.q + h * self.joint_rates(command, self.q)
         else:
@@ -97,6 +203,10 @@ class SimulatedRobot:
         self.q = q_new
 
     def mirror(self) -> None:
-        """Put the PyBullet body at the current joint state (q, qdot)."""
+        """Put the PyBullet body at the current joint state (q, qdot); dynamic: the body is the state already."""
+        if self.dynamics != "dynamic":
+            self._reset_body()
+
+    def _reset_body(self) -> None:
         for index, q, qdot in zip(self._indices, self.q, self.qdot):
             pybullet.resetJointState(self._body, index, float(q), float(qdot), physicsClientId=self._client)

@@ -4,6 +4,14 @@ Time advances only in `step_frame`: one camera period of `substeps` physics subs
 25 Hz = 250 Hz). Frame k is exposed at t_k = k / rate_hz; its image and ground truth are those of
 the state at t_k. The command in force at each substep is the latest one, unless it is older than
 `command_timeout` (sim time), in which case the robot stops.
+
+The plant (issue 12): `robot_dynamics` kinematic (the perfect robot) or dynamic (PyBullet motors,
+pbvs_ros.sim.robot), `max_acceleration` per joint, and `command_delay_frames` d, the look-and-move
+delay: a command received while frame k is current (the one answering frame k) is queued and
+comes into force at the step from t_{k+d} to t_{k+d+1}; until then the previous one holds (none
+at first: the robot stands still for the first d frames). Its `command_timeout` counts from when
+it comes into force, so a source that has died stops the robot command_timeout + d periods after
+its last command. stop() and a refused command stop the robot at once and empty the queue.
 """
 from __future__ import annotations
 
@@ -43,6 +51,11 @@ class WorldConfig:
     noise_stddev: float = 0.0
     seed: int = 0
     supersampling: int = 4
+    # the plant (issue 12): kinematic | dynamic, per-joint acceleration limits (empty: none;
+    # 0: that joint unlimited) [rad/s^2 or m/s^2], look-and-move delay [frames]
+    robot_dynamics: str = "kinematic"
+    max_acceleration: tuple[float, ...] = ()
+    command_delay_frames: int = 0
 
 
 def initial_placement(model: RobotModel, c_M_o: np.ndarray, w_M_o: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -81,12 +94,15 @@ class World:
         self.model = RobotModel(config.robot, config.f_M_c)
         self.w_M_o, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
         self._client = pybullet.connect(pybullet.DIRECT)
-        self.robot = SimulatedRobot(self.model, q0, self._client)
+        if config.command_delay_frames < 0:
+            raise ValueError(f"command_delay_frames must be >= 0, got {config.command_delay_frames}")
+        self.robot = SimulatedRobot(self.model, q0, self._client, config.robot_dynamics, config.max_acceleration)
         self.scene = LedScene(config.target, config.intrinsics, config.supersampling)
         self.scene.set_target_pose(self.w_M_o)
         self.period = 1.0 / config.rate_hz
         self.frame = 0
-        self.command: Command | None = None
+        self.command: Command | None = None  # the command in force
+        self.queued: list[tuple[int, Command]] = []  # (frame from which it is in force, command), oldest first
         self.command_timeout = config.command_timeout  # [s] of sim time; may change at run time
         self._rng = np.random.default_rng(config.seed)
 
@@ -122,33 +138,46 @@ class World:
             values = self.robot.validate_joint_command(qdot)
             check_bound(values, "joint velocity")
         except ValueError:
-            self.command = None
+            self.stop()
             raise
-        self.command = Command("joint", values, self.time)
+        self._queue(Command("joint", values, self.time, self.time + self.config.command_delay_frames * self.period))
 
     def command_twist(self, c_T: np.ndarray) -> None:
         """Camera twist (6,) in camera_optical_frame from now on; ValueError (robot stops) if non-finite or beyond COMMAND_BOUND."""
         c_T = np.asarray(c_T, float).reshape(-1)
         if c_T.shape != (6,) or not np.all(np.isfinite(c_T)):
-            self.command = None
+            self.stop()
             raise ValueError("a camera twist must be 6 finite numbers")
         try:
             check_bound(c_T, "twist component")
         except ValueError:
-            self.command = None
+            self.stop()
             raise
-        self.command = Command("twist", c_T, self.time)
+        self._queue(Command("twist", c_T, self.time, self.time + self.config.command_delay_frames * self.period))
 
     def stop(self) -> None:
+        """Stop at once (safety): no command in force, none queued."""
         self.command = None
+        self.queued.clear()
+
+    def _queue(self, command: Command) -> None:
+        """Queue a command received now for frame + command_delay_frames (with no delay it is in force at once)."""
+        self.queued.append((self.frame + self.config.command_delay_frames, command))
+        self._bring_due_into_force()
+
+    def _bring_due_into_force(self) -> None:
+        """The latest queued command due at the current frame or before is the one in force."""
+        while self.queued and self.queued[0][0] <= self.frame:
+            self.command = self.queued.pop(0)[1]
 
     def step_frame(self) -> None:
         """Advance sim time by one camera period, executing the command in force at each substep."""
         h = self.period / self.config.substeps
+        self._bring_due_into_force()
         for i in range(self.config.substeps):
             t = self.time + i * h
             command = self.command
-            if command is not None and t - command.received >= self.command_timeout - 1e-12:
+            if command is not None and t - command.in_force_from >= self.command_timeout - 1e-12:
                 command = self.command = None
             self.robot.step(command, h)
         self.robot.mirror()  # the PyBullet body holds the state of the new frame
