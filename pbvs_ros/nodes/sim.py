@@ -63,6 +63,7 @@ from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 from pbvs_ros.sim import schedule
+from pbvs_ros.sim.robot import DYNAMICS
 from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate
 
 PLACEMENTS = ("home", "world_pose")
@@ -94,6 +95,14 @@ PARAMS = [
     Param("target.placement", "home", "home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot)", choices=PLACEMENTS, read_only=True),
     Param("target.world_pose", [1.2, 0.3, 1.2, -1.2091995761561452, 1.2091995761561452, -1.2091995761561452], "target pose in the world: x y z [m], rotation vector [rad] (target.placement world_pose)", read_only=True),
     *hand_eye_params(read_only=True),
+    # the plant (issue 12): dynamics, acceleration limits, look-and-move delay; off by default
+    Param("robot_dynamics", "kinematic", "kinematic: a perfect robot, every command executed exactly; dynamic: PyBullet velocity "
+          "motors with the URDF's efforts, masses and inertias under gravity, so the joints follow the command with lag and "
+          "saturation and /joint_states reports what they did", choices=DYNAMICS, read_only=True),
+    Param("max_acceleration", [], "per-joint limit on the change of the commanded joint velocity, one value per joint in "
+          "/joint_states order [rad/s^2 or m/s^2]; 0 = that joint unlimited; empty = no limit", array_of=float, read_only=True),
+    Param("command_delay_frames", 0, "look-and-move delay d [frames]: the command answering frame k is applied from frame k + d "
+          "on; the robot stops command_timeout after a command came into force", 0, 100, read_only=True),
 ]
 
 
@@ -122,6 +131,9 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         noise_stddev=float(values["noise_stddev"]),
         seed=int(values["seed"]),
         supersampling=int(values["camera.supersampling"]),
+        robot_dynamics=values["robot_dynamics"],
+        max_acceleration=tuple(float(v) for v in values["max_acceleration"]),
+        command_delay_frames=int(values["command_delay_frames"]),
     )
 
 
