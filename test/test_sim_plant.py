@@ -127,6 +127,15 @@ def test_dynamic_axis_weaker_than_gravity_sinks_while_commanded_to_hold(tmp_path
     assert np.diff(velocities[:, 2]) / H == pytest.approx(np.full(25, -falling), rel=1e-3)
 
 
+def test_dynamic_joint_position_limit_stops_the_axis(dynamic_world):
+    world = dynamic_world
+    for _ in range(25):  # joint_5 at 2.5 rad/s for 1 s would reach 2.5 rad; PyBullet's limit holds at 1.4
+        world.command_joint_velocities(np.array([0.0, 0.0, 0.0, 0.0, 2.5, 0.0]))
+        world.step_frame()
+    assert world.robot.q[4] == pytest.approx(world.model.upper[4], abs=1e-5)
+    assert abs(world.robot.qdot[4]) < 1e-6
+
+
 def test_dynamic_twist_moves_camera_by_se3_exp_after_the_transient(dynamic_world):
     world = dynamic_world
     c_T = np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25])

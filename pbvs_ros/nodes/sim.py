@@ -12,7 +12,8 @@ with the default (reliable) QoS.
 Executes /cmd_twist (camera twist in camera_optical_frame) and /joint_velocity_controller/commands
 (joint velocities in /joint_states order); a bad command (a wrong length or frame, a non-finite
 value, or one beyond sim.world.COMMAND_BOUND) is refused with a warning and the robot holds still;
-no command for `command_timeout` of sim time stops the robot. One source per command topic
+no command for `command_timeout` of sim time stops the robot. The plant (`robot_dynamics`,
+`max_acceleration`, `command_delay_frames`) is pbvs_ros.sim.world's. One source per command topic
 (pbvs_ros.control.source_follower): the first publisher heard is followed, and commands from any other are
 ignored (with a warning naming it) until the followed one has been silent for `command_timeout`
 of sim time and of arrival time; in lockstep a twist that answers no frame is not heard.

@@ -133,17 +133,23 @@ class World:
         return expose(radiance, self.config.noise_stddev, self._rng)
 
     def command_joint_velocities(self, qdot: np.ndarray) -> None:
-        """Joint velocities (N,) in joint_names order from now on; ValueError (robot stops) if invalid or beyond COMMAND_BOUND."""
+        """Joint velocities (N,) in joint_names order; ValueError (robot stops) if invalid or beyond COMMAND_BOUND.
+
+        In force from the step command_delay_frames from now (at once without delay).
+        """
         try:
             values = self.robot.validate_joint_command(qdot)
             check_bound(values, "joint velocity")
         except ValueError:
             self.stop()
             raise
-        self._queue(Command("joint", values, self.time, self.time + self.config.command_delay_frames * self.period))
+        self._queue("joint", values)
 
     def command_twist(self, c_T: np.ndarray) -> None:
-        """Camera twist (6,) in camera_optical_frame from now on; ValueError (robot stops) if non-finite or beyond COMMAND_BOUND."""
+        """Camera twist (6,) in camera_optical_frame; ValueError (robot stops) if non-finite or beyond COMMAND_BOUND.
+
+        In force from the step command_delay_frames from now (at once without delay).
+        """
         c_T = np.asarray(c_T, float).reshape(-1)
         if c_T.shape != (6,) or not np.all(np.isfinite(c_T)):
             self.stop()
@@ -153,16 +159,17 @@ class World:
         except ValueError:
             self.stop()
             raise
-        self._queue(Command("twist", c_T, self.time, self.time + self.config.command_delay_frames * self.period))
+        self._queue("twist", c_T)
 
     def stop(self) -> None:
         """Stop at once (safety): no command in force, none queued."""
         self.command = None
         self.queued.clear()
 
-    def _queue(self, command: Command) -> None:
+    def _queue(self, kind: str, values: np.ndarray) -> None:
         """Queue a command received now for frame + command_delay_frames (with no delay it is in force at once)."""
-        self.queued.append((self.frame + self.config.command_delay_frames, command))
+        delay = self.config.command_delay_frames
+        self.queued.append((self.frame + delay, Command(kind, values, self.time, self.time + delay * self.period)))
         self._bring_due_into_force()
 
     def _bring_due_into_force(self) -> None:
