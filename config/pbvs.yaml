@@ -24,7 +24,7 @@
     camera.height: 480            # image height [px]; range [1, 10000]
     camera.supersampling: 4       # anti-aliasing: sub-pixels per pixel side [-]; range [1, 16]
     noise_stddev: 0.0             # Gaussian pixel noise standard deviation [grey levels]; range [0, 255]
-    seed: 0                       # seed of the pixel noise [-]; range [0, 2147483647]
+    seed: 0                       # seed of the pixel noise, the distractors and the LED jitter (streams of their own) [-]; range [0, 2147483647]
     target.points: [0.0, 0.0, -0.06123724356957946, 3.53525079574969e-18, 0.05773502691896258, 0.020412414523193152, -0.05, -0.028867513459481298, 0.020412414523193152, 0.04999999999999999, -0.028867513459481315, 0.020412414523193152] # LED centres in the target frame, x y z per LED [m]
     target.led_radii: [0.008, 0.006, 0.004, 0.004] # LED sphere radii [m], one per point
     target.placement: home        # home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot) (one of: home, world_pose)
@@ -32,6 +32,21 @@
     hand_eye.use_default: true    # use the robot's default camera mount (ignore hand_eye.translation/rotation)
     hand_eye.translation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link [m]
     hand_eye.rotation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link, rotation vector [rad]
+    target.motion: none           # the target's motion in the world frame from its initial pose (translation only; circle: docs/design.md) (one of: none, linear, circle, sinusoid)
+    target.speed: 0.0             # target speed, linear and circle [m/s]; range [0, 100]
+    target.direction: [1.0, 0.0, 0.0] # direction of the motion, world frame, normalised (circle: the normal of its plane); not zero [-]
+    target.radius: 0.1            # circle radius [m] (within ]0, 100]: 0 refused)
+    target.amplitude: 0.0         # sinusoid amplitude [m]; range [0, 100]
+    target.frequency: 0.0         # sinusoid frequency [Hz]; range [0, 1000]
+    camera_info_error.focal: 0.0  # published fx, fy = true * (1 + focal); the image uses the true ones [-]; range [-0.5, 0.5]
+    camera_info_error.principal_point: [0.0, 0.0] # added to the published cx, cy: du dv [px]
+    hand_eye_error.translation: [0.0, 0.0, 0.0] # true camera mount = hand_eye @ pose(error): translation [m]
+    hand_eye_error.rotation: [0.0, 0.0, 0.0] # true camera mount = hand_eye @ pose(error): rotation vector [rad]
+    distractors: 0                # bright spots (reflections) in the image [-]; range [0, 1024]
+    distractor_motion: static     # static: drawn once; random: drawn anew every frame; moving: drifting, wrapping around (one of: static, random, moving)
+    distractor_speed: 1.0         # drift of a moving distractor [px/frame]; range [0, 10000]
+    distractor_radius: 3.0        # radius of a distractor spot [px] (within ]0, 1000]: 0 refused)
+    point_noise_px: 0.0           # each LED image moved by a Gaussian of this standard deviation per coordinate, every frame [px]; range [0, 100]
     # Chosen per run (by `pbvs launch`, or by you with -p, which a section here would outrank),
     # so listed as comments, defaults shown:
     # robot: cartesian6           # robot model (one of: cartesian6, panda)

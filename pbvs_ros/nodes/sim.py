@@ -45,6 +45,7 @@ from std_msgs.msg import Float64MultiArray
 from pbvs_ros import names, scenario as scenarios
 from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.robot.kinematics import RobotModel
 from pbvs_ros.robot.urdf import ROBOTS
 from pbvs_ros.nodes._ros import (
     CAMERA_FRAME,
@@ -63,6 +64,9 @@ from pbvs_ros.nodes._attributed import AttributedSubscription
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.target import DEFAULT_LED_RADII, TargetModel, regular_tetrahedron
 from pbvs_ros.sim import schedule
+from pbvs_ros.sim.miscalibration import published_intrinsics, true_hand_eye
+from pbvs_ros.sim.render import DISTRACTOR_MOTIONS, Distractors
+from pbvs_ros.sim.target_motion import MOTIONS, TargetMotion
 from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate
 
 PLACEMENTS = ("home", "world_pose")
@@ -88,12 +92,28 @@ PARAMS = [
     Param("camera.height", 480, "image height [px]", 1, 10000, read_only=True),
     Param("camera.supersampling", 4, "anti-aliasing: sub-pixels per pixel side [-]", 1, 16, read_only=True),
     Param("noise_stddev", 0.0, "Gaussian pixel noise standard deviation [grey levels]", 0.0, 255.0, read_only=True),
-    Param("seed", 0, "seed of the pixel noise [-]", 0, 2**31 - 1, read_only=True),
+    Param("seed", 0, "seed of the pixel noise, the distractors and the LED jitter (streams of their own) [-]", 0, 2**31 - 1, read_only=True),
     Param("target.points", [float(v) for v in regular_tetrahedron().reshape(-1)], "LED centres in the target frame, x y z per LED [m]", read_only=True),
     Param("target.led_radii", [float(v) for v in DEFAULT_LED_RADII], "LED sphere radii [m], one per point", read_only=True),
     Param("target.placement", "home", "home: target where the camera at the robot's home sees it at the scenario's initial pose; world_pose: at target.world_pose (IK places the robot)", choices=PLACEMENTS, read_only=True),
     Param("target.world_pose", [1.2, 0.3, 1.2, -1.2091995761561452, 1.2091995761561452, -1.2091995761561452], "target pose in the world: x y z [m], rotation vector [rad] (target.placement world_pose)", read_only=True),
     *hand_eye_params(read_only=True),
+    # what the camera sees beyond a still target and an exact camera model (issue 12): all off by default
+    Param("target.motion", "none", "the target's motion in the world frame from its initial pose (translation only; circle: docs/design.md)", choices=MOTIONS, read_only=True),
+    Param("target.speed", 0.0, "target speed, linear and circle [m/s]", 0.0, 100.0, read_only=True),
+    Param("target.direction", [1.0, 0.0, 0.0], "direction of the motion, world frame, normalised (circle: the normal of its plane); not zero [-]", read_only=True),
+    Param("target.radius", 0.1, "circle radius [m]", 0.0, 100.0, open_low=True, read_only=True),
+    Param("target.amplitude", 0.0, "sinusoid amplitude [m]", 0.0, 100.0, read_only=True),
+    Param("target.frequency", 0.0, "sinusoid frequency [Hz]", 0.0, 1000.0, read_only=True),
+    Param("camera_info_error.focal", 0.0, "published fx, fy = true * (1 + focal); the image uses the true ones [-]", -0.5, 0.5, read_only=True),
+    Param("camera_info_error.principal_point", [0.0, 0.0], "added to the published cx, cy: du dv [px]", read_only=True),
+    Param("hand_eye_error.translation", [0.0, 0.0, 0.0], "true camera mount = hand_eye @ pose(error): translation [m]", read_only=True),
+    Param("hand_eye_error.rotation", [0.0, 0.0, 0.0], "true camera mount = hand_eye @ pose(error): rotation vector [rad]", read_only=True),
+    Param("distractors", 0, "bright spots (reflections) in the image [-]", 0, 1024, read_only=True),
+    Param("distractor_motion", "static", "static: drawn once; random: drawn anew every frame; moving: drifting, wrapping around", choices=DISTRACTOR_MOTIONS, read_only=True),
+    Param("distractor_speed", 1.0, "drift of a moving distractor [px/frame]", 0.0, 10000.0, read_only=True),
+    Param("distractor_radius", 3.0, "radius of a distractor spot [px]", 0.0, 1000.0, open_low=True, read_only=True),
+    Param("point_noise_px", 0.0, "each LED image moved by a Gaussian of this standard deviation per coordinate, every frame [px]", 0.0, 100.0, read_only=True),
 ]
 
 
@@ -110,9 +130,25 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         w_M_o = se3.pose_from_signal(pose)  # x y z, rotation vector: the signal's layout
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
+    f_M_c = hand_eye(values)
+    error_t = finite_vector(values["hand_eye_error.translation"], 3, "hand_eye_error.translation")
+    error_r = finite_vector(values["hand_eye_error.rotation"], 3, "hand_eye_error.rotation")
+    if np.any(error_t) or np.any(error_r):  # the true mount; the controller keeps the nominal hand_eye.*
+        nominal = f_M_c if f_M_c is not None else RobotModel(values["robot"]).f_M_c
+        f_M_c = true_hand_eye(nominal, error_t, error_r)
+    distractors = Distractors(int(values["distractors"]), values["distractor_motion"],
+                              float(values["distractor_speed"]), float(values["distractor_radius"]))
+    distractors.validate()
+    point_noise_px = float(values["point_noise_px"])
+    if not (np.isfinite(point_noise_px) and point_noise_px >= 0.0):
+        raise ValueError("point_noise_px must be finite and >= 0")
+    focal = float(values["camera_info_error.focal"])
+    if not (np.isfinite(focal) and focal > -1.0):
+        raise ValueError(f"camera_info_error.focal must be > -1 (a positive published focal length), got {focal}")
+    principal_point = finite_vector(values["camera_info_error.principal_point"], 2, "camera_info_error.principal_point")
     return WorldConfig(
         robot=values["robot"],
-        f_M_c=hand_eye(values),
+        f_M_c=f_M_c,
         intrinsics=intrinsics,
         target=TargetModel.from_parameters(values["target.points"], values["target.led_radii"]),
         w_M_o=w_M_o,
@@ -122,6 +158,13 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         noise_stddev=float(values["noise_stddev"]),
         seed=int(values["seed"]),
         supersampling=int(values["camera.supersampling"]),
+        target_motion=TargetMotion.from_parameters(
+            values["target.motion"], values["target.speed"], values["target.direction"], values["target.radius"],
+            values["target.amplitude"], values["target.frequency"],
+        ),
+        distractors=distractors,
+        point_noise_px=point_noise_px,
+        published_intrinsics=published_intrinsics(intrinsics, focal, principal_point),
     )
 
 
@@ -153,8 +196,9 @@ class SimNode(GuardedNode):
         self.world = World(world_config(self.values), self.scenario)
         self.period_ns = round(1e9 / self.values["rate_hz"])
         self.lockstep = bool(self.values["lockstep"])
-        # the intrinsics are read-only: the message is built once, its stamp set per frame
-        self.info = camera_info(self.world.config.intrinsics, stamp_of(0))
+        # the intrinsics are read-only: the message is built once, its stamp set per frame; it
+        # tells the published intrinsics (camera_info_error.*), the image has the true ones
+        self.info = camera_info(self.world.config.published_intrinsics or self.world.config.intrinsics, stamp_of(0))
         self.schedule = schedule.Lockstep(self.lockstep)
         # relative names in the node's namespace, as its topics; a bad entry is refused at start
         self.readers = schedule.parse_readers(self.values["startup_readers"], self.get_namespace())

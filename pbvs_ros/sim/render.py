@@ -19,8 +19,20 @@ pixel grid: the image is anti-aliased like a camera's, and a frame costs a few s
 instead of one full one. Windows cover the LED's whole bounding box, so the frame equals a full
 render of the same scene; where windows overlap they hold the same pixels (same grid), and the
 maximum composes them.
+
+Clutter, off by default (the sim's `distractors`, `point_noise_px`):
+- Distractors: bright spots (reflections) drawn into the radiance after the LEDs, composed by the
+  maximum like them: discs of `radius` px at full radiance, anti-aliased by the same supersampling.
+  Their centres (`distractor_centres`) come from generators of their own, keyed by the seed and
+  DISTRACTOR_STREAM, never from the pixel noise's (`numpy.random.default_rng(seed)`), so the noise
+  of a frame is the same with or without them.
+- LED jitter (`led_jitter`, `jittered_centres`): each LED sphere is moved laterally in the camera frame by
+  (sigma z / fx, sigma z / fy) times a standard normal pair before the render, so its blob's
+  barycenter moves by about N(0, sigma^2) px per coordinate: the image noise of a real detector.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet
@@ -36,6 +48,11 @@ WINDOW_MARGIN = 2  # pixels around each LED's projected bounding box
 GL_M_C = np.diag([1.0, -1.0, -1.0, 1.0])
 # the 8 corners of the cube [-1, 1]^3, (8, 3): scaled by an LED's radius, they bound its sphere
 UNIT_CUBE_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+DISTRACTOR_MOTIONS = ("static", "random", "moving")
+# keys of the clutter's generators, numpy.random.default_rng([seed, STREAM, ...]): streams independent
+# of the pixel noise's default_rng(seed) and of each other
+DISTRACTOR_STREAM = 1
+JITTER_STREAM = 2
 
 
 def opengl_projection(intrinsics: CameraIntrinsics, near: float = NEAR, far: float = FAR) -> np.ndarray:
@@ -163,12 +180,22 @@ class LedScene:
         """Radiance (H, W) in [0, 1] of one point-sampled full-frame render (no anti-aliasing)."""
         return self._render(self.intrinsics, column_major(opengl_view(w_M_c)))
 
-    def render(self, w_M_c: np.ndarray) -> np.ndarray:
-        """Radiance (H, W) in [0, 1] seen by the camera at w_M_c (4, 4): LED windows, anti-aliased."""
+    def render(self, w_M_c: np.ndarray, image_offsets: np.ndarray | None = None) -> np.ndarray:
+        """Radiance (H, W) in [0, 1] seen by the camera at w_M_c (4, 4): LED windows, anti-aliased.
+
+        `image_offsets` (N, 2) [px]: each LED's image moved by about that much (`jittered_centres`).
+        """
         K, s = self.intrinsics, self.supersampling
         image = np.zeros((K.height, K.width), np.float32)
         c_M_o = se3.inverse(w_M_c) @ self.w_M_o
         c_points = self.model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
+        if image_offsets is not None:
+            c_points = jittered_centres(K, c_points, image_offsets)
+            for led, c_p in zip(self._leds, c_points):
+                pybullet.resetBasePositionAndOrientation(
+                    led, [float(v) for v in w_M_c[:3, :3] @ c_p + w_M_c[:3, 3]], [0.0, 0.0, 0.0, 1.0],
+                    physicsClientId=self._client,
+                )
         view = column_major(opengl_view(w_M_c))  # once per frame, not per LED window
         for c_p, radius in zip(c_points, self.model.led_radii):
             box = led_window(K, c_p, float(radius))
@@ -178,7 +205,91 @@ class LedScene:
             fine = self._render(window_intrinsics(K, u0, v0, u1 - u0, v1 - v0, s), view)
             coarse = fine.reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))
             np.maximum(image[v0:v1, u0:u1], coarse, out=image[v0:v1, u0:u1])
+        if image_offsets is not None:
+            self.set_target_pose(self.w_M_o)  # the LEDs back where the target holds them
         return image
+
+
+def jittered_centres(intrinsics: CameraIntrinsics, c_points: np.ndarray, image_offsets: np.ndarray) -> np.ndarray:
+    """LED centres (N, 3) in the camera frame moved laterally so that they project (du, dv) px farther.
+
+    A point at depth z moved by (du z / fx, dv z / fy, 0) projects exactly (du, dv) further.
+    """
+    c_points = np.array(c_points, float)
+    offsets = np.asarray(image_offsets, float).reshape(-1, 2)
+    c_points[:, 0] += offsets[:, 0] * c_points[:, 2] / intrinsics.fx
+    c_points[:, 1] += offsets[:, 1] * c_points[:, 2] / intrinsics.fy
+    return c_points
+
+
+def led_jitter(seed: int, frame: int, count: int, sigma_px: float) -> np.ndarray:
+    """The image offsets (count, 2) [px] of frame `frame`'s LEDs: N(0, sigma_px^2) each, from default_rng([seed, JITTER_STREAM, frame])."""
+    return sigma_px * np.random.default_rng([seed, JITTER_STREAM, frame]).standard_normal((count, 2))
+
+
+@dataclass(frozen=True)
+class Distractors:
+    """Bright spots in the image (the sim's distractors, distractor_motion, _speed, _radius)."""
+
+    count: int = 0
+    motion: str = "static"  # one of DISTRACTOR_MOTIONS
+    speed: float = 1.0  # [px/frame], moving
+    radius: float = 3.0  # [px]
+
+    def validate(self) -> None:
+        if self.count < 0:
+            raise ValueError("distractors must be >= 0")
+        if self.motion not in DISTRACTOR_MOTIONS:
+            raise ValueError(f"distractor_motion must be one of {', '.join(DISTRACTOR_MOTIONS)}, got {self.motion!r}")
+        if not (np.isfinite(self.speed) and self.speed >= 0.0):
+            raise ValueError("distractor_speed must be finite and >= 0")
+        if not (np.isfinite(self.radius) and self.radius > 0.0):
+            raise ValueError("distractor_radius must be finite and > 0")
+
+
+def wrap_pixels(uv: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Pixel coordinates (N, 2) wrapped into the image, [-1/2, W - 1/2) x [-1/2, H - 1/2)."""
+    size = np.array([width, height], float)
+    return np.mod(np.asarray(uv, float) + 0.5, size) - 0.5
+
+
+def distractor_centres(distractors: Distractors, seed: int, frame: int, width: int, height: int) -> np.ndarray:
+    """The spot centres (N, 2) [px] of frame `frame`, a pure function of (seed, frame).
+
+    static: uniform over the image, drawn once from default_rng([seed, DISTRACTOR_STREAM]);
+    random: the same drawing from default_rng([seed, DISTRACTOR_STREAM, frame]), anew every frame;
+    moving: the static ones at frame 0, each then drifting `speed` px per frame along an angle
+    drawn uniformly in [0, 2 pi) from the same generator after the positions, wrapping around.
+    """
+    key = [seed, DISTRACTOR_STREAM, frame] if distractors.motion == "random" else [seed, DISTRACTOR_STREAM]
+    rng = np.random.default_rng(key)
+    size = np.array([width, height], float)
+    start = rng.uniform(0.0, 1.0, (distractors.count, 2)) * size - 0.5
+    if distractors.motion != "moving":
+        return start
+    angle = rng.uniform(0.0, 2.0 * np.pi, distractors.count)
+    drift = distractors.speed * frame * np.column_stack([np.cos(angle), np.sin(angle)])
+    return wrap_pixels(start + drift, width, height)
+
+
+def draw_spots(image: np.ndarray, centres: np.ndarray, radius: float, supersampling: int) -> None:
+    """Compose discs of full radiance, `radius` px, at `centres` (N, 2) into `image` (H, W) by the maximum.
+
+    Each pixel takes the fraction of its `supersampling`^2 sub-pixel centres inside the disc
+    (the box filter of the LED windows), so a spot's barycenter is its centre.
+    """
+    height, width = image.shape
+    offsets = (np.arange(supersampling) + 0.5) / supersampling - 0.5
+    for u, v in np.asarray(centres, float).reshape(-1, 2):
+        u0, v0 = max(int(np.floor(u - radius)) - 1, 0), max(int(np.floor(v - radius)) - 1, 0)
+        u1, v1 = min(int(np.ceil(u + radius)) + 2, width), min(int(np.ceil(v + radius)) + 2, height)
+        if u0 >= u1 or v0 >= v1:
+            continue
+        us = (np.arange(u0, u1)[:, None] + offsets).reshape(-1) - u
+        vs = (np.arange(v0, v1)[:, None] + offsets).reshape(-1) - v
+        inside = vs[:, None] ** 2 + us[None, :] ** 2 <= radius * radius
+        coverage = inside.reshape(v1 - v0, supersampling, u1 - u0, supersampling).mean(axis=(1, 3), dtype=np.float32)
+        np.maximum(image[v0:v1, u0:u1], coverage, out=image[v0:v1, u0:u1])
 
 
 def expose(radiance: np.ndarray, noise_stddev: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:

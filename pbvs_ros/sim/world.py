@@ -4,6 +4,10 @@ Time advances only in `step_frame`: one camera period of `substeps` physics subs
 25 Hz = 250 Hz). Frame k is exposed at t_k = k / rate_hz; its image and ground truth are those of
 the state at t_k. The command in force at each substep is the latest one, unless it is older than
 `command_timeout` (sim time), in which case the robot stops.
+
+The target moves as `target_motion` says (pbvs_ros.sim.target_motion): w_M_o is that of t_k at
+frame k, in the render and the ground truth alike. `distractors` and `point_noise_px` clutter the
+image (pbvs_ros.sim.render), from generators of their own keyed by `seed` and the frame number.
 """
 from __future__ import annotations
 
@@ -17,8 +21,9 @@ from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
-from pbvs_ros.sim.render import LedScene, expose
+from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter
 from pbvs_ros.sim.robot import Command, SimulatedRobot
+from pbvs_ros.sim.target_motion import TargetMotion, target_pose
 
 # The largest command component the sim takes, in m/s and rad/s: a hundred times any catalogue
 # robot's joint limits (at most 2.5), so no real command is refused, while 1e308 is refused before
@@ -43,6 +48,11 @@ class WorldConfig:
     noise_stddev: float = 0.0
     seed: int = 0
     supersampling: int = 4
+    # what the camera sees beyond the still target (issue 12), all off by default
+    target_motion: TargetMotion = field(default_factory=TargetMotion)
+    distractors: Distractors = field(default_factory=Distractors)
+    point_noise_px: float = 0.0  # LED image jitter [px], standard deviation per coordinate
+    published_intrinsics: CameraIntrinsics | None = None  # /camera/camera_info's; None: the true ones
 
 
 def initial_placement(model: RobotModel, c_M_o: np.ndarray, w_M_o: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -79,11 +89,11 @@ class World:
         check_physics_rate(config.rate_hz, config.substeps)
         self.config = config
         self.model = RobotModel(config.robot, config.f_M_c)
-        self.w_M_o, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
+        self.w_M_o0, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
         self._client = pybullet.connect(pybullet.DIRECT)
         self.robot = SimulatedRobot(self.model, q0, self._client)
         self.scene = LedScene(config.target, config.intrinsics, config.supersampling)
-        self.scene.set_target_pose(self.w_M_o)
+        self.scene.set_target_pose(self.w_M_o0)
         self.period = 1.0 / config.rate_hz
         self.frame = 0
         self.command: Command | None = None
@@ -104,6 +114,11 @@ class World:
     def joint_names(self) -> list[str]:
         return self.robot.joint_names
 
+    @property
+    def w_M_o(self) -> np.ndarray:
+        """The target pose in the world now, w_M_o(t_k) (4, 4): w_M_o0 moved by `target_motion`."""
+        return target_pose(self.config.target_motion, self.w_M_o0, self.time)
+
     def w_M_c(self) -> np.ndarray:
         return self.robot.w_M_c()
 
@@ -113,8 +128,17 @@ class World:
 
     def render(self) -> np.ndarray:
         """The mono8 image (H, W) of the current frame (noise drawn from the seeded generator)."""
-        radiance = self.scene.render(self.robot.w_M_c())
-        return expose(radiance, self.config.noise_stddev, self._rng)
+        config, K = self.config, self.config.intrinsics
+        if config.target_motion.motion != "none":
+            self.scene.set_target_pose(self.w_M_o)
+        jitter = None
+        if config.point_noise_px > 0.0:
+            jitter = led_jitter(config.seed, self.frame, len(config.target.points), config.point_noise_px)
+        radiance = self.scene.render(self.robot.w_M_c(), jitter)
+        if config.distractors.count:
+            centres = distractor_centres(config.distractors, config.seed, self.frame, K.width, K.height)
+            draw_spots(radiance, centres, config.distractors.radius, config.supersampling)
+        return expose(radiance, config.noise_stddev, self._rng)
 
     def command_joint_velocities(self, qdot: np.ndarray) -> None:
         """Joint velocities (N,) in joint_names order from now on; ValueError (robot stops) if invalid or beyond COMMAND_BOUND."""
