@@ -434,3 +434,21 @@ def test_sim_node_hand_eye_error_moves_the_true_camera_the_nominal_model_mispred
         nominal_view = se3.inverse(nominal.forward(q[k])) @ nominal.forward(q[0]) @ c_M_o[0]
         mispredicted = max(mispredicted, se3.pose_error(c_M_o[k], nominal_view)[0])
     assert mispredicted > 1e-3  # the nominal mount predicts the view wrongly by more than a millimetre
+
+
+@pytest.mark.dds
+def test_sim_node_images_carry_the_clutter_of_its_parameters_frame_by_frame(tmp_path):
+    params = {"lockstep": False, "max_frames": 12, "distractors": 6, "distractor_motion": "moving",
+              "distractor_speed": 5.0, "point_noise_px": 0.5, "noise_stddev": 2.0, "seed": 4}
+    with listening(name="clutter_listener") as listener:
+        listener.subscribe(names.IMAGE, Image, RELIABLE)
+        with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
+            listener.wait_for_count(names.IMAGE, 12, timeout=30.0)
+            process.wait(30.0)
+        images = listener.received(names.IMAGE)
+    assert len(images) == 12
+    # the node's frames are those of the pure world built from the same parameter values
+    expected = render_frames(sim_node.world_config(node_values(**params)), 12)
+    for image, pixels in zip(images, expected):
+        assert np.array_equal(as_array(image), pixels)
+    assert len(blob_centres(pixels)) >= 8  # the spots are there (two may merge with others or an LED)

@@ -9,6 +9,11 @@ KEEP_LAST 10, VOLATILE: a recorder loses nothing in lockstep, and best-effort su
 (sensor-data QoS) still match. The command subscriptions are RELIABLE, depth 10: publish commands
 with the default (reliable) QoS.
 
+Calibration errors (docs/design.md, "What the simulated camera sees"): /camera/camera_info
+publishes the intrinsics off by `camera_info_error.*` while the image is rendered with the true
+`camera.*`; with `hand_eye_error.*` the camera is truly mounted at hand_eye @ pose(error), and the
+images, the truth and /cmd_twist's camera_optical_frame are those of that true camera.
+
 Executes /cmd_twist (camera twist in camera_optical_frame) and /joint_velocity_controller/commands
 (joint velocities in /joint_states order); a bad command (a wrong length or frame, a non-finite
 value, or one beyond sim.world.COMMAND_BOUND) is refused with a warning and the robot holds still;
