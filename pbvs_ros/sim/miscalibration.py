@@ -29,4 +29,5 @@ def published_intrinsics(true: CameraIntrinsics, focal: float, principal_point: 
 
 def true_hand_eye(f_M_c_nominal: np.ndarray, translation: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """f_M_c_true = f_M_c_nominal @ pose(translation [m], rotation vector [rad]), (4, 4)."""
-    return np.asarray(f_M_c_nominal, float) @ se3.transform(se3.so3_exp(np.asarray(rotation, float)), np.asarray(translation, float))
+    error = se3.transform(se3.so3_exp(np.asarray(rotation, float)), np.asarray(translation, float))
+    return np.asarray(f_M_c_nominal, float) @ error

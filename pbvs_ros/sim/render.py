@@ -26,9 +26,9 @@ Clutter, off by default (the sim's `distractors`, `point_noise_px`):
   Their centres (`distractor_centres`) come from generators of their own, keyed by the seed and
   DISTRACTOR_STREAM, never from the pixel noise's (`numpy.random.default_rng(seed)`), so the noise
   of a frame is the same with or without them.
-- LED jitter (`led_jitter`, `jittered_centres`): each LED sphere is moved laterally in the camera frame by
-  (sigma z / fx, sigma z / fy) times a standard normal pair before the render, so its blob's
-  barycenter moves by about N(0, sigma^2) px per coordinate: the image noise of a real detector.
+- LED jitter (`led_jitter`, `jittered_centres`): each LED sphere is moved laterally in the camera
+  frame by (sigma z / fx, sigma z / fy) times a standard normal pair before the render, so its
+  blob's barycenter moves by about N(0, sigma^2) px per coordinate: a real detector's image noise.
 """
 from __future__ import annotations
 
@@ -223,7 +223,10 @@ def jittered_centres(intrinsics: CameraIntrinsics, c_points: np.ndarray, image_o
 
 
 def led_jitter(seed: int, frame: int, count: int, sigma_px: float) -> np.ndarray:
-    """The image offsets (count, 2) [px] of frame `frame`'s LEDs: N(0, sigma_px^2) each, from default_rng([seed, JITTER_STREAM, frame])."""
+    """The image offsets (count, 2) [px] of frame `frame`'s LEDs, N(0, sigma_px^2) each.
+
+    Drawn from default_rng([seed, JITTER_STREAM, frame]): a pure function of the seed and frame.
+    """
     return sigma_px * np.random.default_rng([seed, JITTER_STREAM, frame]).standard_normal((count, 2))
 
 
