@@ -12,6 +12,9 @@ comes into force at the step from t_{k+d} to t_{k+d+1}; until then the previous 
 at first: the robot stands still for the first d frames). Its `command_timeout` counts from when
 it comes into force, so a source that has died stops the robot command_timeout + d periods after
 its last command. stop() and a refused command stop the robot at once and empty the queue.
+The target moves as `target_motion` says (pbvs_ros.sim.target_motion): w_M_o is that of t_k at
+frame k, in the render and the ground truth alike. `distractors` and `point_noise_px` clutter the
+image (pbvs_ros.sim.render), from generators of their own keyed by `seed` and the frame number.
 """
 from __future__ import annotations
 
@@ -25,8 +28,9 @@ from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
-from pbvs_ros.sim.render import LedScene, expose
+from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter
 from pbvs_ros.sim.robot import Command, SimulatedRobot
+from pbvs_ros.sim.target_motion import TargetMotion, target_pose
 
 # The largest command component the sim takes, in m/s and rad/s: a hundred times any catalogue
 # robot's joint limits (at most 2.5), so no real command is refused, while 1e308 is refused before
@@ -56,6 +60,11 @@ class WorldConfig:
     robot_dynamics: str = "kinematic"
     max_acceleration: tuple[float, ...] = ()
     command_delay_frames: int = 0
+    # what the camera sees beyond the still target (issue 12), all off by default
+    target_motion: TargetMotion = field(default_factory=TargetMotion)
+    distractors: Distractors = field(default_factory=Distractors)
+    point_noise_px: float = 0.0  # LED image jitter [px], standard deviation per coordinate
+    published_intrinsics: CameraIntrinsics | None = None  # /camera/camera_info's; None: the true ones
 
 
 def initial_placement(model: RobotModel, c_M_o: np.ndarray, w_M_o: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -92,13 +101,13 @@ class World:
         check_physics_rate(config.rate_hz, config.substeps)
         self.config = config
         self.model = RobotModel(config.robot, config.f_M_c)
-        self.w_M_o, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
+        self.w_M_o0, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
         self._client = pybullet.connect(pybullet.DIRECT)
         if config.command_delay_frames < 0:
             raise ValueError(f"command_delay_frames must be >= 0, got {config.command_delay_frames}")
         self.robot = SimulatedRobot(self.model, q0, self._client, config.robot_dynamics, config.max_acceleration)
         self.scene = LedScene(config.target, config.intrinsics, config.supersampling)
-        self.scene.set_target_pose(self.w_M_o)
+        self.scene.set_target_pose(self.w_M_o0)
         self.period = 1.0 / config.rate_hz
         self.frame = 0
         self.command: Command | None = None  # the command in force
@@ -120,6 +129,11 @@ class World:
     def joint_names(self) -> list[str]:
         return self.robot.joint_names
 
+    @property
+    def w_M_o(self) -> np.ndarray:
+        """The target pose in the world now, w_M_o(t_k) (4, 4): w_M_o0 moved by `target_motion`."""
+        return target_pose(self.config.target_motion, self.w_M_o0, self.time)
+
     def w_M_c(self) -> np.ndarray:
         return self.robot.w_M_c()
 
@@ -129,8 +143,17 @@ class World:
 
     def render(self) -> np.ndarray:
         """The mono8 image (H, W) of the current frame (noise drawn from the seeded generator)."""
-        radiance = self.scene.render(self.robot.w_M_c())
-        return expose(radiance, self.config.noise_stddev, self._rng)
+        config, K = self.config, self.config.intrinsics
+        if config.target_motion.motion != "none":
+            self.scene.set_target_pose(self.w_M_o)
+        jitter = None
+        if config.point_noise_px > 0.0:
+            jitter = led_jitter(config.seed, self.frame, len(config.target.points), config.point_noise_px)
+        radiance = self.scene.render(self.robot.w_M_c(), jitter)
+        if config.distractors.count:
+            centres = distractor_centres(config.distractors, config.seed, self.frame, K.width, K.height)
+            draw_spots(radiance, centres, config.distractors.radius, config.supersampling)
+        return expose(radiance, config.noise_stddev, self._rng)
 
     def command_joint_velocities(self, qdot: np.ndarray) -> None:
         """Joint velocities (N,) in joint_names order; ValueError (robot stops) if invalid or beyond COMMAND_BOUND.
