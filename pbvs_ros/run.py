@@ -22,6 +22,7 @@ from pbvs_ros.control import se3
 from pbvs_ros.stopping import StopSignals
 
 EXIT_CONVERGED, EXIT_NODE_DIED, EXIT_NOT_CONVERGED = exit_status.OK, exit_status.FAILURE, exit_status.NOT_CONVERGED
+HOLD_FRAMES = 5  # frames in a row within tolerance that make a run converged
 RECORDER_TIMEOUT = 30.0  # [s, wall] longest wait for the recorder's subscriptions before the sim starts
 
 
@@ -31,12 +32,19 @@ def warn_on_stderr(text: str) -> None:
 
 
 class Progress:
-    """Ground-truth bookkeeping of one run: the true poses, errors, camera speeds between frames."""
+    """Ground-truth bookkeeping of one run: the true poses, errors, camera speeds between frames.
 
-    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float) -> None:
+    Converged: `hold` frames in a row within tolerance, counted from the first of them, so that a
+    loop oscillating through the goal (a delayed plant, lambda beyond its monotone bound) is not
+    called converged on the frame it passes by.
+    """
+
+    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float, hold: int = HOLD_FRAMES) -> None:
         self.cd_M_o = cd_M_o
         self.tolerances = (translation_tolerance, rotation_tolerance)
-        self.converged_at: int | None = None
+        self.hold = hold
+        self.within_since: int | None = None  # the first frame of the current run of frames within tolerance
+        self.converged_at: int | None = None  # that frame, once `hold` frames in a row were within tolerance
         self.errors = (float("nan"), float("nan"))
         self.max_linear = 0.0
         self.max_angular = 0.0
@@ -54,9 +62,13 @@ class Progress:
             self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
             self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
         self.errors = se3.pose_error(c_M_o, self.cd_M_o)
-        if self.converged_at is None and self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
-            self.converged_at = self.frames
+        if self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
+            self.within_since = self.frames if self.within_since is None else self.within_since
+        else:
+            self.within_since = None
         self.history.append((stamp, c_M_o))
+        if self.converged_at is None and self.within_since is not None and self.frames - self.within_since >= self.hold:
+            self.converged_at = self.within_since
 
 
 class GraphRun:
