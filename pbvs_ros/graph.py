@@ -138,6 +138,9 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
             recorder = f"; {RECORDER_NODE} only with a recording (--record)" if node == RECORDER_NODE else ""
             raise ValueError(f"unknown node {node!r} in an override: the run has {', '.join(params)}{recorder}")
         params[node].update(values)
+    # the controller is told the plant's delay that the run gives the sim, unless told otherwise
+    if "command_delay_frames" in params["sim"]:
+        params["controller"].setdefault("command_delay_frames", params["sim"]["command_delay_frames"])
     return params
 
 

@@ -38,7 +38,8 @@ def test_one_frame_of_delay_shrinks_the_screw_interval_to_the_closed_form_bound(
     bound = delay.stability_bound(1)
     assert bound == pytest.approx(1.0, abs=1e-12)  # 2 sin(pi / 6)
     assert (spectral_radius(lam, 1) < 1.0) == (lam < bound)  # numpy's roots put lam on the same side
-    run = spec("screw", sim={"command_delay_frames": 1}, controller={"command_delay_frames": 1, "screw.lambda": lam})
+    # the run tells the controller the sim's delay (graph.node_parameters): the status shows its bound
+    run = spec("screw", sim={"command_delay_frames": 1}, controller={"screw.lambda": lam})
     # beyond the bound the error can pass through the goal on its way: no stop at the goal there
     history, observer = following.run_frames(run, tmp_path, frames=200, goal=goal() if lam < bound else None)
     result = following.figures(history, goal())

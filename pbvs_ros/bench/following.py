@@ -80,7 +80,7 @@ def conditions(theta_x_deg: float) -> list[Condition]:
     return [
         Condition("kinematic"),
         Condition("dynamic", {"sim": {"robot_dynamics": "dynamic"}}),
-        Condition("delay 1 frame", {"sim": {"command_delay_frames": 1}, "controller": {"command_delay_frames": 1}}),
+        Condition("delay 1 frame", {"sim": {"command_delay_frames": 1}}),  # the run tells the controller
         Condition("focal +5%", {"sim": focal}, frames=200),
         Condition("focal +5%, taught", {"sim": focal}, frames=200, taught=True),
         Condition("hand-eye error, joint output", {"sim": hand_eye}, output="joint_velocity", frames=200),
