@@ -7,6 +7,7 @@ kinematic closed form of a delayed command sequence.
 import dataclasses
 import time
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import numpy as np
 import pybullet
@@ -15,12 +16,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import names, scenario
+from pbvs_ros.nodes._start_checks import check_run_parameters
 from pbvs_ros.control import se3
 from pbvs_ros.robot.urdf import robot_spec
 from pbvs_ros.sim.robot import Command
 from pbvs_ros.sim.world import World, WorldConfig
 
 PAPER = scenario.load("paper-exp")
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "pbvs.yaml"
 G = 9.81
 PERIOD = 0.04  # the default 25 Hz
 H = PERIOD / 10  # the default 10 substeps
@@ -201,6 +204,31 @@ def test_max_acceleration_of_the_wrong_length_or_negative_is_refused():
         World(WorldConfig(max_acceleration=(1.0, 2.0)), PAPER)
     with pytest.raises(ValueError, match=">= 0"):
         World(WorldConfig(max_acceleration=(1.0, -2.0, 0, 0, 0, 0)), PAPER)
+
+
+@pytest.mark.parametrize("robot, limits, why", [
+    ("cartesian6", [1.0, 2.0], "expected 6 values"),
+    ("cartesian6", [1.0, -2.0, 0.0, 0.0, 0.0, 0.0], ">= 0"),
+    ("panda", [1.0] * 6, "expected 7 values"),
+])
+def test_max_acceleration_refused_by_the_pre_start_check_as_by_the_node(robot, limits, why):
+    # `pbvs launch -p sim.max_acceleration:=...` must refuse what the sim refuses at start, not start
+    # a graph whose sim exits at once
+    with pytest.raises(ValueError, match=f"sim: max_acceleration: .*{why}"):
+        check_run_parameters({"sim": {"robot": robot, "max_acceleration": limits}}, str(CONFIG))
+
+
+def test_a_refused_world_leaves_no_pybullet_client_connected():
+    before = connected_clients()
+    for config in (WorldConfig(max_acceleration=(1.0,)), WorldConfig(command_delay_frames=-1),
+                   WorldConfig(robot_dynamics="rigid")):
+        with pytest.raises(ValueError):
+            World(config, PAPER)
+    assert connected_clients() == before
+
+
+def connected_clients() -> list[int]:
+    return [client for client in range(1024) if pybullet.isConnected(client)]
 
 
 def test_without_acceleration_limits_the_kinematic_robot_is_unchanged():

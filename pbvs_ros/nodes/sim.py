@@ -74,7 +74,7 @@ from pbvs_ros.sim.robot import DYNAMICS
 from pbvs_ros.sim.miscalibration import published_intrinsics, true_hand_eye
 from pbvs_ros.sim.render import DISTRACTOR_MOTIONS, Distractors
 from pbvs_ros.sim.target_motion import MOTIONS, TargetMotion
-from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate
+from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_plant
 
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
@@ -161,7 +161,7 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
     if not (np.isfinite(focal) and focal > -1.0):
         raise ValueError(f"camera_info_error.focal must be > -1 (a positive published focal length), got {focal}")
     principal_point = finite_vector(values["camera_info_error.principal_point"], 2, "camera_info_error.principal_point")
-    return WorldConfig(
+    config = WorldConfig(
         robot=values["robot"],
         f_M_c=f_M_c,
         intrinsics=intrinsics,
@@ -184,6 +184,8 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         point_noise_px=point_noise_px,
         published_intrinsics=published_intrinsics(intrinsics, focal, principal_point),
     )
+    check_plant(config, RobotModel(values["robot"]).dof)  # as World does: pbvs launch's pre-start check too
+    return config
 
 
 def stamp_of(nanoseconds: int) -> Time:

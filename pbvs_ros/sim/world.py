@@ -29,7 +29,7 @@ from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
 from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter
-from pbvs_ros.sim.robot import Command, SimulatedRobot
+from pbvs_ros.sim.robot import DYNAMICS, Command, SimulatedRobot, acceleration_limits
 from pbvs_ros.sim.target_motion import TargetMotion, target_pose
 
 # The largest command component the sim takes, in m/s and rad/s: a hundred times any catalogue
@@ -94,6 +94,16 @@ def check_physics_rate(rate_hz: float, substeps: int) -> None:
         raise ValueError(f"physics at {rate_hz * substeps:g} Hz: need rate_hz * substeps >= {MIN_PHYSICS_RATE_HZ:g}")
 
 
+def check_plant(config: WorldConfig, dof: int) -> None:
+    """ValueError with the reason unless robot_dynamics, max_acceleration (dof values or none) and
+    command_delay_frames make a plant: the node's start and `pbvs launch`'s pre-start check alike."""
+    if config.robot_dynamics not in DYNAMICS:
+        raise ValueError(f"robot_dynamics must be one of {DYNAMICS}, got {config.robot_dynamics!r}")
+    acceleration_limits(config.max_acceleration, dof)
+    if config.command_delay_frames < 0:
+        raise ValueError(f"command_delay_frames must be >= 0, got {config.command_delay_frames}")
+
+
 class World:
     """The robot, its camera and the target, advanced frame by frame in sim time."""
 
@@ -102,9 +112,8 @@ class World:
         self.config = config
         self.model = RobotModel(config.robot, config.f_M_c)
         self.w_M_o0, q0 = initial_placement(self.model, scenario.c_M_o, config.w_M_o)
+        check_plant(config, self.model.dof)  # before connecting: a refused world leaves no client behind
         self._client = pybullet.connect(pybullet.DIRECT)
-        if config.command_delay_frames < 0:
-            raise ValueError(f"command_delay_frames must be >= 0, got {config.command_delay_frames}")
         self.robot = SimulatedRobot(self.model, q0, self._client, config.robot_dynamics, config.max_acceleration)
         self.scene = LedScene(config.target, config.intrinsics, config.supersampling)
         self.scene.set_target_pose(self.w_M_o0)
