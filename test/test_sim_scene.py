@@ -139,6 +139,20 @@ def test_direction_is_normalised_by_the_node():
     assert np.allclose(config.target_motion.direction, [0.0, 0.6, 0.8])
 
 
+@pytest.mark.parametrize("direction, unit", [
+    ([1e200, 1e200, 1e200], [3 ** -0.5] * 3),  # its squared norm overflows
+    ([0.0, 0.0, 1e-300], [0.0, 0.0, 1.0]),  # its squared norm underflows: not a zero vector
+    ([0.0, -3e-170, 4e-170], [0.0, -0.6, 0.8]),
+])
+def test_direction_of_any_finite_scale_is_normalised_not_lost(direction, unit):
+    assert np.allclose(motion(motion="linear", speed=0.05, direction=direction).direction, unit, rtol=1e-15)
+    # the circle is the one of the unit normal: at speed, radius from its centre
+    m = motion(motion="circle", speed=0.05, radius=0.1, direction=direction)
+    centre = W_M_O0[:3, 3] - 0.1 * circle_frame(np.array(unit))[0]
+    assert np.allclose(np.linalg.norm(positions(m, [0.0, 1.0, 2.5]) - centre, axis=1), 0.1, atol=1e-12)
+    assert finite_difference_speed(m, 1.0) == pytest.approx(0.05, rel=1e-6)
+
+
 def test_world_target_render_and_truth_follow_the_motion_frame_by_frame():
     m = motion(motion="circle", speed=0.05, radius=0.1, direction=[0.0, 0.0, 1.0])
     world = World(WorldConfig(target_motion=m), PAPER)

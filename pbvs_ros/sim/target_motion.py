@@ -41,10 +41,11 @@ class TargetMotion:
         d = np.asarray(direction, float).reshape(-1)
         if d.shape != (3,) or not np.all(np.isfinite(d)):
             raise ValueError(f"target.direction must be 3 finite numbers, got {list(d)}")
-        norm = float(np.linalg.norm(d))
-        if norm < 1e-12:
+        scale = float(np.max(np.abs(d)))
+        if scale == 0.0:
             raise ValueError("target.direction must not be the zero vector")
-        result = cls(str(motion), float(speed), d / norm, float(radius), float(amplitude), float(frequency))
+        d = d / scale  # largest component 1: its norm neither overflows (1e200) nor underflows (1e-300)
+        result = cls(str(motion), float(speed), d / np.linalg.norm(d), float(radius), float(amplitude), float(frequency))
         result.validate()
         return result
 
