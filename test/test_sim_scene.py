@@ -222,6 +222,17 @@ def test_hand_eye_error_mounts_the_camera_at_nominal_composed_with_the_error(use
         world.close()
 
 
+@pytest.mark.parametrize("overrides, named", [
+    ({"hand_eye_error.rotation": [1e300, 0.0, 0.0]}, "hand_eye_error.rotation"),
+    ({"hand_eye_error.rotation": [1e200, 1e200, 0.0]}, "hand_eye_error.rotation"),
+    ({"hand_eye.use_default": False, "hand_eye.rotation": [0.0, -1e300, 0.0]}, "hand_eye.rotation"),
+])
+def test_a_finite_rotation_vector_too_large_for_a_rotation_is_refused_at_start(overrides, named):
+    # so3_exp overflows on it: the mount was NaN and the sim died in its first render with a traceback
+    with pytest.raises(ValueError, match=named):
+        sim_node.world_config(node_values(**overrides))
+
+
 # --- clutter -----------------------------------------------------------------------------------------
 
 

@@ -132,6 +132,13 @@ PARAMS = [
 ]
 
 
+def check_rotation(f_M_c: np.ndarray | None, name: str) -> None:
+    """ValueError naming `name` unless the mount f_M_c is finite: a finite rotation vector of a norm
+    beyond ~1e154 rad overflows the exponential into NaN (which the sim would render)."""
+    if f_M_c is not None and not np.all(np.isfinite(f_M_c)):
+        raise ValueError(f"{name}: a rotation vector too large to make a rotation (give its angle within [0, pi])")
+
+
 def world_config(values: dict[str, Any]) -> WorldConfig:
     """The WorldConfig of the node's parameter values; ValueError with the reason."""
     check_physics_rate(float(values["rate_hz"]), int(values["physics_substeps"]))
@@ -145,12 +152,16 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         w_M_o = se3.pose_from_signal(pose)  # x y z, rotation vector: the signal's layout
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
-    f_M_c = hand_eye(values)
+    with np.errstate(over="ignore", invalid="ignore"):  # a rotation vector too large for so3_exp: refused below
+        f_M_c = hand_eye(values)
+    check_rotation(f_M_c, "hand_eye.rotation")
     error_t = finite_vector(values["hand_eye_error.translation"], 3, "hand_eye_error.translation")
     error_r = finite_vector(values["hand_eye_error.rotation"], 3, "hand_eye_error.rotation")
     if np.any(error_t) or np.any(error_r):  # the true mount; the controller keeps the nominal hand_eye.*
         nominal = f_M_c if f_M_c is not None else RobotModel(values["robot"]).f_M_c
-        f_M_c = true_hand_eye(nominal, error_t, error_r)
+        with np.errstate(over="ignore", invalid="ignore"):
+            f_M_c = true_hand_eye(nominal, error_t, error_r)
+        check_rotation(f_M_c, "hand_eye_error.rotation")
     distractors = Distractors(int(values["distractors"]), values["distractor_motion"],
                               float(values["distractor_speed"]), float(values["distractor_radius"]))
     distractors.validate()
