@@ -5,6 +5,7 @@ rotations for the circle, the pinhole projection with the true K, forward kinema
 detector's blobs. The DDS tests run the sim node and read what it publishes.
 """
 import time
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
 from pbvs_ros.perception.leds import DetectorConfig, detect
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel
-from pbvs_ros.sim.render import Distractors, distractor_centres, led_jitter
+from pbvs_ros.sim.render import Distractors, distractor_centres, draw_spots, led_jitter
 from pbvs_ros.sim.target_motion import TargetMotion, circle_frame, target_pose
 from pbvs_ros.sim.world import World, WorldConfig
 from rosproc import listening, running_node
@@ -260,6 +261,42 @@ def test_static_distractors_appear_as_that_many_blobs_at_their_centres(count, se
         assert np.allclose(spot_areas, np.pi * 3.0**2, rtol=0.03)  # full radiance discs of radius 3 px
     finally:
         world.close()
+
+
+def brute_force_spot(height: int, width: int, centre, radius: float, s: int) -> np.ndarray:
+    """A disc's coverage (H, W) float32: the fraction of each pixel's s x s sub-pixel centres in it, over the whole image."""
+    offsets = (np.arange(s) + 0.5) / s - 0.5
+    us = (np.arange(width)[:, None] + offsets).reshape(-1) - centre[0]
+    vs = (np.arange(height)[:, None] + offsets).reshape(-1) - centre[1]
+    inside = vs[:, None] ** 2 + us[None, :] ** 2 <= radius * radius
+    return inside.reshape(height, s, width, s).mean(axis=(1, 3), dtype=np.float32)
+
+
+def test_spots_are_the_brute_force_coverage_composed_by_the_maximum():
+    rng = np.random.default_rng(7)
+    for s in (1, 2, 4, 5):
+        for radius in (0.3, 1.0, 2.5, 7.0, 40.0):
+            image = rng.uniform(0.0, 1.0, (60, 80)).astype(np.float32)
+            centres = rng.uniform([-10.0, -10.0], [90.0, 70.0], (6, 2))
+            expected = image.copy()
+            for centre in centres:
+                expected = np.maximum(expected, brute_force_spot(60, 80, centre, radius, s))
+            draw_spots(image, centres, radius, s)
+            assert np.array_equal(image, expected), (s, radius)
+
+
+def test_a_spot_covering_the_image_needs_no_supersampled_copy_of_it():
+    # distractor_radius 1000 px with camera.supersampling 8: the sub-pixel grid of a 640 x 480
+    # window is 20 M points, 160 MB per spot in float64 (and about 38 s a frame at 1024 spots with s = 4)
+    image = np.zeros((480, 640), np.float32)
+    tracemalloc.start()
+    try:
+        draw_spots(image, np.array([[320.0, 240.0]]), 1000.0, 8)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert np.all(image == 1.0)
+    assert peak < 16e6, f"{peak / 1e6:.0f} MB"
 
 
 def render_frames(config: WorldConfig, frames: int) -> list[np.ndarray]:

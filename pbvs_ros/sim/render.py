@@ -53,6 +53,8 @@ DISTRACTOR_MOTIONS = ("static", "random", "moving")
 # of the pixel noise's default_rng(seed) and of each other
 DISTRACTOR_STREAM = 1
 JITTER_STREAM = 2
+# a spot of at most this many sub-pixel samples is supersampled whole (draw_spots), a larger one at its rim only
+SMALL_SPOT_SAMPLES = 8192
 
 
 def opengl_projection(intrinsics: CameraIntrinsics, near: float = NEAR, far: float = FAR) -> np.ndarray:
@@ -279,20 +281,40 @@ def draw_spots(image: np.ndarray, centres: np.ndarray, radius: float, supersampl
     """Compose discs of full radiance, `radius` px, at `centres` (N, 2) into `image` (H, W) by the maximum.
 
     Each pixel takes the fraction of its `supersampling`^2 sub-pixel centres inside the disc
-    (the box filter of the LED windows), so a spot's barycenter is its centre.
+    (the box filter of the LED windows), so a spot's barycenter is its centre. Only the pixels
+    the rim crosses are supersampled: one whose farthest sub-pixel centre is inside is covered
+    (1), one whose nearest bound is outside is not touched, so a frame's cost and memory grow with
+    the rims, not with radius^2 supersampling^2 (a 1000 px spot at 16 would take 0.6 GB).
     """
     height, width = image.shape
     offsets = (np.arange(supersampling) + 0.5) / supersampling - 0.5
+    half = offsets[-1]  # the farthest sub-pixel centre from its pixel's centre, per axis [px]
+    r2 = radius * radius
     for u, v in np.asarray(centres, float).reshape(-1, 2):
         u0, v0 = max(int(np.floor(u - radius)) - 1, 0), max(int(np.floor(v - radius)) - 1, 0)
         u1, v1 = min(int(np.ceil(u + radius)) + 2, width), min(int(np.ceil(v + radius)) + 2, height)
         if u0 >= u1 or v0 >= v1:
             continue
-        us = (np.arange(u0, u1)[:, None] + offsets).reshape(-1) - u
-        vs = (np.arange(v0, v1)[:, None] + offsets).reshape(-1) - v
-        inside = vs[:, None] ** 2 + us[None, :] ** 2 <= radius * radius
-        coverage = inside.reshape(v1 - v0, supersampling, u1 - u0, supersampling).mean(axis=(1, 3), dtype=np.float32)
-        np.maximum(image[v0:v1, u0:u1], coverage, out=image[v0:v1, u0:u1])
+        pu, pv = np.arange(u0, u1), np.arange(v0, v1)
+        if pu.size * pv.size * supersampling**2 <= SMALL_SPOT_SAMPLES:  # few samples: all at once is quicker
+            us = (pu[:, None] + offsets).reshape(-1) - u
+            vs = (pv[:, None] + offsets).reshape(-1) - v
+            inside = vs[:, None] ** 2 + us[None, :] ** 2 <= r2
+            coverage = inside.reshape(v1 - v0, supersampling, u1 - u0, supersampling).mean(axis=(1, 3), dtype=np.float32)
+            np.maximum(image[v0:v1, u0:u1], coverage, out=image[v0:v1, u0:u1])
+            continue
+        du, dv = np.abs(pu - u), np.abs(pv - v)
+        # margins of 1e-9 r^2 keep a pixel at the rim (rounding) among the supersampled ones
+        covered = (dv[:, None] + half) ** 2 + (du[None, :] + half) ** 2 < r2 * (1.0 - 1e-9)
+        reached = np.maximum(dv - half, 0.0)[:, None] ** 2 + np.maximum(du - half, 0.0)[None, :] ** 2 <= r2 * (1.0 + 1e-9)
+        window = image[v0:v1, u0:u1]
+        window[covered] = np.maximum(window[covered], np.float32(1.0))
+        rows, cols = np.nonzero(reached & ~covered)
+        if rows.size:
+            us = (pu[cols][:, None] + offsets) - u  # (M, s): the rim pixels' sub-pixel centres
+            vs = (pv[rows][:, None] + offsets) - v
+            inside = vs[:, :, None] ** 2 + us[:, None, :] ** 2 <= r2
+            window[rows, cols] = np.maximum(window[rows, cols], inside.mean(axis=(1, 2), dtype=np.float32))
 
 
 def expose(radiance: np.ndarray, noise_stddev: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
