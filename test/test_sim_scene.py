@@ -275,14 +275,18 @@ def brute_force_spot(height: int, width: int, centre, radius: float, s: int) -> 
 def test_spots_are_the_brute_force_coverage_composed_by_the_maximum():
     rng = np.random.default_rng(7)
     for s in (1, 2, 4, 5):
-        for radius in (0.3, 1.0, 2.5, 7.0, 40.0):
-            image = rng.uniform(0.0, 1.0, (60, 80)).astype(np.float32)
-            centres = rng.uniform([-10.0, -10.0], [90.0, 70.0], (6, 2))
+        for radius in (0.3, 1.0, 2.5, 7.0, 40.0, 70.0):
+            image = rng.uniform(0.0, 1.0, (120, 160)).astype(np.float32)
+            centres = rng.uniform([-20.0, -20.0], [180.0, 140.0], (4, 2))
             expected = image.copy()
             for centre in centres:
-                expected = np.maximum(expected, brute_force_spot(60, 80, centre, radius, s))
+                expected = np.maximum(expected, brute_force_spot(120, 160, centre, radius, s))
             draw_spots(image, centres, radius, s)
             assert np.array_equal(image, expected), (s, radius)
+    # sub-pixel centres exactly on the rim (centre on the s = 2 sub-pixel grid, 30^2 = 18^2 + 24^2): inside
+    image = np.zeros((120, 160), np.float32)
+    draw_spots(image, np.array([[80.25, 60.25]]), 30.0, 2)
+    assert np.array_equal(image, brute_force_spot(120, 160, (80.25, 60.25), 30.0, 2))
 
 
 def test_a_spot_covering_the_image_needs_no_supersampled_copy_of_it():
