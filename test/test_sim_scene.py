@@ -5,6 +5,7 @@ rotations for the circle, the pinhole projection with the true K, forward kinema
 detector's blobs. The DDS tests run the sim node and read what it publishes.
 """
 import time
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -23,7 +24,7 @@ from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
 from pbvs_ros.perception.leds import DetectorConfig, detect
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel
-from pbvs_ros.sim.render import Distractors, distractor_centres, led_jitter
+from pbvs_ros.sim.render import Distractors, distractor_centres, draw_spots, led_jitter
 from pbvs_ros.sim.target_motion import TargetMotion, circle_frame, target_pose
 from pbvs_ros.sim.world import World, WorldConfig
 from rosproc import listening, running_node
@@ -139,6 +140,20 @@ def test_direction_is_normalised_by_the_node():
     assert np.allclose(config.target_motion.direction, [0.0, 0.6, 0.8])
 
 
+@pytest.mark.parametrize("direction, unit", [
+    ([1e200, 1e200, 1e200], [3 ** -0.5] * 3),  # its squared norm overflows
+    ([0.0, 0.0, 1e-300], [0.0, 0.0, 1.0]),  # its squared norm underflows: not a zero vector
+    ([0.0, -3e-170, 4e-170], [0.0, -0.6, 0.8]),
+])
+def test_direction_of_any_finite_scale_is_normalised_not_lost(direction, unit):
+    assert np.allclose(motion(motion="linear", speed=0.05, direction=direction).direction, unit, rtol=1e-15)
+    # the circle is the one of the unit normal: at speed, radius from its centre
+    m = motion(motion="circle", speed=0.05, radius=0.1, direction=direction)
+    centre = W_M_O0[:3, 3] - 0.1 * circle_frame(np.array(unit))[0]
+    assert np.allclose(np.linalg.norm(positions(m, [0.0, 1.0, 2.5]) - centre, axis=1), 0.1, atol=1e-12)
+    assert finite_difference_speed(m, 1.0) == pytest.approx(0.05, rel=1e-6)
+
+
 def test_world_target_render_and_truth_follow_the_motion_frame_by_frame():
     m = motion(motion="circle", speed=0.05, radius=0.1, direction=[0.0, 0.0, 1.0])
     world = World(WorldConfig(target_motion=m), PAPER)
@@ -208,6 +223,17 @@ def test_hand_eye_error_mounts_the_camera_at_nominal_composed_with_the_error(use
         world.close()
 
 
+@pytest.mark.parametrize("overrides, named", [
+    ({"hand_eye_error.rotation": [1e300, 0.0, 0.0]}, "hand_eye_error.rotation"),
+    ({"hand_eye_error.rotation": [1e200, 1e200, 0.0]}, "hand_eye_error.rotation"),
+    ({"hand_eye.use_default": False, "hand_eye.rotation": [0.0, -1e300, 0.0]}, "hand_eye.rotation"),
+])
+def test_a_finite_rotation_vector_too_large_for_a_rotation_is_refused_at_start(overrides, named):
+    # so3_exp overflows on it: the mount was NaN and the sim died in its first render with a traceback
+    with pytest.raises(ValueError, match=named):
+        sim_node.world_config(node_values(**overrides))
+
+
 # --- clutter -----------------------------------------------------------------------------------------
 
 
@@ -235,6 +261,46 @@ def test_static_distractors_appear_as_that_many_blobs_at_their_centres(count, se
         assert np.allclose(spot_areas, np.pi * 3.0**2, rtol=0.03)  # full radiance discs of radius 3 px
     finally:
         world.close()
+
+
+def brute_force_spot(height: int, width: int, centre, radius: float, s: int) -> np.ndarray:
+    """A disc's coverage (H, W) float32: the fraction of each pixel's s x s sub-pixel centres in it, over the whole image."""
+    offsets = (np.arange(s) + 0.5) / s - 0.5
+    us = (np.arange(width)[:, None] + offsets).reshape(-1) - centre[0]
+    vs = (np.arange(height)[:, None] + offsets).reshape(-1) - centre[1]
+    inside = vs[:, None] ** 2 + us[None, :] ** 2 <= radius * radius
+    return inside.reshape(height, s, width, s).mean(axis=(1, 3), dtype=np.float32)
+
+
+def test_spots_are_the_brute_force_coverage_composed_by_the_maximum():
+    rng = np.random.default_rng(7)
+    for s in (1, 2, 4, 5):
+        for radius in (0.3, 1.0, 2.5, 7.0, 40.0, 70.0):
+            image = rng.uniform(0.0, 1.0, (120, 160)).astype(np.float32)
+            centres = rng.uniform([-20.0, -20.0], [180.0, 140.0], (4, 2))
+            expected = image.copy()
+            for centre in centres:
+                expected = np.maximum(expected, brute_force_spot(120, 160, centre, radius, s))
+            draw_spots(image, centres, radius, s)
+            assert np.array_equal(image, expected), (s, radius)
+    # sub-pixel centres exactly on the rim (centre on the s = 2 sub-pixel grid, 30^2 = 18^2 + 24^2): inside
+    image = np.zeros((120, 160), np.float32)
+    draw_spots(image, np.array([[80.25, 60.25]]), 30.0, 2)
+    assert np.array_equal(image, brute_force_spot(120, 160, (80.25, 60.25), 30.0, 2))
+
+
+def test_a_spot_covering_the_image_needs_no_supersampled_copy_of_it():
+    # distractor_radius 1000 px with camera.supersampling 8: the sub-pixel grid of a 640 x 480
+    # window is 20 M points, 160 MB per spot in float64 (and about 38 s a frame at 1024 spots with s = 4)
+    image = np.zeros((480, 640), np.float32)
+    tracemalloc.start()
+    try:
+        draw_spots(image, np.array([[320.0, 240.0]]), 1000.0, 8)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert np.all(image == 1.0)
+    assert peak < 16e6, f"{peak / 1e6:.0f} MB"
 
 
 def render_frames(config: WorldConfig, frames: int) -> list[np.ndarray]:

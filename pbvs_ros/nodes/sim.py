@@ -74,7 +74,7 @@ from pbvs_ros.sim.robot import DYNAMICS
 from pbvs_ros.sim.miscalibration import published_intrinsics, true_hand_eye
 from pbvs_ros.sim.render import DISTRACTOR_MOTIONS, Distractors
 from pbvs_ros.sim.target_motion import MOTIONS, TargetMotion
-from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate
+from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_plant
 
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
@@ -132,6 +132,13 @@ PARAMS = [
 ]
 
 
+def check_rotation(f_M_c: np.ndarray | None, name: str) -> None:
+    """ValueError naming `name` unless the mount f_M_c is finite: a finite rotation vector of a norm
+    beyond ~1e154 rad overflows the exponential into NaN (which the sim would render)."""
+    if f_M_c is not None and not np.all(np.isfinite(f_M_c)):
+        raise ValueError(f"{name}: a rotation vector too large to make a rotation (give its angle within [0, pi])")
+
+
 def world_config(values: dict[str, Any]) -> WorldConfig:
     """The WorldConfig of the node's parameter values; ValueError with the reason."""
     check_physics_rate(float(values["rate_hz"]), int(values["physics_substeps"]))
@@ -145,12 +152,16 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         w_M_o = se3.pose_from_signal(pose)  # x y z, rotation vector: the signal's layout
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
-    f_M_c = hand_eye(values)
+    with np.errstate(over="ignore", invalid="ignore"):  # a rotation vector too large for so3_exp: refused below
+        f_M_c = hand_eye(values)
+    check_rotation(f_M_c, "hand_eye.rotation")
     error_t = finite_vector(values["hand_eye_error.translation"], 3, "hand_eye_error.translation")
     error_r = finite_vector(values["hand_eye_error.rotation"], 3, "hand_eye_error.rotation")
     if np.any(error_t) or np.any(error_r):  # the true mount; the controller keeps the nominal hand_eye.*
         nominal = f_M_c if f_M_c is not None else RobotModel(values["robot"]).f_M_c
-        f_M_c = true_hand_eye(nominal, error_t, error_r)
+        with np.errstate(over="ignore", invalid="ignore"):
+            f_M_c = true_hand_eye(nominal, error_t, error_r)
+        check_rotation(f_M_c, "hand_eye_error.rotation")
     distractors = Distractors(int(values["distractors"]), values["distractor_motion"],
                               float(values["distractor_speed"]), float(values["distractor_radius"]))
     distractors.validate()
@@ -161,7 +172,7 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
     if not (np.isfinite(focal) and focal > -1.0):
         raise ValueError(f"camera_info_error.focal must be > -1 (a positive published focal length), got {focal}")
     principal_point = finite_vector(values["camera_info_error.principal_point"], 2, "camera_info_error.principal_point")
-    return WorldConfig(
+    config = WorldConfig(
         robot=values["robot"],
         f_M_c=f_M_c,
         intrinsics=intrinsics,
@@ -184,6 +195,8 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         point_noise_px=point_noise_px,
         published_intrinsics=published_intrinsics(intrinsics, focal, principal_point),
     )
+    check_plant(config, RobotModel(values["robot"]).dof)  # as World does: pbvs launch's pre-start check too
+    return config
 
 
 def stamp_of(nanoseconds: int) -> Time:
