@@ -33,7 +33,7 @@
     hand_eye.translation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link [m]
     hand_eye.rotation: [0.0, 0.0, 0.0] # camera_optical_frame in the flange link, rotation vector [rad]
     robot_dynamics: kinematic     # kinematic: a perfect robot, every command executed exactly; dynamic: PyBullet velocity motors with the URDF's efforts, masses and inertias under gravity, so the joints follow the command with lag and saturation and /joint_states reports what they did (one of: kinematic, dynamic)
-    max_acceleration: []          # per-joint limit on the change of the commanded joint velocity, one value per joint in /joint_states order [rad/s^2 or m/s^2]; 0 = that joint unlimited; empty = no limit
+    max_acceleration: [0.0]       # limit on the change of the commanded joint velocity [rad/s^2 or m/s^2]: one value per joint in /joint_states order, or one for every joint; 0 = unlimited
     command_delay_frames: 0       # look-and-move delay d [frames]: the command answering frame k is applied from frame k + d on; the robot stops command_timeout after a command came into force; range [0, 100]
     target.motion: none           # the target's motion in the world frame from its initial pose (translation only; circle: docs/design.md) (one of: none, linear, circle, sinusoid)
     target.speed: 0.0             # target speed, linear and circle [m/s]; range [0, 100]

@@ -220,7 +220,7 @@ def test_max_acceleration_refused_by_the_pre_start_check_as_by_the_node(robot, l
 
 def test_a_refused_world_leaves_no_pybullet_client_connected():
     before = connected_clients()
-    for config in (WorldConfig(max_acceleration=(1.0,)), WorldConfig(command_delay_frames=-1),
+    for config in (WorldConfig(max_acceleration=(1.0, 2.0)), WorldConfig(command_delay_frames=-1),
                    WorldConfig(robot_dynamics="rigid")):
         with pytest.raises(ValueError):
             World(config, PAPER)
@@ -231,10 +231,9 @@ def connected_clients() -> list[int]:
     return [client for client in range(1024) if pybullet.isConnected(client)]
 
 
-def test_without_acceleration_limits_the_kinematic_robot_is_unchanged():
-    # a zero-length limit and all-zero limits are the same perfect robot, bit for bit
+def test_one_acceleration_limit_is_every_joints():
     poses = []
-    for limits in ((), (0.0,) * 6):
+    for limits in ((2.0,), (2.0,) * 6, (0.0,)):
         world = World(WorldConfig(max_acceleration=limits), PAPER)
         for k in range(5):
             world.command_twist(np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25]) * (k + 1))
@@ -242,6 +241,20 @@ def test_without_acceleration_limits_the_kinematic_robot_is_unchanged():
         poses.append(world.w_M_c())
         world.close()
     assert np.array_equal(poses[0], poses[1])
+    assert not np.allclose(poses[0], poses[2], atol=1e-3)  # the limit bites
+
+
+def test_without_acceleration_limits_the_kinematic_robot_is_unchanged():
+    # a zero-length limit, one zero and all-zero limits are the same perfect robot, bit for bit
+    poses = []
+    for limits in ((), (0.0,), (0.0,) * 6):
+        world = World(WorldConfig(max_acceleration=limits), PAPER)
+        for k in range(5):
+            world.command_twist(np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25]) * (k + 1))
+            world.step_frame()
+        poses.append(world.w_M_c())
+        world.close()
+    assert all(np.array_equal(poses[0], pose) for pose in poses[1:])
 
 
 @pytest.mark.parametrize("delay", [0, 1, 3])

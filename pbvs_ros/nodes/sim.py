@@ -109,8 +109,9 @@ PARAMS = [
     Param("robot_dynamics", "kinematic", "kinematic: a perfect robot, every command executed exactly; dynamic: PyBullet velocity "
           "motors with the URDF's efforts, masses and inertias under gravity, so the joints follow the command with lag and "
           "saturation and /joint_states reports what they did", choices=DYNAMICS, read_only=True),
-    Param("max_acceleration", [], "per-joint limit on the change of the commanded joint velocity, one value per joint in "
-          "/joint_states order [rad/s^2 or m/s^2]; 0 = that joint unlimited; empty = no limit", array_of=float, read_only=True),
+    # [0.0], not []: an empty list in a params file is a parameter of no type to rcl's YAML parser
+    Param("max_acceleration", [0.0], "limit on the change of the commanded joint velocity [rad/s^2 or m/s^2]: one value per "
+          "joint in /joint_states order, or one for every joint; 0 = unlimited", read_only=True),
     Param("command_delay_frames", 0, "look-and-move delay d [frames]: the command answering frame k is applied from frame k + d "
           "on; the robot stops command_timeout after a command came into force", 0, 100, read_only=True),
     # what the camera sees beyond a still target and an exact camera model (issue 12): all off by default

@@ -70,13 +70,16 @@ def rate_limited(previous: np.ndarray, target: np.ndarray, max_change: np.ndarra
 def acceleration_limits(max_acceleration, dof: int) -> np.ndarray:
     """The per-joint limits (N,) [rad/s^2 or m/s^2], inf where 0 (unlimited); ValueError with the reason.
 
-    An empty sequence is no limit on any joint.
+    An empty sequence is no limit on any joint, one value is every joint's.
     """
     values = np.asarray(list(max_acceleration), float).reshape(-1)
     if values.size == 0:
         return np.full(dof, np.inf)
+    if values.size == 1:
+        values = np.full(dof, values[0])
     if values.size != dof:
-        raise ValueError(f"max_acceleration: expected {dof} values (one per joint, 0 = unlimited) or none, got {values.size}")
+        raise ValueError(f"max_acceleration: expected {dof} values (one per joint, 0 = unlimited), one (every joint's) "
+                         f"or none, got {values.size}")
     if not np.all(np.isfinite(values)) or np.any(values < 0):
         raise ValueError("max_acceleration: every value must be finite and >= 0 (0 = unlimited)")
     return np.where(values > 0, values, np.inf)

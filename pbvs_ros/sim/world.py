@@ -58,7 +58,7 @@ class WorldConfig:
     # the plant (issue 12): kinematic | dynamic, per-joint acceleration limits (empty: none;
     # 0: that joint unlimited) [rad/s^2 or m/s^2], look-and-move delay [frames]
     robot_dynamics: str = "kinematic"
-    max_acceleration: tuple[float, ...] = ()
+    max_acceleration: tuple[float, ...] = (0.0,)
     command_delay_frames: int = 0
     # what the camera sees beyond the still target (issue 12), all off by default
     target_motion: TargetMotion = field(default_factory=TargetMotion)
