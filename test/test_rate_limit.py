@@ -19,8 +19,10 @@ def test_each_change_is_within_the_limits_and_along_the_line_to_the_target(targe
     limits = AccelerationLimits(a_lin, a_ang)
     c_T = rate_limited(target, previous, limits, DT)
     change, wanted = c_T - previous, target - previous
-    assert np.linalg.norm(change[:3]) <= a_lin * DT * (1 + 1e-12)
-    assert np.linalg.norm(change[3:]) <= a_ang * DT * (1 + 1e-12)
+    # c_T - previous loses the digits of previous's magnitude: a rounding of a few eps |previous|
+    rounding = 8 * np.finfo(float).eps * (np.abs(previous).max() + np.abs(target).max())
+    assert np.linalg.norm(change[:3]) <= a_lin * DT * (1 + 1e-12) + rounding
+    assert np.linalg.norm(change[3:]) <= a_ang * DT * (1 + 1e-12) + rounding
     # one factor s in [0, 1] for all six components: the same direction as the change asked for
     s = float(change @ wanted / (wanted @ wanted)) if wanted @ wanted > 0 else 1.0
     assert -1e-12 <= s <= 1 + 1e-12
