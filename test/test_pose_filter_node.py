@@ -86,11 +86,13 @@ def status_values(status: DiagnosticStatus) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
-def answer(graph, c_M_o: np.ndarray, t_ns: int) -> tuple[np.ndarray, dict[str, str]]:
+def answer(graph, c_M_o: np.ndarray, t_ns: int, frame_id: str = "camera_optical_frame") -> tuple[np.ndarray, dict[str, str] | None]:
     """Publish the pose c_M_o stamped t_ns (again, same stamp, until answered: the best-effort
-    subscription may not have matched yet) -> (the twist answering it, the status of that pose)."""
+    subscription may not have matched yet) -> (the twist answering it, the status of that pose).
+    A pose in another frame is refused: its answer is a twist and no status (None)."""
+    refused = frame_id != "camera_optical_frame"
     msg = PoseStamped()
-    msg.header.frame_id = "camera_optical_frame"
+    msg.header.frame_id = frame_id
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
     msg.pose = matrix_to_pose(c_M_o)
     stamp = f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}"
@@ -98,24 +100,28 @@ def answer(graph, c_M_o: np.ndarray, t_ns: int) -> tuple[np.ndarray, dict[str, s
     status = lambda: [s for s in graph.received("/controller/status") if status_values(s).get("stamp") == stamp]  # noqa: E731
     for _ in range(10):
         graph.poses.publish(msg)
-        if graph.wait_for(lambda: twist() and status(), 2.0):
+        if graph.wait_for(lambda: twist() and (refused or status()), 2.0):
             break
-    assert twist() and status(), "no answer in 20 s"
-    return twist_to_array(twist()[0].twist), status_values(status()[0])
+    assert twist() and (refused or status()), "no answer in 20 s"
+    return twist_to_array(twist()[0].twist), None if refused else status_values(status()[0])
 
 
-def play(graph, steps: int, outlier_at: int | None = None, offset: np.ndarray = np.eye(4)) -> list[tuple]:
-    """The world for `steps` periods: (true c_M_o, published c_M_o, twist answered, status) each."""
+def play(graph, steps: int, outlier_at: int | None = None, offset: np.ndarray = np.eye(4), refused_at: int | None = None,
+         delay: int = 0) -> list[tuple]:
+    """The world for `steps` periods: (true c_M_o, published c_M_o, twist answered, status) each.
+    `refused_at`: that frame's pose is published in another frame (refused: answered by zero, no status).
+    `delay`: the twist answering frame k moves the camera during period k + delay, as the sim's command_delay_frames."""
     graph.messages["/cmd_twist"].clear()
     graph.messages["/controller/status"].clear()
     t_ns = graph.next_stamp_ns = max(graph.next_stamp_ns, graph.node.get_clock().now().nanoseconds) + 1_000_000_000
-    c_M_o, c_T, record = C_M_O_START, np.zeros(6), []
+    c_M_o, record, answered = C_M_O_START, [], [np.zeros(6)] * delay
     for k in range(steps):
         if k:
             t_ns += PERIOD_NS
-            c_M_o = se3.se3_exp(-c_T * PERIOD_NS * 1e-9) @ c_M_o @ se3.se3_exp(O_XI * PERIOD_NS * 1e-9)
+            c_M_o = se3.se3_exp(-answered[k - 1] * PERIOD_NS * 1e-9) @ c_M_o @ se3.se3_exp(O_XI * PERIOD_NS * 1e-9)
         published = c_M_o @ offset if k == outlier_at else c_M_o
-        c_T, status = answer(graph, published, t_ns)
+        c_T, status = answer(graph, published, t_ns, "elsewhere" if k == refused_at else "camera_optical_frame")
+        answered.append(c_T)
         record.append((c_M_o, published, c_T, status))
     graph.next_stamp_ns = t_ns
     return record
@@ -196,3 +202,36 @@ def test_setting_pose_filter_resets_the_filter(graph):
     c_T, status = answer(graph, c_M_o, graph.next_stamp_ns)
     assert np.all(velocity(status) == 0.0) and status["gated"] == "false"
     np.testing.assert_allclose(c_T, laws.camera_twist(c_M_o, CD_M_O, laws.LawConfig(), 0.04), atol=1e-9)
+
+
+def test_a_refused_pose_between_two_leaves_the_filter_on_the_camera_s_real_motion(graph):
+    # the refused pose is answered by zero, so the camera moved with the twist before it, then stood
+    # still: the next prediction must hold both, not the zero alone (which is 4 cm off at 1 m/s)
+    assert set_params(graph, pose_filter="kalman")[0].successful
+    refused_at = 6
+    record = play(graph, 40, refused_at=refused_at)
+    assert record[refused_at][3] is None and np.all(record[refused_at][2] == 0.0)
+    assert np.linalg.norm(record[refused_at - 1][2][:3]) > 0.05  # the camera was moving fast
+    statuses = [status for *_, status in record if status is not None]
+    assert all(s["gated"] == "false" for s in statuses) and int(statuses[-1]["outliers"]) == int(statuses[0]["outliers"])
+    config, dt = laws.LawConfig(), 0.04
+    for c_M_o, _, c_T, status in record[refused_at + 1:]:
+        # the estimate stays on the true pose (the measurements are exact): the law's twist on it
+        np.testing.assert_allclose(c_T, laws.camera_twist(c_M_o, CD_M_O, config, dt), atol=1e-4)
+    for c_M_o, _, _, status in record[30:]:
+        np.testing.assert_allclose(velocity(status), c_M_o[:3, :3] @ O_XI[:3], atol=1e-5)
+
+
+def test_with_a_delayed_plant_the_filter_predicts_with_the_twist_in_force(graph):
+    # command_delay_frames 1: the camera moves during period k with the twist answering frame k - 1;
+    # a prediction with the last twist instead reads the difference as the target's own motion
+    assert set_params(graph, pose_filter="kalman")[0].successful
+    assert set_params(graph, command_delay_frames=1)[0].successful
+    # the world starts at rest: wait for the watchdog's stop (no pose for pose_timeout), which ends
+    # the last test's twists still in force for the controller
+    graph.messages["/cmd_twist"].clear()
+    assert graph.wait_for(lambda: any(not np.any(twist_to_array(m.twist)) for m in graph.received("/cmd_twist")), 10.0)
+    record = play(graph, 40, delay=1)
+    assert all(status["gated"] == "false" for *_, status in record)
+    for c_M_o, _, _, status in record[10:]:
+        np.testing.assert_allclose(velocity(status), c_M_o[:3, :3] @ O_XI[:3], atol=1e-4)
