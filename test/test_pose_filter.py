@@ -10,6 +10,7 @@ from pbvs_ros.control import laws, se3
 from pbvs_ros.control.pose_filter import (
     FilterConfig,
     PoseFilter,
+    held_twist,
     innovation,
     predicted_pose,
     prediction_jacobian,
@@ -237,3 +238,22 @@ def test_feedforward_on_the_filtered_twist_removes_the_tracking_lag():
     assert tracking_error("screw", use_filter=False) == pytest.approx(0.05 * 0.04 / 0.5, rel=0.02)
     assert tracking_error("task_function", use_filter=True) < 1e-6
     assert tracking_error("screw", use_filter=True) < 1e-6
+
+
+def test_held_twist_moves_the_camera_as_the_commands_did_over_the_interval():
+    # brute force: the camera integrated in 1 ms steps with whichever command is in force then
+    rng = np.random.default_rng(3)
+    ms = 1_000_000
+    commands = [(0, rng.normal(size=6) * 0.3), (30 * ms, np.zeros(6)), (70 * ms, rng.normal(size=6) * 0.3), (95 * ms, rng.normal(size=6))]
+    t0, t1 = 20 * ms, 90 * ms
+    c0_M_c1 = np.eye(4)
+    for t in range(t0 + ms, t1 + 1, ms):
+        c_T = [T for start, T in commands if start < t][-1]
+        c0_M_c1 = c0_M_c1 @ se3.se3_exp(c_T * 1e-3)
+    c_T = held_twist(commands, t0, t1)
+    np.testing.assert_allclose(se3.se3_exp(c_T * (t1 - t0) / NS), c0_M_c1, atol=1e-12)
+    # nothing before the first command, nothing over an empty interval
+    np.testing.assert_array_equal(held_twist(commands[2:], t0, 50 * ms), np.zeros(6))
+    np.testing.assert_array_equal(held_twist(commands, t1, t1), np.zeros(6))
+    # one command over the whole interval: that twist itself
+    np.testing.assert_allclose(held_twist(commands[:1], 0, 25 * ms), commands[0][1], atol=1e-12)

@@ -8,7 +8,8 @@ steadily about an axis fixed in it. The covariance P, shape (12, 12), is over (d
     M_true = M se3_exp(delta),   o_xi_true = o_xi + dxi.
 
 Prediction over dt, with the camera's own commanded twist c_T held over the period (the camera
-moved by c_T sees c_M_o <- se3_exp(-c_T dt) c_M_o, pbvs_ros.control.laws):
+moved by c_T sees c_M_o <- se3_exp(-c_T dt) c_M_o, pbvs_ros.control.laws; held_twist makes one
+c_T of the several commands in force over the period):
 
     M    <- se3_exp(-c_T dt) M se3_exp(o_xi dt)
     F     = [[Ad(se3_exp(-o_xi dt)), J_r(o_xi dt) dt], [0, I]]
@@ -82,6 +83,25 @@ class FilterConfig:
 def predicted_pose(c_M_o: np.ndarray, o_xi: np.ndarray, c_T: np.ndarray, dt: float) -> np.ndarray:
     """se3_exp(-c_T dt) c_M_o se3_exp(o_xi dt): the camera moved by c_T, the target by o_xi, (4, 4)."""
     return se3.se3_exp(-np.asarray(c_T, float) * dt) @ c_M_o @ se3.se3_exp(np.asarray(o_xi, float) * dt)
+
+
+def held_twist(commands: list[tuple[int, np.ndarray]], t0_ns: int, t1_ns: int) -> np.ndarray:
+    """The constant camera twist (6,) over ]t0, t1] that moves the camera as `commands` did: each
+    (start_ns, c_T), in start order, in force from its start to the next one's (none before the first).
+
+    The camera moved by c0_M_c1 = product of se3_exp(c_T_i dt_i) over the overlaps dt_i of the
+    commands with ]t0, t1] (a twist answering a refused pose, a command delayed by the plant), and
+    the twist returned is se3_log(c0_M_c1) / (t1 - t0): what predicted_pose takes as c_T.
+    """
+    if t1_ns <= t0_ns:
+        return np.zeros(6)
+    c0_M_c1 = np.eye(4)
+    for i, (start, c_T) in enumerate(commands):
+        end = commands[i + 1][0] if i + 1 < len(commands) else t1_ns
+        overlap = min(end, t1_ns) - max(start, t0_ns)
+        if overlap > 0:
+            c0_M_c1 = c0_M_c1 @ se3.se3_exp(np.asarray(c_T, float) * (overlap / NS_PER_S))
+    return se3.se3_log(c0_M_c1) / ((t1_ns - t0_ns) / NS_PER_S)
 
 
 def prediction_jacobian(o_xi: np.ndarray, dt: float) -> np.ndarray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -51,6 +52,8 @@ from pbvs_ros.nodes._throttle import ThrottledWarnings
 OUTPUTS = ("twist", "joint_velocity")
 # the acceleration limits a max_*_acceleration takes besides 0 (none) [m/s^2 or rad/s^2]
 ACCELERATION_RANGE = (1e-3, 1000.0)
+# the camera twists recorded for the filter's prediction, at most (a run of equal ones is one)
+COMMAND_HISTORY = 1000
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
@@ -108,7 +111,10 @@ class Controller(GuardedNode):
         self.values = declare(self, PARAMS)
         self._apply(self._build(self.values))
         self.target_filter = pose_filter.PoseFilter(self._filter_config(self.values))
-        self.commanded_twist = np.zeros(6)  # the camera twist last commanded: what the filter's prediction holds over a period
+        self.commanded_twist = np.zeros(6)  # the camera twist last commanded
+        # (start [ns], camera twist) of the commands answering poses, in force from the pose's stamp
+        # plus command_delay_frames periods: the camera's motion the filter's prediction holds
+        self.commands: deque[tuple[int, np.ndarray]] = deque(maxlen=COMMAND_HISTORY)
         self.gated = False  # the last pose acted on was gated by the filter
         self._pending: tuple | None = None  # the set of parameters validated, to apply after the set
         self.q: np.ndarray | None = None
@@ -299,6 +305,8 @@ class Controller(GuardedNode):
             rule = refusal.split(":")[0]  # every refusal reads "RULE: details"
             self.warnings.warn(rule, f"{self.topic(names.TARGET_POSE)} refused, {refusal}: commanding zero")
             self.publish_command(np.zeros(6), msg.header.stamp, stop=True)
+            if self.freshness.refusal(stamp_ns, CAMERA_FRAME, now.nanoseconds) is None:
+                self.record_command(stamp_ns)  # a frame's stamp: that zero answers the frame
             return
         # only poses acted on keep the source followed: not stale ones, nor fresh-stamped garbage
         self.source.hear(now.nanoseconds, arrival_ns)
@@ -310,7 +318,19 @@ class Controller(GuardedNode):
         law_M, c_T_ff = self.filtered(c_M_o, stamp_ns)
         c_T = laws.camera_twist(law_M, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired, c_T_ff)
         self.publish_command(c_T, msg.header.stamp)
+        self.record_command(stamp_ns)
+        while len(self.commands) > 1 and self.commands[1][0] <= stamp_ns:
+            self.commands.popleft()  # ended before this pose: no prediction from it will need it
         self.publish_status(law_M, msg.header.stamp)
+
+    def record_command(self, stamp_ns: int) -> None:
+        """Record the twist just commanded answering the pose stamped stamp_ns: in force from
+        command_delay_frames periods later (the plant's delay), superseding any recorded to start after it."""
+        start = stamp_ns + round(int(self.values["command_delay_frames"]) * float(self.values["sample_period"]) * 1e9)
+        while self.commands and self.commands[-1][0] > start:
+            self.commands.pop()  # a later-stamped refused pose's, or from before the clock went back
+        if not (self.commands and np.array_equal(self.commands[-1][1], self.commanded_twist)):
+            self.commands.append((start, self.commanded_twist.copy()))
 
     def filtered(self, c_M_o: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
         """(the pose the law runs on, the feed-forward twist or None) for a measured pose acted on:
@@ -322,7 +342,8 @@ class Controller(GuardedNode):
         if target.time_ns is not None and stamp_ns < target.time_ns:
             target.reset()  # admitted by freshness, so the clock went back: a new run
         try:
-            estimate = target.step(c_M_o, stamp_ns, self.commanded_twist)
+            c_T = np.zeros(6) if target.time_ns is None else pose_filter.held_twist(list(self.commands), target.time_ns, stamp_ns)
+            estimate = target.step(c_M_o, stamp_ns, c_T)
             if not (np.all(np.isfinite(estimate.c_M_o)) and np.all(np.isfinite(estimate.o_xi))):
                 raise ValueError("non-finite estimate")
         except (ValueError, np.linalg.LinAlgError) as error:
@@ -352,6 +373,7 @@ class Controller(GuardedNode):
                 self.get_logger().warn(f"{why}: commanding zero")
             self.stale = True
             self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
+            self.commands.clear()  # the camera was told to stop: no command is in force any more
 
     def publish_command(self, c_T: np.ndarray, stamp, stop: bool = False) -> None:
         """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.
