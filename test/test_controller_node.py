@@ -370,3 +370,50 @@ def test_a_lambda_beyond_the_delay_bound_is_taken_with_one_warning_per_change_an
     assert all(r.successful for r in set_params(graph, law="task_function", task_function__gain=20.0))
     assert graph.wait_for(lambda: len(bound_warnings(graph)) == before + 3, 5.0)
     assert "task_function.gain * sample_period = 20 * 0.04 = 0.8" in bound_warnings(graph)[-1]
+
+
+def test_with_joint_output_the_ramp_goes_on_from_the_camera_twist_the_joints_were_given(graph):
+    # near a position limit the joint speeds are scaled down; once the joint is away from it, the
+    # next command may not step back up to the law's twist at once: the limit is on the camera's
+    # motion, so the ramp goes on from the twist the joints actually gave (J qdot), not the law's
+    robot = RobotModel("cartesian6")
+    home = robot.home.copy()
+    target = expected_twist("task_function")
+    qdot = np.linalg.solve(robot.jacobian(home), target)
+    joint = int(np.argmax(np.abs(qdot[:3])))  # a prismatic joint: the Jacobian does not depend on it
+    near = home.copy()
+    room = 0.1 * abs(qdot[joint]) * 0.04  # a tenth of one period's motion left before the limit
+    near[joint] = robot.upper[joint] - room if qdot[joint] > 0 else robot.lower[joint] + room
+    np.testing.assert_allclose(robot.jacobian(near), robot.jacobian(home), atol=1e-12)
+    steps = np.array([2.0 * 0.04, 5.0 * 0.04])
+    topic = "/joint_velocity_controller/commands"
+    assert all(r.successful for r in set_params(graph, pose_timeout=30.0, max_linear_acceleration=2.0,
+                                                max_angular_acceleration=5.0, output="joint_velocity"))
+    assert graph.wait_for(lambda: graph.joints.get_subscription_count() > 0, 10.0)
+
+    def camera_twist_after(q: np.ndarray, until, tries: int = 40) -> list[np.ndarray]:
+        """Send the joint state q and one pose at a time (each answered by one joint command: no
+        watchdog stop within pose_timeout) until `until(camera twist)`; the camera twists J qdot."""
+        twists = []
+        for _ in range(tries):
+            graph.joints.publish(JointState(name=robot.joint_names, position=q.tolist()))
+            count = len(graph.received(topic))
+            msg = pose_msg(C_M_O)
+            msg.header.stamp = graph.node.get_clock().now().to_msg()
+            graph.poses.publish(msg)
+            if not graph.wait_for(lambda: len(graph.received(topic)) > count, 1.0):
+                continue
+            twists.append(robot.jacobian(home) @ np.array(graph.received(topic)[-1].data))
+            if until(twists[-1]):
+                return twists
+        raise AssertionError(f"no joint command as expected in {tries} poses")
+
+    try:
+        full = camera_twist_after(home, lambda c_T: np.allclose(c_T, target, atol=1e-9))[-1]  # ramped up to the law's
+        scaled = camera_twist_after(near, lambda c_T: np.linalg.norm(c_T - target) > 0.5 * np.linalg.norm(target))[-1]
+        np.testing.assert_allclose(scaled, 0.1 * target, atol=1e-6)  # the position limit's scaling
+        after = camera_twist_after(home, lambda c_T: not np.allclose(c_T, scaled, atol=1e-9))
+        change = after[-1] - scaled
+        assert np.linalg.norm(change[:3]) <= steps[0] + 1e-9 and np.linalg.norm(change[3:]) <= steps[1] + 1e-9, (full, scaled, after)
+    finally:
+        assert set_params(graph, output="twist")[0].successful
