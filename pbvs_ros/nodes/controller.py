@@ -379,7 +379,8 @@ class Controller(GuardedNode):
         """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.
 
         A stop (a refused pose, the watchdog) and a disabled controller command zero without a
-        ramp and reset the last command to zero, from which the limiter ramps up again."""
+        ramp and reset the last command to zero, from which the limiter ramps up again. With joint
+        output the last command is the camera twist of the joint speeds sent, J(q) qdot."""
         if not np.all(np.isfinite(c_T)):
             self.get_logger().error("law produced a non-finite twist: commanding zero")
             stop = True
@@ -397,7 +398,6 @@ class Controller(GuardedNode):
             return
         if self.q is None:
             self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
-            self.last_c_T = np.zeros(6)
             qdot = np.zeros(self.robot.dof)
         else:
             try:
@@ -414,10 +414,11 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
-        if not np.any(qdot):
-            self.last_c_T = np.zeros(6)  # the camera was told to stand still: the next ramp starts from rest
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-        self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None else np.zeros(6)
+        self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None and np.any(qdot) else np.zeros(6)
+        # the camera twist the joints were given (scaled near a singularity or a position limit,
+        # zero without a joint state): the next ramp goes on from it, not from the law's twist
+        self.last_c_T = self.commanded_twist
 
     def destroy_node(self) -> None:
         self.pose_sub.destroy()
