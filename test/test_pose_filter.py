@@ -257,3 +257,20 @@ def test_held_twist_moves_the_camera_as_the_commands_did_over_the_interval():
     np.testing.assert_array_equal(held_twist(commands, t1, t1), np.zeros(6))
     # one command over the whole interval: that twist itself
     np.testing.assert_allclose(held_twist(commands[:1], 0, 25 * ms), commands[0][1], atol=1e-12)
+
+
+def test_poses_beyond_the_gate_for_longer_than_max_gap_reinitialise_whatever_max_rejections():
+    # the law runs on the prediction of a gated pose: never on one extrapolated beyond max_gap (the
+    # controller's pose_timeout, after which it would stop without a pose) from the last pose fused
+    config = FilterConfig(max_rejections=1000, max_gap=0.2, process_linear=0.0, process_angular=0.0)
+    filt = PoseFilter(config)
+    dt_ns = 40_000_000
+    for k in range(10):
+        filt.step(C_M_O, k * dt_ns, np.zeros(6))
+    jumped = se3.transform(np.eye(3), [0.2, 0.0, 0.0]) @ C_M_O
+    results = [filt.step(jumped, (10 + k) * dt_ns, np.zeros(6)) for k in range(30)]
+    # fused last at 0.36 s: the poses at 0.40 .. 0.56 s are within 0.2 s of it, the one at 0.60 s is not
+    assert [r.gated for r in results] == [True] * 5 + [False] * 25
+    assert "0.240 s" in results[5].event and filt.outliers == 5
+    np.testing.assert_allclose(results[5].c_M_o, jumped)
+    np.testing.assert_allclose(results[-1].c_M_o, jumped, atol=1e-12)
