@@ -122,7 +122,7 @@
     pose_filter.measurement_noise.translation: 0.002 # kalman: standard deviation of the measured position [m]; range [1e-09, 10]
     pose_filter.measurement_noise.rotation: 0.01 # kalman: standard deviation of the measured orientation [rad]; range [1e-09, 3.2]
     pose_filter.gate: 5.0         # kalman: a pose farther than this from the prediction [sigmas: Mahalanobis distance of the 6-dof innovation] is an outlier, not fused: the law runs on the prediction; range [0.5, 1e+06]
-    pose_filter.max_rejections: 5 # kalman: after this many consecutive outliers [poses] the next pose beyond the gate re-initialises the filter (a real jump is not refused forever); range [0, 1000000]
+    pose_filter.max_rejections: 5 # kalman: after this many consecutive outliers [poses] the next pose beyond the gate re-initialises the filter, as it does pose_timeout after the last pose fused (a real jump is not refused forever); range [0, 1000000]
     feedforward: false            # with pose_filter kalman only: add the twist Ad(c_M_o) xi that follows the target's estimated motion to the law's, before the speed limits (tracking without the lag v / lambda)
     # Chosen per run (by `pbvs launch`, or by you with -p, which a section here would outrank),
     # so listed as comments, defaults shown:

@@ -26,8 +26,9 @@ left and so leaves the right error delta unchanged. Measurement z = the measured
 with R = diag(translation^2 I, rotation^2 I). The gate: d > `gate` (sigmas of the 6-dof
 innovation; d^2 is chi-square with 6 degrees of freedom for a pose that fits the model) rejects
 the pose as an outlier (no update: the estimate is the prediction), and counts it; after
-`max_rejections` consecutive rejections the next pose beyond the gate re-initialises the filter on
-itself, since a real jump (the target moved, a new labelling) must not be refused forever.
+`max_rejections` consecutive rejections, or `max_gap` after the last pose fused, the next pose
+beyond the gate re-initialises the filter on itself, since a real jump (the target moved, a new
+labelling) must not be refused forever, nor the prediction run on longer than a pose may be missing.
 
 The filter initialises on its first pose (o_xi = 0, P = diag(R, initial_twist_std^2)), and again
 after a gap between poses longer than `max_gap` (the controller's pose_timeout: it went stale).
@@ -155,6 +156,7 @@ class PoseFilter:
         self.o_xi = np.zeros(6)
         self.P = np.zeros((12, 12))
         self.time_ns: int | None = None
+        self.fused_ns: int | None = None  # the stamp of the last pose fused (or initialised on)
         self.rejections = 0
 
     def initialise(self, z: np.ndarray, stamp_ns: int) -> None:
@@ -165,7 +167,7 @@ class PoseFilter:
         self.P = np.zeros((12, 12))
         self.P[:6, :6] = self.config.measurement_covariance()
         self.P[6:, 6:] = np.diag([linear**2] * 3 + [angular**2] * 3)
-        self.time_ns = stamp_ns
+        self.time_ns = self.fused_ns = stamp_ns
         self.rejections = 0
 
     def predict(self, c_T: np.ndarray, dt: float) -> None:
@@ -208,13 +210,17 @@ class PoseFilter:
         self.predict(c_T, (stamp_ns - self.time_ns) / NS_PER_S)
         self.time_ns = stamp_ns
         accepted, distance = self.update(z)
+        unfused_s = (stamp_ns - self.fused_ns) / NS_PER_S
         if accepted:
             self.rejections = 0
-        elif self.rejections >= self.config.max_rejections:
+            self.fused_ns = stamp_ns
+        elif self.rejections >= self.config.max_rejections or unfused_s > self.config.max_gap:
             rejected = self.rejections
             self.initialise(z, stamp_ns)
             event = (f"re-initialised on a pose {distance:.1f} sigmas from the prediction after {rejected} consecutive "
-                     f"poses beyond the gate ({self.config.gate:g} sigmas): the target jumped, or the filter was wrong")
+                     f"poses beyond the gate ({self.config.gate:g} sigmas), {unfused_s:.3f} s after the last pose fused "
+                     f"(max_rejections {self.config.max_rejections}, max_gap {self.config.max_gap:g} s): "
+                     "the target jumped, or the filter was wrong")
             return Estimate(self.c_M_o.copy(), self.o_xi.copy(), False, distance, event)
         else:
             self.rejections += 1

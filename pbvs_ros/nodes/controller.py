@@ -99,7 +99,7 @@ PARAMS = [
     Param("pose_filter.gate", 5.0, "kalman: a pose farther than this from the prediction [sigmas: Mahalanobis distance of the "
           "6-dof innovation] is an outlier, not fused: the law runs on the prediction", 0.5, 1e6),
     Param("pose_filter.max_rejections", 5, "kalman: after this many consecutive outliers [poses] the next pose beyond the gate "
-          "re-initialises the filter (a real jump is not refused forever)", 0, 1_000_000),
+          "re-initialises the filter, as it does pose_timeout after the last pose fused (a real jump is not refused forever)", 0, 1_000_000),
     Param("feedforward", False, "with pose_filter kalman only: add the twist Ad(c_M_o) xi that follows the target's estimated "
           "motion to the law's, before the speed limits (tracking without the lag v / lambda)"),
 ]
