@@ -13,6 +13,7 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 
 from pbvs_ros.control import laws, se3
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
@@ -235,3 +236,17 @@ def test_with_a_delayed_plant_the_filter_predicts_with_the_twist_in_force(graph)
     assert all(status["gated"] == "false" for *_, status in record)
     for c_M_o, _, _, status in record[10:]:
         np.testing.assert_allclose(velocity(status), c_M_o[:3, :3] @ O_XI[:3], atol=1e-4)
+
+
+def test_learn_reference_learns_the_pose_the_law_runs_on_not_a_gated_outlier(graph):
+    # the law servos the filter's estimate to S*: what is taught must be that estimate, and the
+    # last pose heard being an outlier must not make it the reference
+    assert all(r.successful for r in set_params(graph, pose_filter="kalman", pose_timeout=30.0))
+    record = play(graph, 40, outlier_at=39, offset=se3.transform(np.eye(3), [0.1, 0.0, 0.0]))
+    assert record[-1][3]["gated"] == "true"
+    client = graph.node.create_client(Trigger, "/controller/learn_reference")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert graph.wait_for(future.done, 5.0) and future.result().success, future.result()
+    learned = np.concatenate([get_param(graph, "desired.translation"), get_param(graph, "desired.rotation")])
+    np.testing.assert_allclose(learned, se3.signal_from_pose(record[-1][0]), atol=1e-5)  # the true pose: the estimate
