@@ -249,7 +249,8 @@ class Controller(GuardedNode):
         self._delay_warned = (self.config.law, lam, delay) if beyond else None
 
     def on_learn_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """The current pose becomes S* (the paper learns the reference by teaching)."""
+        """The current pose becomes S* (the paper learns the reference by teaching): the one the
+        law runs on, with pose_filter kalman the filter's estimate."""
         if self.last_c_M_o is None or self.stale:
             response.success, response.message = False, "no fresh pose to learn"
             return response
@@ -312,10 +313,10 @@ class Controller(GuardedNode):
         self.source.hear(now.nanoseconds, arrival_ns)
         self.freshness.acted_on(stamp_ns)
         self.last_pose_time = now
-        self.last_c_M_o = c_M_o
         self.stale = False
         self.iteration += 1
         law_M, c_T_ff = self.filtered(c_M_o, stamp_ns)
+        self.last_c_M_o = law_M  # what learn_reference teaches: the pose the law servos to S*, not a gated outlier
         c_T = laws.camera_twist(law_M, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired, c_T_ff)
         self.publish_command(c_T, msg.header.stamp)
         self.record_command(stamp_ns)
