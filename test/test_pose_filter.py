@@ -10,6 +10,7 @@ from pbvs_ros.control import laws, se3
 from pbvs_ros.control.pose_filter import (
     FilterConfig,
     PoseFilter,
+    held_twist,
     innovation,
     predicted_pose,
     prediction_jacobian,
@@ -237,3 +238,39 @@ def test_feedforward_on_the_filtered_twist_removes_the_tracking_lag():
     assert tracking_error("screw", use_filter=False) == pytest.approx(0.05 * 0.04 / 0.5, rel=0.02)
     assert tracking_error("task_function", use_filter=True) < 1e-6
     assert tracking_error("screw", use_filter=True) < 1e-6
+
+
+def test_held_twist_moves_the_camera_as_the_commands_did_over_the_interval():
+    # brute force: the camera integrated in 1 ms steps with whichever command is in force then
+    rng = np.random.default_rng(3)
+    ms = 1_000_000
+    commands = [(0, rng.normal(size=6) * 0.3), (30 * ms, np.zeros(6)), (70 * ms, rng.normal(size=6) * 0.3), (95 * ms, rng.normal(size=6))]
+    t0, t1 = 20 * ms, 90 * ms
+    c0_M_c1 = np.eye(4)
+    for t in range(t0 + ms, t1 + 1, ms):
+        c_T = [T for start, T in commands if start < t][-1]
+        c0_M_c1 = c0_M_c1 @ se3.se3_exp(c_T * 1e-3)
+    c_T = held_twist(commands, t0, t1)
+    np.testing.assert_allclose(se3.se3_exp(c_T * (t1 - t0) / NS), c0_M_c1, atol=1e-12)
+    # nothing before the first command, nothing over an empty interval
+    np.testing.assert_array_equal(held_twist(commands[2:], t0, 50 * ms), np.zeros(6))
+    np.testing.assert_array_equal(held_twist(commands, t1, t1), np.zeros(6))
+    # one command over the whole interval: that twist itself
+    np.testing.assert_allclose(held_twist(commands[:1], 0, 25 * ms), commands[0][1], atol=1e-12)
+
+
+def test_poses_beyond_the_gate_for_longer_than_max_gap_reinitialise_whatever_max_rejections():
+    # the law runs on the prediction of a gated pose: never on one extrapolated beyond max_gap (the
+    # controller's pose_timeout, after which it would stop without a pose) from the last pose fused
+    config = FilterConfig(max_rejections=1000, max_gap=0.2, process_linear=0.0, process_angular=0.0)
+    filt = PoseFilter(config)
+    dt_ns = 40_000_000
+    for k in range(10):
+        filt.step(C_M_O, k * dt_ns, np.zeros(6))
+    jumped = se3.transform(np.eye(3), [0.2, 0.0, 0.0]) @ C_M_O
+    results = [filt.step(jumped, (10 + k) * dt_ns, np.zeros(6)) for k in range(30)]
+    # fused last at 0.36 s: the poses at 0.40 .. 0.56 s are within 0.2 s of it, the one at 0.60 s is not
+    assert [r.gated for r in results] == [True] * 5 + [False] * 25
+    assert "0.240 s" in results[5].event and filt.outliers == 5
+    np.testing.assert_allclose(results[5].c_M_o, jumped)
+    np.testing.assert_allclose(results[-1].c_M_o, jumped, atol=1e-12)

@@ -8,7 +8,8 @@ steadily about an axis fixed in it. The covariance P, shape (12, 12), is over (d
     M_true = M se3_exp(delta),   o_xi_true = o_xi + dxi.
 
 Prediction over dt, with the camera's own commanded twist c_T held over the period (the camera
-moved by c_T sees c_M_o <- se3_exp(-c_T dt) c_M_o, pbvs_ros.control.laws):
+moved by c_T sees c_M_o <- se3_exp(-c_T dt) c_M_o, pbvs_ros.control.laws; held_twist makes one
+c_T of the several commands in force over the period):
 
     M    <- se3_exp(-c_T dt) M se3_exp(o_xi dt)
     F     = [[Ad(se3_exp(-o_xi dt)), J_r(o_xi dt) dt], [0, I]]
@@ -25,8 +26,9 @@ left and so leaves the right error delta unchanged. Measurement z = the measured
 with R = diag(translation^2 I, rotation^2 I). The gate: d > `gate` (sigmas of the 6-dof
 innovation; d^2 is chi-square with 6 degrees of freedom for a pose that fits the model) rejects
 the pose as an outlier (no update: the estimate is the prediction), and counts it; after
-`max_rejections` consecutive rejections the next pose beyond the gate re-initialises the filter on
-itself, since a real jump (the target moved, a new labelling) must not be refused forever.
+`max_rejections` consecutive rejections, or `max_gap` after the last pose fused, the next pose
+beyond the gate re-initialises the filter on itself, since a real jump (the target moved, a new
+labelling) must not be refused forever, nor the prediction run on longer than a pose may be missing.
 
 The filter initialises on its first pose (o_xi = 0, P = diag(R, initial_twist_std^2)), and again
 after a gap between poses longer than `max_gap` (the controller's pose_timeout: it went stale).
@@ -84,6 +86,25 @@ def predicted_pose(c_M_o: np.ndarray, o_xi: np.ndarray, c_T: np.ndarray, dt: flo
     return se3.se3_exp(-np.asarray(c_T, float) * dt) @ c_M_o @ se3.se3_exp(np.asarray(o_xi, float) * dt)
 
 
+def held_twist(commands: list[tuple[int, np.ndarray]], t0_ns: int, t1_ns: int) -> np.ndarray:
+    """The constant camera twist (6,) over ]t0, t1] that moves the camera as `commands` did: each
+    (start_ns, c_T), in start order, in force from its start to the next one's (none before the first).
+
+    The camera moved by c0_M_c1 = product of se3_exp(c_T_i dt_i) over the overlaps dt_i of the
+    commands with ]t0, t1] (a twist answering a refused pose, a command delayed by the plant), and
+    the twist returned is se3_log(c0_M_c1) / (t1 - t0): what predicted_pose takes as c_T.
+    """
+    if t1_ns <= t0_ns:
+        return np.zeros(6)
+    c0_M_c1 = np.eye(4)
+    for i, (start, c_T) in enumerate(commands):
+        end = commands[i + 1][0] if i + 1 < len(commands) else t1_ns
+        overlap = min(end, t1_ns) - max(start, t0_ns)
+        if overlap > 0:
+            c0_M_c1 = c0_M_c1 @ se3.se3_exp(np.asarray(c_T, float) * (overlap / NS_PER_S))
+    return se3.se3_log(c0_M_c1) / ((t1_ns - t0_ns) / NS_PER_S)
+
+
 def prediction_jacobian(o_xi: np.ndarray, dt: float) -> np.ndarray:
     """F = d(delta', dxi') / d(delta, dxi), shape (12, 12), of predicted_pose (see the module docstring).
 
@@ -135,6 +156,7 @@ class PoseFilter:
         self.o_xi = np.zeros(6)
         self.P = np.zeros((12, 12))
         self.time_ns: int | None = None
+        self.fused_ns: int | None = None  # the stamp of the last pose fused (or initialised on)
         self.rejections = 0
 
     def initialise(self, z: np.ndarray, stamp_ns: int) -> None:
@@ -145,7 +167,7 @@ class PoseFilter:
         self.P = np.zeros((12, 12))
         self.P[:6, :6] = self.config.measurement_covariance()
         self.P[6:, 6:] = np.diag([linear**2] * 3 + [angular**2] * 3)
-        self.time_ns = stamp_ns
+        self.time_ns = self.fused_ns = stamp_ns
         self.rejections = 0
 
     def predict(self, c_T: np.ndarray, dt: float) -> None:
@@ -188,13 +210,17 @@ class PoseFilter:
         self.predict(c_T, (stamp_ns - self.time_ns) / NS_PER_S)
         self.time_ns = stamp_ns
         accepted, distance = self.update(z)
+        unfused_s = (stamp_ns - self.fused_ns) / NS_PER_S
         if accepted:
             self.rejections = 0
-        elif self.rejections >= self.config.max_rejections:
+            self.fused_ns = stamp_ns
+        elif self.rejections >= self.config.max_rejections or unfused_s > self.config.max_gap:
             rejected = self.rejections
             self.initialise(z, stamp_ns)
             event = (f"re-initialised on a pose {distance:.1f} sigmas from the prediction after {rejected} consecutive "
-                     f"poses beyond the gate ({self.config.gate:g} sigmas): the target jumped, or the filter was wrong")
+                     f"poses beyond the gate ({self.config.gate:g} sigmas), {unfused_s:.3f} s after the last pose fused "
+                     f"(max_rejections {self.config.max_rejections}, max_gap {self.config.max_gap:g} s): "
+                     "the target jumped, or the filter was wrong")
             return Estimate(self.c_M_o.copy(), self.o_xi.copy(), False, distance, event)
         else:
             self.rejections += 1

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -51,6 +52,8 @@ from pbvs_ros.nodes._throttle import ThrottledWarnings
 OUTPUTS = ("twist", "joint_velocity")
 # the acceleration limits a max_*_acceleration takes besides 0 (none) [m/s^2 or rad/s^2]
 ACCELERATION_RANGE = (1e-3, 1000.0)
+# the camera twists recorded for the filter's prediction, at most (a run of equal ones is one)
+COMMAND_HISTORY = 1000
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
@@ -96,7 +99,7 @@ PARAMS = [
     Param("pose_filter.gate", 5.0, "kalman: a pose farther than this from the prediction [sigmas: Mahalanobis distance of the "
           "6-dof innovation] is an outlier, not fused: the law runs on the prediction", 0.5, 1e6),
     Param("pose_filter.max_rejections", 5, "kalman: after this many consecutive outliers [poses] the next pose beyond the gate "
-          "re-initialises the filter (a real jump is not refused forever)", 0, 1_000_000),
+          "re-initialises the filter, as it does pose_timeout after the last pose fused (a real jump is not refused forever)", 0, 1_000_000),
     Param("feedforward", False, "with pose_filter kalman only: add the twist Ad(c_M_o) xi that follows the target's estimated "
           "motion to the law's, before the speed limits (tracking without the lag v / lambda)"),
 ]
@@ -108,7 +111,10 @@ class Controller(GuardedNode):
         self.values = declare(self, PARAMS)
         self._apply(self._build(self.values))
         self.target_filter = pose_filter.PoseFilter(self._filter_config(self.values))
-        self.commanded_twist = np.zeros(6)  # the camera twist last commanded: what the filter's prediction holds over a period
+        self.commanded_twist = np.zeros(6)  # the camera twist last commanded
+        # (start [ns], camera twist) of the commands answering poses, in force from the pose's stamp
+        # plus command_delay_frames periods: the camera's motion the filter's prediction holds
+        self.commands: deque[tuple[int, np.ndarray]] = deque(maxlen=COMMAND_HISTORY)
         self.gated = False  # the last pose acted on was gated by the filter
         self._pending: tuple | None = None  # the set of parameters validated, to apply after the set
         self.q: np.ndarray | None = None
@@ -243,7 +249,8 @@ class Controller(GuardedNode):
         self._delay_warned = (self.config.law, lam, delay) if beyond else None
 
     def on_learn_reference(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """The current pose becomes S* (the paper learns the reference by teaching)."""
+        """The current pose becomes S* (the paper learns the reference by teaching): the one the
+        law runs on, with pose_filter kalman the filter's estimate."""
         if self.last_c_M_o is None or self.stale:
             response.success, response.message = False, "no fresh pose to learn"
             return response
@@ -299,18 +306,32 @@ class Controller(GuardedNode):
             rule = refusal.split(":")[0]  # every refusal reads "RULE: details"
             self.warnings.warn(rule, f"{self.topic(names.TARGET_POSE)} refused, {refusal}: commanding zero")
             self.publish_command(np.zeros(6), msg.header.stamp, stop=True)
+            if self.freshness.refusal(stamp_ns, CAMERA_FRAME, now.nanoseconds) is None:
+                self.record_command(stamp_ns)  # a frame's stamp: that zero answers the frame
             return
         # only poses acted on keep the source followed: not stale ones, nor fresh-stamped garbage
         self.source.hear(now.nanoseconds, arrival_ns)
         self.freshness.acted_on(stamp_ns)
         self.last_pose_time = now
-        self.last_c_M_o = c_M_o
         self.stale = False
         self.iteration += 1
         law_M, c_T_ff = self.filtered(c_M_o, stamp_ns)
+        self.last_c_M_o = law_M  # what learn_reference teaches: the pose the law servos to S*, not a gated outlier
         c_T = laws.camera_twist(law_M, self.cd_M_o, self.config, float(self.values["sample_period"]), self.S_desired, c_T_ff)
         self.publish_command(c_T, msg.header.stamp)
+        self.record_command(stamp_ns)
+        while len(self.commands) > 1 and self.commands[1][0] <= stamp_ns:
+            self.commands.popleft()  # ended before this pose: no prediction from it will need it
         self.publish_status(law_M, msg.header.stamp)
+
+    def record_command(self, stamp_ns: int) -> None:
+        """Record the twist just commanded answering the pose stamped stamp_ns: in force from
+        command_delay_frames periods later (the plant's delay), superseding any recorded to start after it."""
+        start = stamp_ns + round(int(self.values["command_delay_frames"]) * float(self.values["sample_period"]) * 1e9)
+        while self.commands and self.commands[-1][0] > start:
+            self.commands.pop()  # a later-stamped refused pose's, or from before the clock went back
+        if not (self.commands and np.array_equal(self.commands[-1][1], self.commanded_twist)):
+            self.commands.append((start, self.commanded_twist.copy()))
 
     def filtered(self, c_M_o: np.ndarray, stamp_ns: int) -> tuple[np.ndarray, np.ndarray | None]:
         """(the pose the law runs on, the feed-forward twist or None) for a measured pose acted on:
@@ -322,7 +343,8 @@ class Controller(GuardedNode):
         if target.time_ns is not None and stamp_ns < target.time_ns:
             target.reset()  # admitted by freshness, so the clock went back: a new run
         try:
-            estimate = target.step(c_M_o, stamp_ns, self.commanded_twist)
+            c_T = np.zeros(6) if target.time_ns is None else pose_filter.held_twist(list(self.commands), target.time_ns, stamp_ns)
+            estimate = target.step(c_M_o, stamp_ns, c_T)
             if not (np.all(np.isfinite(estimate.c_M_o)) and np.all(np.isfinite(estimate.o_xi))):
                 raise ValueError("non-finite estimate")
         except (ValueError, np.linalg.LinAlgError) as error:
@@ -352,12 +374,14 @@ class Controller(GuardedNode):
                 self.get_logger().warn(f"{why}: commanding zero")
             self.stale = True
             self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
+            self.commands.clear()  # the camera was told to stop: no command is in force any more
 
     def publish_command(self, c_T: np.ndarray, stamp, stop: bool = False) -> None:
         """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.
 
         A stop (a refused pose, the watchdog) and a disabled controller command zero without a
-        ramp and reset the last command to zero, from which the limiter ramps up again."""
+        ramp and reset the last command to zero, from which the limiter ramps up again. With joint
+        output the last command is the camera twist of the joint speeds sent, J(q) qdot."""
         if not np.all(np.isfinite(c_T)):
             self.get_logger().error("law produced a non-finite twist: commanding zero")
             stop = True
@@ -375,7 +399,6 @@ class Controller(GuardedNode):
             return
         if self.q is None:
             self.warnings.warn("no joint_states", f"no good {self.topic(names.JOINT_STATES)} yet: cannot resolve joint velocities, commanding zero")
-            self.last_c_T = np.zeros(6)
             qdot = np.zeros(self.robot.dof)
         else:
             try:
@@ -392,10 +415,11 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
-        if not np.any(qdot):
-            self.last_c_T = np.zeros(6)  # the camera was told to stand still: the next ramp starts from rest
         self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-        self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None else np.zeros(6)
+        self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None and np.any(qdot) else np.zeros(6)
+        # the camera twist the joints were given (scaled near a singularity or a position limit,
+        # zero without a joint state): the next ramp goes on from it, not from the law's twist
+        self.last_c_T = self.commanded_twist
 
     def destroy_node(self) -> None:
         self.pose_sub.destroy()
