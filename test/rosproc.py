@@ -130,6 +130,16 @@ class Listener:
                 self.node.destroy_client(client)
         return True
 
+    def answer_joint_frames(self, publisher, command: Any, frames: int, timeout: float, topic: str = "joint_states") -> int:
+        """Publish `command` once per message on `topic` (the sim's /joint_states: one per lockstep
+        frame), for `frames` frames or until `timeout` [s]; the number of frames answered."""
+        deadline = time.monotonic() + timeout
+        answered = 0
+        while answered < frames and self.wait_for(lambda: len(self.messages[topic]) > answered, deadline - time.monotonic()):
+            publisher.publish(command)
+            answered += 1
+        return answered
+
     def wait_for_count(self, topic: str, count: int, timeout: float) -> list[Any]:
         self.wait_for(lambda: len(self.messages[topic]) >= count, timeout)
         return self.received(topic)

@@ -187,14 +187,8 @@ def test_lockstep_joint_commands_answer_frames_and_integrate_exactly(tmp_path):
     with listening(name="joint_lockstep") as listener:
         listen(listener)  # the sim starts once an image subscriber is matched
         publisher = listener.publisher(names.JOINT_COMMANDS, Float64MultiArray, RELIABLE)
-        answered = 0
         with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
-            deadline = time.monotonic() + 60.0
-            while answered < frames and time.monotonic() < deadline:
-                if len(listener.received(names.JOINT_STATES)) > answered:
-                    publisher.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-                    answered += 1
-                time.sleep(0.002)
+            listener.answer_joint_frames(publisher, Float64MultiArray(data=[float(v) for v in qdot]), frames, timeout=60.0)
             process.wait(30.0)
         states = listener.received(names.JOINT_STATES)
     assert len(states) == frames

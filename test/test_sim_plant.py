@@ -5,7 +5,6 @@ masses (read here with ElementTree) and g, the SE(3) exponential of the commands
 kinematic closed form of a delayed command sequence.
 """
 import dataclasses
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -354,14 +353,8 @@ def run_joint_lockstep(params: dict, qdot: np.ndarray, frames: int, log: str) ->
         listener.subscribe(names.IMAGE, Image, reliable)  # the sim starts once an image subscriber is matched
         listener.subscribe(names.JOINT_STATES, JointState, reliable)
         publisher = listener.publisher(names.JOINT_COMMANDS, Float64MultiArray, reliable)
-        answered = 0
         with running_node("sim", params=params, log_path=log) as process:
-            deadline = time.monotonic() + 90.0
-            while answered < frames and time.monotonic() < deadline:
-                if len(listener.received(names.JOINT_STATES)) > answered:
-                    publisher.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-                    answered += 1
-                time.sleep(0.002)
+            listener.answer_joint_frames(publisher, Float64MultiArray(data=[float(v) for v in qdot]), frames, timeout=90.0)
             process.wait(30.0)
         return listener.received(names.JOINT_STATES)
 

@@ -4,7 +4,6 @@ Against independent truths: closed forms and finite differences of the target's 
 rotations for the circle, the pinhole projection with the true K, forward kinematics, the
 detector's blobs. The DDS tests run the sim node and read what it publishes.
 """
-import time
 import tracemalloc
 
 import numpy as np
@@ -475,14 +474,8 @@ def test_sim_node_hand_eye_error_moves_the_true_camera_the_nominal_model_mispred
         listener.subscribe(names.TRUE_POSE, PoseStamped, RELIABLE)
         listener.subscribe(names.IMAGE, Image, RELIABLE)
         publisher = listener.publisher(names.JOINT_COMMANDS, Float64MultiArray, RELIABLE)
-        answered = 0
         with running_node("sim", params=params, log_path=str(tmp_path / "sim.log")) as process:
-            deadline = time.monotonic() + 60.0
-            while answered < frames and time.monotonic() < deadline:
-                if len(listener.received(names.JOINT_STATES)) > answered:
-                    publisher.publish(Float64MultiArray(data=[float(v) for v in qdot]))
-                    answered += 1
-                time.sleep(0.002)
+            listener.answer_joint_frames(publisher, Float64MultiArray(data=[float(v) for v in qdot]), frames, timeout=60.0)
             listener.wait_for_count(names.TRUE_POSE, frames, timeout=10.0)
             process.wait(30.0)
         states, truths = listener.received(names.JOINT_STATES), listener.received(names.TRUE_POSE)
