@@ -1,4 +1,4 @@
-"""`pbvs bench laws`: time per law evaluation and per screw power (median of many calls)."""
+"""`pbvs bench laws`: time per law evaluation, per screw power and per pose-filter step (median of many calls)."""
 from __future__ import annotations
 
 import argparse
@@ -10,10 +10,10 @@ import numpy as np
 from pbvs_ros import scenario
 
 from pbvs_ros.commands._arguments import positive_int
-from pbvs_ros.control import laws, se3
+from pbvs_ros.control import laws, pose_filter, se3
 from pbvs_ros.control.screw import screw_power
 
-HELP = "time per control-law evaluation and per screw power (median over many calls)"
+HELP = "time per control-law evaluation, per screw power and per pose-filter step (median over many calls)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,5 +44,15 @@ def run(args: argparse.Namespace) -> dict:
     figures["screw_power_us_median"] = median_us(lambda: screw_power(C, 0.5), args.calls)
     # baseline in the same run: the same power as exp(lambda log M) through SE(3) exp/log
     figures["se3_exp_log_power_us_median"] = median_us(lambda: se3.se3_exp(0.5 * se3.se3_log(C)), args.calls)
+    # the pose filter (pose_filter: kalman): one step, a prediction with the camera's twist and an update
+    target, stamp = pose_filter.PoseFilter(pose_filter.FilterConfig()), [0]
+    twist = laws.camera_twist(c_M_o, cd_M_o, configs["task_function_paper_us_median"], case.dt)
+
+    def filter_step() -> None:
+        stamp[0] += round(case.dt * 1e9)
+        target.step(c_M_o, stamp[0], twist)
+
+    figures["pose_filter_step_us_median"] = median_us(filter_step, args.calls)
+    figures["pose_filter_over_task_function"] = figures["pose_filter_step_us_median"] / figures["task_function_paper_us_median"]
     figures["calls"] = args.calls
     return figures
