@@ -105,23 +105,24 @@ def held_twist(commands: list[tuple[int, np.ndarray]], t0_ns: int, t1_ns: int) -
     return se3.se3_log(c0_M_c1) / ((t1_ns - t0_ns) / NS_PER_S)
 
 
-def prediction_jacobian(o_xi: np.ndarray, dt: float) -> np.ndarray:
+def prediction_jacobian(o_xi: np.ndarray, dt: float, J_r: np.ndarray | None = None) -> np.ndarray:
     """F = d(delta', dxi') / d(delta, dxi), shape (12, 12), of predicted_pose (see the module docstring).
 
     M se3_exp(delta) se3_exp((o_xi + dxi) dt) = M se3_exp(o_xi dt) se3_exp(Ad(se3_exp(-o_xi dt)) delta)
-    se3_exp(J_r(o_xi dt) dxi dt) to first order.
+    se3_exp(J_r(o_xi dt) dxi dt) to first order. `J_r`: se3_right_jacobian(o_xi dt), if the caller has it.
     """
     step = np.asarray(o_xi, float) * dt
     F = np.eye(12)
     F[:6, :6] = se3.adjoint(se3.se3_exp(-step))
-    F[:6, 6:] = se3.se3_right_jacobian(step) * dt
+    F[:6, 6:] = (se3.se3_right_jacobian(step) if J_r is None else J_r) * dt
     return F
 
 
-def process_covariance(o_xi: np.ndarray, dt: float, linear: float, angular: float) -> np.ndarray:
+def process_covariance(J_r: np.ndarray, dt: float, linear: float, angular: float) -> np.ndarray:
     """G diag(q) G^T, shape (12, 12): a white acceleration of o_xi held over dt (Bar-Shalom's
-    piecewise-constant white acceleration), through G = [[J_r(o_xi dt) dt^2 / 2], [I dt]]."""
-    G = np.vstack([se3.se3_right_jacobian(np.asarray(o_xi, float) * dt) * (0.5 * dt * dt), np.eye(6) * dt])
+    piecewise-constant white acceleration), through G = [[J_r dt^2 / 2], [I dt]], J_r =
+    se3_right_jacobian(o_xi dt)."""
+    G = np.vstack([J_r * (0.5 * dt * dt), np.eye(6) * dt])
     return G @ np.diag([linear**2] * 3 + [angular**2] * 3) @ G.T
 
 
@@ -172,8 +173,9 @@ class PoseFilter:
 
     def predict(self, c_T: np.ndarray, dt: float) -> None:
         """Move the state dt [s] ahead, the camera moving with c_T (6,) meanwhile."""
-        F = prediction_jacobian(self.o_xi, dt)
-        Q = process_covariance(self.o_xi, dt, self.config.process_linear, self.config.process_angular)
+        J_r = se3.se3_right_jacobian(self.o_xi * dt)  # once for F and Q: the step's costliest part
+        F = prediction_jacobian(self.o_xi, dt, J_r)
+        Q = process_covariance(J_r, dt, self.config.process_linear, self.config.process_angular)
         self.c_M_o = predicted_pose(self.c_M_o, self.o_xi, c_T, dt)
         self.P = F @ self.P @ F.T + Q
 
