@@ -11,6 +11,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -360,6 +361,11 @@ def test_distractor_motions_static_random_and_moving_with_wraparound():
         world.close()
 
 
+def chi_square_band(n: int, p: float = 1e-6) -> tuple[float, float]:
+    """The two-sided 1 - p interval of a chi-square variable with n degrees of freedom."""
+    return float(chi2.ppf(p / 2, n)), float(chi2.isf(p / 2, n))
+
+
 def test_led_jitter_moves_each_barycentre_by_a_gaussian_of_point_noise_px():
     sigma, frames, seed = 0.5, 200, 9
     world = World(WorldConfig(point_noise_px=sigma, seed=seed), PAPER)
@@ -374,8 +380,15 @@ def test_led_jitter_moves_each_barycentre_by_a_gaussian_of_point_noise_px():
     finally:
         world.close()
     residuals = np.array(residuals).reshape(-1)
-    assert residuals.std() == pytest.approx(sigma, rel=0.2)
+    # sum(x^2) / sigma^2 is chi-square with n dof for N(0, sigma^2) offsets: a two-sided 1e-6 band
+    # (about +-10 % of sigma for these 800; a tolerance of 20 % let a sigma 15 % too large pass)
+    assert chi_square_band(len(residuals))[0] < np.sum(residuals**2) / sigma**2 < chi_square_band(len(residuals))[1]
     assert abs(residuals.mean()) < 0.05
+    # the offsets themselves, over many frames: N(0, sigma^2) to within 2 % of sigma
+    drawn = np.array([led_jitter(seed, k, 4, sigma) for k in range(5000)]).reshape(-1)
+    low, high = chi_square_band(len(drawn))
+    assert low < np.sum(drawn**2) / sigma**2 < high, np.sqrt(np.mean(drawn**2)) / sigma
+    assert abs(drawn.mean()) < 5 * sigma / np.sqrt(len(drawn))
     # frame by frame, the blob moved as far as the drawn offset (up to the sphere's perspective bias)
     assert np.abs(residuals - np.array(predicted).reshape(-1)).max() < 0.1
 
