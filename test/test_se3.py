@@ -155,3 +155,17 @@ def test_se3_right_jacobian_is_the_derivative_of_exp(seed):
     numeric = np.column_stack([(se3.se3_log(se3.inverse(se3.se3_exp(xi)) @ se3.se3_exp(xi + h * e))
                                 - se3.se3_log(se3.inverse(se3.se3_exp(xi)) @ se3.se3_exp(xi - h * e))) / (2 * h) for e in np.eye(6)])
     np.testing.assert_allclose(se3.se3_right_jacobian(xi), numeric, atol=1e-8)
+
+
+@pytest.mark.parametrize("angle", [1e-6, 1e-3, 5e-3, 9.999e-3])
+@pytest.mark.parametrize("seed", range(3))
+def test_se3_left_jacobian_small_angle_series_is_the_series_of_ad(angle, seed):
+    # below 1e-2, Q's last two coefficients come from their Taylor series: at these angles their
+    # terms are 1e-7 .. 1e-4 of Q, under the 1e-12 of the test above at the tiny angles hypothesis
+    # favours, so a wrong series constant passed it. SciPy's expm of the block matrix, to 1e-13
+    rng = np.random.default_rng(seed)
+    w = rng.normal(size=3)
+    xi = np.concatenate([rng.normal(size=3), w / np.linalg.norm(w) * angle])
+    block = np.zeros((12, 12))
+    block[:6, :6], block[:6, 6:] = ad_matrix(xi), np.eye(6)
+    np.testing.assert_allclose(se3.se3_left_jacobian(xi), expm(block)[:6, 6:], rtol=0, atol=1e-13)
