@@ -9,7 +9,7 @@ import pytest
 
 from pbvs_ros import scenario as scenarios
 from pbvs_ros.bench import following
-from pbvs_ros.control import se3
+from pbvs_ros.control import laws, se3
 from pbvs_ros.perception.camera import CameraIntrinsics, project
 from pbvs_ros.perception.target import TargetModel
 
@@ -66,6 +66,12 @@ def test_a_robot_with_dynamics_still_converges(law, theta_x, tmp_path):
     run = spec(law, theta_x, sim={"robot_dynamics": "dynamic"})
     history, _ = following.run_frames(run, tmp_path, frames=301, goal=goal(theta_x))
     result = following.figures(history, goal(theta_x))
+    # the plant is the dynamic one: from rest the gantry's axes gain at most effort / mass * dt
+    # (about 0.25 m/s) in the first period, where a kinematic robot executes the law's first
+    # twist (1 m/s here) exactly
+    first = laws.camera_twist(CASE.with_theta_x(theta_x).c_M_o, goal(theta_x), laws.LawConfig(law=law), CASE.dt)
+    moved = following.camera_twists(history)[0]
+    assert np.linalg.norm(moved[:3]) < 0.5 * np.linalg.norm(first[:3]), (moved, first)
     assert result["iterations"] is not None and result["iterations"] <= 300, result
     assert result["final_translation_error_m"] <= TOLERANCE_M and result["final_rotation_error_rad"] <= TOLERANCE_RAD
 
