@@ -229,9 +229,12 @@ def test_with_a_delayed_plant_the_filter_predicts_with_the_twist_in_force(graph)
     assert set_params(graph, pose_filter="kalman")[0].successful
     assert set_params(graph, command_delay_frames=1)[0].successful
     # the world starts at rest: wait for the watchdog's stop (no pose for pose_timeout), which ends
-    # the last test's twists still in force for the controller
+    # the last test's twists still in force for the controller; a controller that never had a pose
+    # has none in force and its watchdog sends nothing (this test run alone)
+    had_poses = bool(graph.received("/cmd_twist"))
     graph.messages["/cmd_twist"].clear()
-    assert graph.wait_for(lambda: any(not np.any(twist_to_array(m.twist)) for m in graph.received("/cmd_twist")), 10.0)
+    if had_poses:
+        assert graph.wait_for(lambda: any(not np.any(twist_to_array(m.twist)) for m in graph.received("/cmd_twist")), 10.0)
     record = play(graph, 40, delay=1)
     assert all(status["gated"] == "false" for *_, status in record)
     for c_M_o, _, _, status in record[10:]:
