@@ -400,7 +400,7 @@ def clutter_run(distractors: Distractors, seed: int, frames: int = 300) -> dict:
     # labelling.max_acquire_blobs; the node's default 5 takes one reflection)
     labeller = LedLabeller(TargetModel.default(), LabellingConfig(max_acquire_blobs=4 + distractors.count))
     c_T = np.array([-0.01, -0.005, 0.03, 0.01, -0.01, 0.05])  # towards the target, turning about the optical axis
-    rotation_errors, no_pose, crossing = [], 0, 0
+    rotation_errors, label_errors, no_pose, crossing = [], [], 0, 0
     try:
         for k in range(frames):
             blobs = [b for b in detect(world.render(), DETECTOR) if not b.flagged]
@@ -412,11 +412,17 @@ def clutter_run(distractors: Distractors, seed: int, frames: int = 300) -> dict:
                 no_pose += 1
             else:
                 rotation_errors.append(se3.pose_error(result.c_M_o, world.c_M_o())[1])
+                # each LED's label on the blob nearest its true image, not another LED's nor a spot's
+                truth = led_pixels(world)
+                labelled = points[list(result.blob_of_led)]
+                wrong = np.argmin(np.linalg.norm(labelled[:, None] - truth[None], axis=2), axis=1) != np.arange(len(truth))
+                label_errors.append(np.inf if wrong.any() else np.linalg.norm(labelled - truth, axis=1).max())
             world.command_twist(c_T)
             world.step_frame()
     finally:
         world.close()
-    return {"rotation_errors": np.degrees(rotation_errors), "no_pose": no_pose, "crossing": crossing}
+    return {"rotation_errors": np.degrees(rotation_errors), "label_errors_px": np.array(label_errors), "no_pose": no_pose,
+            "crossing": crossing}
 
 
 @pytest.mark.parametrize("distractors, seed", [
@@ -427,6 +433,9 @@ def test_labels_never_flip_with_distractors_and_half_a_pixel_of_led_noise(distra
     run = clutter_run(distractors, seed)
     # a flipped labelling is a symmetry of the target away: >= 60 deg; 0.5 px of noise gives a few deg
     assert run["rotation_errors"].max() < 10.0
+    # and the labels themselves against the truth: every LED's blob is the one at its true image,
+    # within 3 px (6 sigmas of the jitter), never another LED's or a reflection near it
+    assert len(run["label_errors_px"]) == len(run["rotation_errors"]) and run["label_errors_px"].max() < 3.0
     assert len(run["rotation_errors"]) + run["no_pose"] == 300
     assert run["no_pose"] <= 15  # frames lost where a spot merges with an LED (a flagged blob), never a wrong pose
     if distractors.motion == "moving":
