@@ -166,7 +166,9 @@ def test_panda_runs_in_dynamic_mode_and_follows_a_twist():
             world.step_frame()
         assert np.all(np.isfinite(world.robot.q)) and np.all(np.isfinite(world.robot.qdot))
         translation, rotation = se3.pose_error(world.w_M_c(), w_M_c0 @ se3.se3_exp(c_T * 1.0))
-        assert translation < 5e-3 and rotation < 2e-2  # the arm's inertia and 12 N m wrist: a loose bound
+        # the arm's inertia and 12 N m wrist lag the first frames: measured 1.1e-4 m and 2.8e-4 rad over
+        # 5.4 cm and 0.1 rad; five times that (the former 5e-3 m and 2e-2 rad let motors 7 % slow pass)
+        assert translation < 5e-4 and rotation < 1.5e-3
     finally:
         world.close()
 
