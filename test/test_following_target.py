@@ -64,6 +64,8 @@ def test_clutter_never_flips_the_labels_and_every_gated_pose_is_truly_off(tmp_pa
     errors = {stamp: se3.pose_error(pose, truth[stamp]) for stamp, pose in poses.items()}
     # a flipped labelling turns the target by a symmetry of the tetrahedron: 90 deg and more
     assert max(rotation for _, rotation in errors.values()) < np.deg2rad(10.0), max(errors.values(), key=lambda e: e[1])
+    # the controller's status of (nearly) every pose: what the gate and the estimate checks below run over
+    assert len(observer.status) >= 250 and all("gated" in values for values in observer.status.values()), len(observer.status)
     gated = [stamp for stamp, values in observer.status.items() if values.get("gated") == "true"]
     accepted = [stamp for stamp in errors if stamp not in gated]
     typical_t = np.percentile([errors[s][0] for s in accepted], 95)
