@@ -373,10 +373,15 @@ def test_sim_node_joint_states_show_the_motion_command_delay_frames_late(tmp_pat
 
 @pytest.mark.dds
 def test_sim_node_dynamic_joint_states_report_the_ramped_velocity(tmp_path):
-    qdot, frames = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0]), 6
+    qdot, frames = np.array([0.5, -0.5, 0.0, 0.0, 0.0, 0.0]), 6
     params = {"robot_dynamics": "dynamic", "max_acceleration": [2.5, 0.0, 0.0, 0.0, 0.0, 0.0]}
     states = run_joint_lockstep(params, qdot, frames, str(tmp_path / "sim.log"))
     assert len(states) == frames
     # 2.5 m/s^2 (below the effort's 6.2): 0.1 m/s per frame, reaching 0.5 m/s at frame 5
     velocities = [state.velocity[0] for state in states]
     assert velocities == pytest.approx([min(0.1 * k, 0.5) for k in range(frames)], abs=1e-6)
+    # joint_2 has no acceleration limit: a kinematic robot would report -0.5 m/s at frame 1, the
+    # dynamic one what its effort gives the moved mass in a period (the URDF's figures)
+    root = urdf_of()
+    reached = effort(root, "joint_2") / moved_mass(root, "joint_2") * PERIOD
+    assert -states[1].velocity[1] == pytest.approx(reached, rel=0.02) and reached < 0.4
