@@ -166,7 +166,9 @@ def test_panda_runs_in_dynamic_mode_and_follows_a_twist():
             world.step_frame()
         assert np.all(np.isfinite(world.robot.q)) and np.all(np.isfinite(world.robot.qdot))
         translation, rotation = se3.pose_error(world.w_M_c(), w_M_c0 @ se3.se3_exp(c_T * 1.0))
-        assert translation < 5e-3 and rotation < 2e-2  # the arm's inertia and 12 N m wrist: a loose bound
+        # the arm's inertia and 12 N m wrist lag the first frames: measured 1.1e-4 m and 2.8e-4 rad over
+        # 5.4 cm and 0.1 rad; five times that (the former 5e-3 m and 2e-2 rad let motors 7 % slow pass)
+        assert translation < 5e-4 and rotation < 1.5e-3
     finally:
         world.close()
 
@@ -371,10 +373,15 @@ def test_sim_node_joint_states_show_the_motion_command_delay_frames_late(tmp_pat
 
 @pytest.mark.dds
 def test_sim_node_dynamic_joint_states_report_the_ramped_velocity(tmp_path):
-    qdot, frames = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0]), 6
+    qdot, frames = np.array([0.5, -0.5, 0.0, 0.0, 0.0, 0.0]), 6
     params = {"robot_dynamics": "dynamic", "max_acceleration": [2.5, 0.0, 0.0, 0.0, 0.0, 0.0]}
     states = run_joint_lockstep(params, qdot, frames, str(tmp_path / "sim.log"))
     assert len(states) == frames
     # 2.5 m/s^2 (below the effort's 6.2): 0.1 m/s per frame, reaching 0.5 m/s at frame 5
     velocities = [state.velocity[0] for state in states]
     assert velocities == pytest.approx([min(0.1 * k, 0.5) for k in range(frames)], abs=1e-6)
+    # joint_2 has no acceleration limit: a kinematic robot would report -0.5 m/s at frame 1, the
+    # dynamic one what its effort gives the moved mass in a period (the URDF's figures)
+    root = urdf_of()
+    reached = effort(root, "joint_2") / moved_mass(root, "joint_2") * PERIOD
+    assert -states[1].velocity[1] == pytest.approx(reached, rel=0.02) and reached < 0.4

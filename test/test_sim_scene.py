@@ -11,6 +11,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -360,6 +361,11 @@ def test_distractor_motions_static_random_and_moving_with_wraparound():
         world.close()
 
 
+def chi_square_band(n: int, p: float = 1e-6) -> tuple[float, float]:
+    """The two-sided 1 - p interval of a chi-square variable with n degrees of freedom."""
+    return float(chi2.ppf(p / 2, n)), float(chi2.isf(p / 2, n))
+
+
 def test_led_jitter_moves_each_barycentre_by_a_gaussian_of_point_noise_px():
     sigma, frames, seed = 0.5, 200, 9
     world = World(WorldConfig(point_noise_px=sigma, seed=seed), PAPER)
@@ -374,8 +380,15 @@ def test_led_jitter_moves_each_barycentre_by_a_gaussian_of_point_noise_px():
     finally:
         world.close()
     residuals = np.array(residuals).reshape(-1)
-    assert residuals.std() == pytest.approx(sigma, rel=0.2)
+    # sum(x^2) / sigma^2 is chi-square with n dof for N(0, sigma^2) offsets: a two-sided 1e-6 band
+    # (about +-10 % of sigma for these 800; a tolerance of 20 % let a sigma 15 % too large pass)
+    assert chi_square_band(len(residuals))[0] < np.sum(residuals**2) / sigma**2 < chi_square_band(len(residuals))[1]
     assert abs(residuals.mean()) < 0.05
+    # the offsets themselves, over many frames: N(0, sigma^2) to within 2 % of sigma
+    drawn = np.array([led_jitter(seed, k, 4, sigma) for k in range(5000)]).reshape(-1)
+    low, high = chi_square_band(len(drawn))
+    assert low < np.sum(drawn**2) / sigma**2 < high, np.sqrt(np.mean(drawn**2)) / sigma
+    assert abs(drawn.mean()) < 5 * sigma / np.sqrt(len(drawn))
     # frame by frame, the blob moved as far as the drawn offset (up to the sphere's perspective bias)
     assert np.abs(residuals - np.array(predicted).reshape(-1)).max() < 0.1
 
@@ -387,7 +400,7 @@ def clutter_run(distractors: Distractors, seed: int, frames: int = 300) -> dict:
     # labelling.max_acquire_blobs; the node's default 5 takes one reflection)
     labeller = LedLabeller(TargetModel.default(), LabellingConfig(max_acquire_blobs=4 + distractors.count))
     c_T = np.array([-0.01, -0.005, 0.03, 0.01, -0.01, 0.05])  # towards the target, turning about the optical axis
-    rotation_errors, no_pose, crossing = [], 0, 0
+    rotation_errors, label_errors, no_pose, crossing = [], [], 0, 0
     try:
         for k in range(frames):
             blobs = [b for b in detect(world.render(), DETECTOR) if not b.flagged]
@@ -399,11 +412,17 @@ def clutter_run(distractors: Distractors, seed: int, frames: int = 300) -> dict:
                 no_pose += 1
             else:
                 rotation_errors.append(se3.pose_error(result.c_M_o, world.c_M_o())[1])
+                # each LED's label on the blob nearest its true image, not another LED's nor a spot's
+                truth = led_pixels(world)
+                labelled = points[list(result.blob_of_led)]
+                wrong = np.argmin(np.linalg.norm(labelled[:, None] - truth[None], axis=2), axis=1) != np.arange(len(truth))
+                label_errors.append(np.inf if wrong.any() else np.linalg.norm(labelled - truth, axis=1).max())
             world.command_twist(c_T)
             world.step_frame()
     finally:
         world.close()
-    return {"rotation_errors": np.degrees(rotation_errors), "no_pose": no_pose, "crossing": crossing}
+    return {"rotation_errors": np.degrees(rotation_errors), "label_errors_px": np.array(label_errors), "no_pose": no_pose,
+            "crossing": crossing}
 
 
 @pytest.mark.parametrize("distractors, seed", [
@@ -414,6 +433,9 @@ def test_labels_never_flip_with_distractors_and_half_a_pixel_of_led_noise(distra
     run = clutter_run(distractors, seed)
     # a flipped labelling is a symmetry of the target away: >= 60 deg; 0.5 px of noise gives a few deg
     assert run["rotation_errors"].max() < 10.0
+    # and the labels themselves against the truth: every LED's blob is the one at its true image,
+    # within 3 px (6 sigmas of the jitter), never another LED's or a reflection near it
+    assert len(run["label_errors_px"]) == len(run["rotation_errors"]) and run["label_errors_px"].max() < 3.0
     assert len(run["rotation_errors"]) + run["no_pose"] == 300
     assert run["no_pose"] <= 15  # frames lost where a spot merges with an LED (a flagged blob), never a wrong pose
     if distractors.motion == "moving":
