@@ -157,12 +157,13 @@ def test_se3_right_jacobian_is_the_derivative_of_exp(seed):
     np.testing.assert_allclose(se3.se3_right_jacobian(xi), numeric, atol=1e-8)
 
 
-@pytest.mark.parametrize("angle", [1e-6, 1e-3, 5e-3, 9.999e-3])
+@pytest.mark.parametrize("angle", [1e-6, 1e-3, 5e-3, 9.999e-3, 0.0101, 0.05, 0.1999, 0.2001, 0.5])
 @pytest.mark.parametrize("seed", range(3))
 def test_se3_left_jacobian_small_angle_series_is_the_series_of_ad(angle, seed):
-    # below 1e-2, Q's last two coefficients come from their Taylor series: at these angles their
-    # terms are 1e-7 .. 1e-4 of Q, under the 1e-12 of the test above at the tiny angles hypothesis
-    # favours, so a wrong series constant passed it. SciPy's expm of the block matrix, to 1e-13
+    # below 0.2, Q's last two coefficients come from their Taylor series: at these angles their
+    # terms are 1e-7 .. 1e-2 of Q, under the 1e-12 of the test above at the tiny angles hypothesis
+    # favours, so a wrong series constant passed it; just above 1e-2 the closed forms lost 1e-12.
+    # SciPy's expm of the block matrix, to 1e-13
     rng = np.random.default_rng(seed)
     w = rng.normal(size=3)
     xi = np.concatenate([rng.normal(size=3), w / np.linalg.norm(w) * angle])

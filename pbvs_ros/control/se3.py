@@ -191,16 +191,18 @@ def adjoint(a_M_b: np.ndarray) -> np.ndarray:
     return A
 
 
-# Q's last two coefficients cancel to x^4 and x^5 of their numerators: their series, to x^4, are
-# exact to rounding below this angle, where the closed forms would lose up to ten digits.
-_SMALL_ANGLE_Q = 1e-2
+# Q's last two coefficients cancel to x^4 and x^5 of their numerators: the closed forms lose
+# digits as x falls (an absolute error of 8e-9 at 0.01, 6e-13 at 0.1, 4e-14 at 0.2), their series
+# to x^6 are within 5e-15 up to 0.2 (against a 30-term series in exact fractions): the series below.
+_SMALL_ANGLE_Q = 0.2
 
 
 def _q_coefficients(x: float) -> tuple[float, float]:
     """(x^2 + 2 cos x - 2) / (2 x^4) and (2 x - 3 sin x + x cos x) / (2 x^5) of se3_left_jacobian."""
     if x < _SMALL_ANGLE_Q:
         x2 = x * x
-        return 1.0 / 24.0 - x2 / 720.0 + x2 * x2 / 40320.0, 1.0 / 120.0 - x2 / 2520.0 + x2 * x2 / 120960.0
+        return (1.0 / 24.0 - x2 / 720.0 + x2 * x2 / 40320.0 - x2**3 / 3628800.0,
+                1.0 / 120.0 - x2 / 2520.0 + x2 * x2 / 120960.0 - x2**3 / 9979200.0)
     return (x * x + 2.0 * np.cos(x) - 2.0) / (2.0 * x**4), (2.0 * x - 3.0 * np.sin(x) + x * np.cos(x)) / (2.0 * x**5)
 
 
