@@ -162,6 +162,16 @@ def listening(topics: Sequence[tuple[str, type]] = (), name: str = "test_listene
         listener.close()
 
 
+def parameter_values(listener: "Listener") -> dict:
+    """Every parameter of the node behind `listener.params` (an AsyncParameterClient), name -> ParameterValue."""
+    listed = listener.params.list_parameters()
+    assert listener.wait_for(listed.done, 5.0)
+    names = list(listed.result().result.names)
+    got = listener.params.get_parameters(names)
+    assert listener.wait_for(got.done, 5.0)
+    return dict(zip(names, got.result().values))
+
+
 def child_processes(pid: int) -> dict[int, str]:
     """The live (not zombie) child processes of `pid`, from /proc: PID -> command line."""
     children = {}

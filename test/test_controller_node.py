@@ -12,7 +12,6 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import Log
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterValue
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -27,7 +26,7 @@ from pbvs_ros.control.delay import stability_bound
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 from pbvs_ros.robot.kinematics import RobotModel
 
-from rosproc import listening, running_node, ROOT
+from rosproc import listening, parameter_values, running_node, ROOT
 
 pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -50,16 +49,6 @@ def graph():
         assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
         listener.initial = parameter_values(listener)
         yield listener
-
-
-def parameter_values(graph) -> dict[str, ParameterValue]:
-    """Every parameter of the controller, as its parameter service gives it."""
-    listed = graph.params.list_parameters()
-    assert graph.wait_for(listed.done, 5.0)
-    names = list(listed.result().result.names)
-    got = graph.params.get_parameters(names)
-    assert graph.wait_for(got.done, 5.0)
-    return dict(zip(names, got.result().values))
 
 
 @pytest.fixture(autouse=True)

@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros.control import laws, se3
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 
-from rosproc import listening, running_node
+from rosproc import listening, parameter_values, running_node
 
 pytestmark = pytest.mark.dds
 RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
@@ -44,15 +44,6 @@ def graph():
         listener.initial = parameter_values(listener)
         listener.next_stamp_ns = listener.node.get_clock().now().nanoseconds
         yield listener
-
-
-def parameter_values(graph) -> dict:
-    listed = graph.params.list_parameters()
-    assert graph.wait_for(listed.done, 5.0)
-    names = list(listed.result().result.names)
-    got = graph.params.get_parameters(names)
-    assert graph.wait_for(got.done, 5.0)
-    return dict(zip(names, got.result().values))
 
 
 @pytest.fixture(autouse=True)
