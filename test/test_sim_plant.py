@@ -232,29 +232,27 @@ def connected_clients() -> list[int]:
     return [client for client in range(1024) if pybullet.isConnected(client)]
 
 
-def test_one_acceleration_limit_is_every_joints():
-    poses = []
-    for limits in ((2.0,), (2.0,) * 6, (0.0,)):
-        world = World(WorldConfig(max_acceleration=limits), PAPER)
+def camera_after_growing_twists(max_acceleration: tuple[float, ...]) -> np.ndarray:
+    """w_M_c after five frames of ever larger twists on a kinematic robot with these limits."""
+    world = World(WorldConfig(max_acceleration=max_acceleration), PAPER)
+    try:
         for k in range(5):
             world.command_twist(np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25]) * (k + 1))
             world.step_frame()
-        poses.append(world.w_M_c())
+        return world.w_M_c()
+    finally:
         world.close()
-    assert np.array_equal(poses[0], poses[1])
-    assert not np.allclose(poses[0], poses[2], atol=1e-3)  # the limit bites
+
+
+def test_one_acceleration_limit_is_every_joints():
+    one, each, none = (camera_after_growing_twists(limits) for limits in ((2.0,), (2.0,) * 6, (0.0,)))
+    assert np.array_equal(one, each)
+    assert not np.allclose(one, none, atol=1e-3)  # the limit bites
 
 
 def test_without_acceleration_limits_the_kinematic_robot_is_unchanged():
     # a zero-length limit, one zero and all-zero limits are the same perfect robot, bit for bit
-    poses = []
-    for limits in ((), (0.0,), (0.0,) * 6):
-        world = World(WorldConfig(max_acceleration=limits), PAPER)
-        for k in range(5):
-            world.command_twist(np.array([0.1, -0.05, 0.12, 0.2, -0.3, 0.25]) * (k + 1))
-            world.step_frame()
-        poses.append(world.w_M_c())
-        world.close()
+    poses = [camera_after_growing_twists(limits) for limits in ((), (0.0,), (0.0,) * 6)]
     assert all(np.array_equal(poses[0], pose) for pose in poses[1:])
 
 
