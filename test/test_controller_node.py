@@ -143,6 +143,8 @@ def test_law_swap_at_run_time_takes_effect_on_next_pose(graph):
     ("output", "torque", "output must be one of"),
     ("hard_stop_singularity_threshold", 50.0, "lower_singularity_threshold must be below hard_stop_singularity_threshold"),
     ("max_linear_acceleration", 0.0005, "max_linear_acceleration must be 0 (no limit) or within [0.001, 1000]"),
+    # finite, but its exponential overflows: the goal was a NaN pose, every command then zero
+    ("desired.rotation", [1e300, 0.0, 0.0], "desired.rotation: a rotation vector too large to make a rotation"),
 ])
 def test_refused_parameter_keeps_old_value_and_says_why(graph, name, value, reason):
     before = graph.params.get_parameters([name])
