@@ -246,9 +246,16 @@ def finite_vector(value: Any, size: int, name: str) -> np.ndarray:
 
 
 def transform_param(values: dict[str, Any], prefix: str) -> np.ndarray:
-    """(4, 4) transform of the parameters PREFIX.translation [m] and PREFIX.rotation [rotation vector, rad]."""
+    """(4, 4) transform of the parameters PREFIX.translation [m] and PREFIX.rotation [rotation vector, rad].
+
+    ValueError naming the parameter for a value that is not 3 finite numbers, or a finite rotation
+    vector too large for a rotation (beyond ~1e154 rad its exponential overflows into NaN)."""
     rotation = finite_vector(values[f"{prefix}.rotation"], 3, f"{prefix}.rotation")
-    return se3.transform(se3.so3_exp(rotation), finite_vector(values[f"{prefix}.translation"], 3, f"{prefix}.translation"))
+    with np.errstate(over="ignore", invalid="ignore"):
+        R = se3.so3_exp(rotation)
+    if not np.all(np.isfinite(R)):
+        raise ValueError(f"{prefix}.rotation: a rotation vector too large to make a rotation (give its angle within [0, pi])")
+    return se3.transform(R, finite_vector(values[f"{prefix}.translation"], 3, f"{prefix}.translation"))
 
 
 def hand_eye(values: dict[str, Any]) -> np.ndarray | None:

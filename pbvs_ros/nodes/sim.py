@@ -153,13 +153,12 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         w_M_o = se3.pose_from_signal(pose)  # x y z, rotation vector: the signal's layout
     elif values["target.placement"] != "home":
         raise ValueError(f"target.placement must be one of {PLACEMENTS}")
-    with np.errstate(over="ignore", invalid="ignore"):  # a rotation vector too large for so3_exp: refused below
-        f_M_c = hand_eye(values)
-    check_rotation(f_M_c, "hand_eye.rotation")
+    f_M_c = hand_eye(values)  # a rotation vector too large for so3_exp is refused there
     error_t = finite_vector(values["hand_eye_error.translation"], 3, "hand_eye_error.translation")
     error_r = finite_vector(values["hand_eye_error.rotation"], 3, "hand_eye_error.rotation")
+    model = RobotModel(values["robot"])
     if np.any(error_t) or np.any(error_r):  # the true mount; the controller keeps the nominal hand_eye.*
-        nominal = f_M_c if f_M_c is not None else RobotModel(values["robot"]).f_M_c
+        nominal = f_M_c if f_M_c is not None else model.f_M_c
         with np.errstate(over="ignore", invalid="ignore"):
             f_M_c = true_hand_eye(nominal, error_t, error_r)
         check_rotation(f_M_c, "hand_eye_error.rotation")
@@ -196,7 +195,7 @@ def world_config(values: dict[str, Any]) -> WorldConfig:
         point_noise_px=point_noise_px,
         published_intrinsics=published_intrinsics(intrinsics, focal, principal_point),
     )
-    check_plant(config, RobotModel(values["robot"]).dof)  # as World does: pbvs launch's pre-start check too
+    check_plant(config, model.dof)  # as World does: pbvs launch's pre-start check too
     return config
 
 
