@@ -218,8 +218,11 @@ def _refused_after(graph, bad: Image, k: int) -> str:
     time.sleep(1.1)  # a duration, not a wait: the detector's image warnings are throttled to one a second (fixed)
     start = len(log.read_text())
     graph["image"].publish(bad)
-    graph["image"].publish(led_image(INITIAL, k))
-    assert wait_for_stamp(graph["listener"], "/leds/points", k), "a good image after a refused one is answered"
+    for _ in range(3):  # a 300 kB frame over best effort may be lost whole on a loaded machine: sent again
+        graph["image"].publish(led_image(INITIAL, k))
+        if wait_for_stamp(graph["listener"], "/leds/points", k):
+            break
+    assert messages_at(graph["listener"], "/leds/points", k), "a good image after a refused one is answered"
     refused = lambda: "image refused" in log.read_text()[start:]  # noqa: E731
     for _ in range(2):  # a 300 kB frame over best effort may be lost whole on a loaded machine: sent again
         if graph["listener"].wait_for(refused, 2.0):
