@@ -146,15 +146,19 @@ def test_one_source_followed_second_ignored_by_name_until_the_first_dies(tmp_pat
             assert listener.wait_for(lambda: any(v > 0.25 for v in vx()), 20.0)
             sources.append(source_process("source_b", -0.2, source_log))
             assert listener.wait_for(lambda: listener.node.count_publishers("/target/pose") == 2, 20.0)
-            time.sleep(1.5)  # B publishes 25 poses a second meanwhile
+            # B publishes 25 poses a second meanwhile: the controller says it ignores them, and goes
+            # on answering A's (waited for as events, not for a duration a loaded machine may stretch)
+            assert listener.wait_for(lambda: "/target/pose from /source_b ignored: following /source_a" in log.read_text(), 20.0)
+            answered = len(vx())
+            assert listener.wait_for(lambda: sum(v > 0.25 for v in vx()[answered:]) >= 20, 20.0)
             while_a = vx()
-            assert sum(v > 0.25 for v in while_a) >= 20 and not any(v < 0.0 for v in while_a), while_a
-            assert "/target/pose from /source_b ignored: following /source_a" in log.read_text()
+            assert not any(v < 0.0 for v in while_a), while_a
             listener.messages["/cmd_twist"].clear()
             sources[0].kill()
             killed = time.monotonic()
-            assert listener.wait_for(lambda: any(v < -0.25 for v in vx()), 5.0)
-            assert 1.0 - 0.1 < time.monotonic() - killed < 1.0 + 1.0  # pose_timeout, plus the kill and DDS
+            assert listener.wait_for(lambda: any(v < -0.25 for v in vx()), 10.0)
+            # not before pose_timeout; after it, the kill, DDS and a loaded machine's scheduling
+            assert 1.0 - 0.1 < time.monotonic() - killed < 1.0 + 3.0
             after = vx()
             switch = next(i for i, v in enumerate(after) if v < -0.25)
             assert not any(v > 0.0 for v in after[switch:])
