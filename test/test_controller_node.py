@@ -408,3 +408,18 @@ def test_with_joint_output_the_ramp_goes_on_from_the_camera_twist_the_joints_wer
         assert np.linalg.norm(change[:3]) <= steps[0] + 1e-9 and np.linalg.norm(change[3:]) <= steps[1] + 1e-9, (full, scaled, after)
     finally:
         assert set_params(graph, output="twist")[0].successful
+
+
+def test_the_status_carries_the_gain_limits_period_and_goal_in_use_as_a_report_reads_them(graph):
+    # a bag with the status alone must let `pbvs report` draw the theory and the speed limits
+    status = status_for(graph, command_for(graph, pose_msg(C_M_O)))
+    assert float(status["gain"]) == 1.5 and float(status["sample_period"]) == 0.04
+    assert (float(status["max_linear_speed"]), float(status["max_angular_speed"])) == (1.0, 1.99)
+    desired = np.array([float(v) for v in status["desired_signal"].split()])
+    np.testing.assert_allclose(desired, np.r_[CD_M_O[:3, 3], Rotation.from_matrix(CD_M_O[:3, :3]).as_rotvec()], atol=1e-12)
+    try:
+        assert all(r.successful for r in set_params(graph, law="screw", screw__lambda=0.3, max_linear_speed=0.5))
+        status = status_for(graph, command_for(graph, pose_msg(C_M_O)))
+        assert (status["law"], float(status["gain"]), float(status["max_linear_speed"])) == ("screw", 0.3, 0.5)
+    finally:
+        assert all(r.successful for r in set_params(graph, law="task_function", screw__lambda=0.5, max_linear_speed=1.0))

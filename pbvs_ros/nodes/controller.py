@@ -446,6 +446,12 @@ class Controller(GuardedNode):
             "rotation_error_rad": repr(rotation),
             "enabled": str(bool(self.values["enabled"])).lower(),
             "delay_bound": repr(self.delay_bound),
+            # what a report needs to draw the law's theory and limits from a bag alone
+            "gain": repr(float(self.config.screw_lambda if self.config.law == "screw" else self.config.gain)),
+            "sample_period": repr(float(self.values["sample_period"])),
+            "max_linear_speed": repr(float(self.config.limits.linear)),
+            "max_angular_speed": repr(float(self.config.limits.angular)),
+            "desired_signal": " ".join(repr(float(v)) for v in self.S_desired),
         }
         fields.update({f"e{i}": repr(float(v)) for i, v in enumerate(e)})
         fields.update(self.filter_status())
