@@ -37,15 +37,25 @@ class Progress:
     Converged: `hold` frames in a row within tolerance, counted from the first of them, so that a
     loop oscillating through the goal (a delayed plant, lambda beyond its monotone bound) is not
     called converged on the frame it passes by.
+
+    The run's outcome stops where the run does: the frames after the one that makes it converged,
+    or after `max_iterations` + 1 frames, still go into `history` and the live `errors`, but not
+    into `outcome` (iterations, final errors, peak speeds). So a run's summary is the same whether
+    its frames come live (`pbvs launch`) or from its bag (`pbvs report`), where the recorder caught
+    a few more frames before the graph stopped.
     """
 
-    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float, hold: int = HOLD_FRAMES) -> None:
+    def __init__(self, cd_M_o: np.ndarray, translation_tolerance: float, rotation_tolerance: float, hold: int = HOLD_FRAMES,
+                 max_iterations: int | None = None) -> None:
         self.cd_M_o = cd_M_o
         self.tolerances = (translation_tolerance, rotation_tolerance)
         self.hold = hold
+        self.max_iterations = max_iterations
         self.within_since: int | None = None  # the first frame of the current run of frames within tolerance
         self.converged_at: int | None = None  # that frame, once `hold` frames in a row were within tolerance
-        self.errors = (float("nan"), float("nan"))
+        self.errors = (float("nan"), float("nan"))  # of the last frame received
+        self.final_errors = self.errors  # of the last frame of the outcome
+        self.counted = 0  # frames of the outcome
         self.max_linear = 0.0
         self.max_angular = 0.0
         self.history: list[tuple[float, np.ndarray]] = []  # (stamp [s], c_M_o) per frame received
@@ -54,21 +64,41 @@ class Progress:
     def frames(self) -> int:
         return len(self.history)
 
+    @property
+    def done(self) -> bool:
+        """Converged, or past the iteration limit: later frames are not the run's outcome."""
+        return self.converged_at is not None or (self.max_iterations is not None and self.counted > self.max_iterations)
+
     def add(self, stamp: float, c_M_o: np.ndarray) -> None:
-        if self.history and stamp > self.history[-1][0]:
+        counted = not self.done
+        if counted and self.history and stamp > self.history[-1][0]:
             last_stamp, last_c_M_o = self.history[-1]
             # the camera motion between frames: c_M_o' = exp(-T dt) c_M_o
             c_T = -se3.se3_log(c_M_o @ se3.inverse(last_c_M_o)) / (stamp - last_stamp)
             self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
             self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
         self.errors = se3.pose_error(c_M_o, self.cd_M_o)
+        self.history.append((stamp, c_M_o))
+        if not counted:
+            return
+        self.counted, self.final_errors = self.frames, self.errors
         if self.errors[0] <= self.tolerances[0] and self.errors[1] <= self.tolerances[1]:
-            self.within_since = self.frames if self.within_since is None else self.within_since
+            self.within_since = self.frames - 1 if self.within_since is None else self.within_since
         else:
             self.within_since = None
-        self.history.append((stamp, c_M_o))
         if self.converged_at is None and self.within_since is not None and self.frames - self.within_since >= self.hold:
             self.converged_at = self.within_since
+
+    def outcome(self) -> dict:
+        """The run's numbers, as `pbvs launch --json` and `pbvs report` give them."""
+        return {
+            "iterations": self.converged_at if self.converged_at is not None else max(self.counted - 1, 0),
+            "converged": self.converged_at is not None,
+            "final_translation_error_m": self.final_errors[0],
+            "final_rotation_error_rad": self.final_errors[1],
+            "max_linear_speed": self.max_linear,
+            "max_angular_speed": self.max_angular,
+        }
 
 
 class GraphRun:
@@ -208,6 +238,7 @@ class GraphRun:
     def wait(self, max_iterations: int, timeout: float, on_progress: Callable[[Progress], None] | None = None) -> int:
         """Block until converged (0), a node died (1), the iteration or wall-time limit (3), or a
         SIGINT / SIGTERM of the launcher (130 / 143); `on_progress` is called every 50 ms meanwhile."""
+        self.progress.max_iterations = max_iterations
         while True:
             if self.interrupted():
                 return self.stop_signals.status()
@@ -218,7 +249,7 @@ class GraphRun:
                 return EXIT_NODE_DIED
             if self.progress.converged_at is not None:
                 return EXIT_CONVERGED
-            if self.progress.frames > max_iterations or time.monotonic() - self.started > timeout:
+            if self.progress.done or time.monotonic() - self.started > timeout:
                 return EXIT_NOT_CONVERGED
             if on_progress is not None:
                 on_progress(self.progress)
@@ -241,12 +272,7 @@ class GraphRun:
             "robot": self.params["sim"]["robot"],
             "scenario": self.params["sim"]["scenario"],
             "namespace": self.namespace,
-            "iterations": progress.converged_at if progress.converged_at is not None else max(progress.frames - 1, 0),
-            "converged": progress.converged_at is not None,
-            "final_translation_error_m": progress.errors[0],
-            "final_rotation_error_rad": progress.errors[1],
-            "max_linear_speed": progress.max_linear,
-            "max_angular_speed": progress.max_angular,
+            **progress.outcome(),
             "wall_time_s": time.monotonic() - self.started,
             "log_dir": str(self.log_dir),
         }
