@@ -58,6 +58,7 @@ class Progress:
         self.counted = 0  # frames of the outcome
         self.max_linear = 0.0
         self.max_angular = 0.0
+        self.path_length = 0.0  # [m] of the optical centre, in the target frame
         self.history: list[tuple[float, np.ndarray]] = []  # (stamp [s], c_M_o) per frame received
 
     @property
@@ -77,6 +78,7 @@ class Progress:
             c_T = -se3.se3_log(c_M_o @ se3.inverse(last_c_M_o)) / (stamp - last_stamp)
             self.max_linear = max(self.max_linear, float(np.linalg.norm(c_T[:3])))
             self.max_angular = max(self.max_angular, float(np.linalg.norm(c_T[3:])))
+            self.path_length += float(np.linalg.norm(se3.inverse(c_M_o)[:3, 3] - se3.inverse(last_c_M_o)[:3, 3]))
         self.errors = se3.pose_error(c_M_o, self.cd_M_o)
         self.history.append((stamp, c_M_o))
         if not counted:
@@ -98,6 +100,7 @@ class Progress:
             "final_rotation_error_rad": self.final_errors[1],
             "max_linear_speed": self.max_linear,
             "max_angular_speed": self.max_angular,
+            "path_length_m": self.path_length,
         }
 
 

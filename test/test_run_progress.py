@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pbvs_ros.control import se3
 from pbvs_ros.run import Progress
@@ -37,6 +38,8 @@ def test_frames_after_convergence_or_the_limit_change_nothing_of_the_outcome():
     assert bag.outcome()["final_translation_error_m"] == offsets[11]  # the frame that made it converged
     # the speed of the frame after the outcome's last one (0.5 m in 40 ms) is not a peak of the run
     assert bag.max_linear == run.max_linear == (0.1 - 0.05) / 0.04
+    # the optical centre moves by the offsets' differences (no rotation): 0.1 - offsets[11]
+    assert bag.path_length == run.path_length == pytest.approx(0.1 - offsets[11], abs=1e-15)
     assert bag.errors[0] == 0.5 and bag.frames == 21  # live values and history go on
     # the iteration limit: 3 iterations are 4 frames, then nothing counts
     limited = fed(offsets, max_iterations=3)
