@@ -470,20 +470,22 @@ PAGE_STATE = """(async () => {
   await Promise.all(images.map(img => img.decode().catch(() => null)));
   await document.fonts.ready;
   await new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)));
-  const svgImages = Array.from(document.querySelectorAll('svg image'));
+  // an SVG <image> has no naturalWidth: the same URL, resolved against the document, is
+  // decoded by a probe <img> instead (a missing file then shows twice among the requests)
+  const svgImages = await Promise.all(Array.from(document.querySelectorAll('svg image'), async image => {
+    const href = image.href.baseVal || image.getAttribute('xlink:href') || '';
+    const probe = new Image();
+    probe.src = new URL(href, image.baseURI).href;
+    await probe.decode().catch(() => null);
+    return {tag: 'image', src: probe.src, complete: probe.complete,
+            naturalWidth: probe.naturalWidth, naturalHeight: probe.naturalHeight};
+  }));
   return {
     title: document.title,
     text: document.body ? document.body.innerText : '',
     images: images.map(img => ({tag: 'img', src: img.currentSrc || img.src,
                                 complete: img.complete, naturalWidth: img.naturalWidth,
-                                naturalHeight: img.naturalHeight})).concat(
-      svgImages.map(image => {
-        const href = image.href ? image.href.baseVal : image.getAttribute('href');
-        let box = {width: 0, height: 0};
-        try { box = image.getBBox(); } catch (e) {}
-        return {tag: 'image', src: href || '', complete: true,
-                naturalWidth: Math.round(box.width), naturalHeight: Math.round(box.height)};
-      })),
+                                naturalHeight: img.naturalHeight})).concat(svgImages),
     embeds: Array.from(document.querySelectorAll('object, embed, iframe')).map(e => ({
       tag: e.tagName.toLowerCase(), src: e.data || e.src || ''})),
     links: Array.from(document.querySelectorAll('a[href]')).map(a => ({

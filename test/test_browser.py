@@ -116,7 +116,20 @@ def test_a_missing_object_or_svg_image_is_a_failed_request(chromium, tmp_path):
                                          "<svg width='50' height='50'><image href='gone.png' "
                                          "width='50' height='50'/></svg>"))
     assert [(e.tag, Path(e.src).name) for e in check.embeds] == [("object", "figure.svg")]
-    assert sorted(Path(r.url).name for r in check.failed_requests) == ["figure.svg", "gone.png"]
+    assert set(Path(r.url).name for r in check.failed_requests) == {"figure.svg", "gone.png"}
+    assert [(i.tag, Path(i.src).name, i.loaded) for i in check.images] == [("image", "gone.png", False)]
+
+
+def test_an_svg_image_of_damaged_bytes_is_not_loaded(chromium, tmp_path):
+    # as matplotlib's SVG embeds a raster: an <image> with a data: URL
+    (tmp_path / "figure.png").write_bytes(figure_png())
+    check = chromium.load(page(tmp_path, "<h1>Figures</h1><svg width='640' height='240'>"
+                                         f"<image href='{data_uri(figure_png())}' width='320'/>"
+                                         f"<image x='320' href='{data_uri(b'junk')}' width='320'/>"
+                                         "<image y='240' xlink:href='figure.png' width='320'/></svg>"))
+    assert [(i.tag, i.loaded, i.natural_width) for i in check.images] == [
+        ("image", True, 320), ("image", False, 0), ("image", True, 320)]
+    assert check.failed_requests == []
 
 
 @pytest.mark.parametrize("script, source, text", [
