@@ -6,7 +6,11 @@ and events on fd 4, JSON messages ended by a NUL byte), waits for the load event
 image to be decoded, takes a screenshot, and returns a `PageCheck`: the screenshot, what the page
 logged, every request it made (a self-contained page asks only for file:, data: and blob: URLs,
 file: ones within its own folder), each image's state, the title and the visible text.
-`PageCheck.problems()` lists what is wrong with the page, one line each.
+`PageCheck.problems()` lists what is wrong with the page, one line each:
+
+    chromium_or_skip()              # skip without Chromium, fail if PBVS_REQUIRE_BROWSER=1
+    check = load(out / "index.html")
+    assert check.problems() == []
 
 The browser has no network: host names resolve to nothing, every other request goes to a proxy
 that does not exist, and http(s)/ws(s) URLs are blocked in the page. It runs in a process group
@@ -302,6 +306,8 @@ class Chromium:
                 (os.POSIX_SPAWN_OPEN, 0, os.devnull, os.O_RDONLY, 0),
                 (os.POSIX_SPAWN_DUP2, log, 1), (os.POSIX_SPAWN_DUP2, log, 2),
                 (os.POSIX_SPAWN_DUP2, commands_read, 3), (os.POSIX_SPAWN_DUP2, answers_write, 4)])
+        except OSError as error:
+            raise BrowserError(f"cannot start Chromium ({self.executable}): {error}") from None
         finally:
             for fd in (log, commands_read, answers_write):
                 os.close(fd)

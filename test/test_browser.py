@@ -281,3 +281,18 @@ def test_a_link_to_a_missing_report_or_anchor_is_a_problem(chromium, tmp_path):
         f"link to nothing: {(tmp_path / 'runs/screw-15/index.html').as_uri()}",
         f"link to nothing: {(tmp_path / 'index.html').as_uri()}#fig-9"]
     assert check.failed_requests == []  # a link is not a request: the paper's DOI is no problem
+
+
+def test_a_chromium_that_dies_at_start_is_a_clear_error_with_its_last_words(tmp_path):
+    broken = tmp_path / "chromium"
+    broken.write_text("#!/bin/sh\necho 'error while loading shared libraries: libnss3.so' >&2\nexit 127\n")
+    broken.chmod(0o755)
+    with pytest.raises(BrowserError, match=r"closed its DevTools pipe.*\n.*libnss3\.so"):
+        with Chromium(str(broken)):
+            pass
+    not_executable = tmp_path / "chromium.txt"
+    not_executable.write_text("not a program")
+    not_executable.chmod(0o755)
+    with pytest.raises(BrowserError, match="cannot start Chromium"):
+        with Chromium(str(not_executable)):
+            pass
