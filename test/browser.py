@@ -426,8 +426,11 @@ class Chromium:
                   deviceScaleFactor=1, mobile=False)
         for domain in ("Page", "Runtime", "Log", "Network"):
             self.call(f"{domain}.enable", session)
-        self.call("Network.setBlockedURLs", session,
-                  urls=["http://*", "https://*", "ws://*", "wss://*", "ftp://*"])
+        try:  # a second wall besides the flags' (an experimental command: best effort)
+            self.call("Network.setBlockedURLs", session,
+                      urls=["http://*", "https://*", "ws://*", "wss://*", "ftp://*"])
+        except BrowserError:
+            pass
         self.events = [event for event in self.events if event.get("sessionId") != session]
         url = page.as_uri()
         navigated = self.call("Page.navigate", session, url=url)

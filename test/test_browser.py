@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import base64
+import http.server
 import os
+import threading
 from pathlib import Path
 
 import cv2
@@ -137,6 +139,8 @@ def test_an_svg_image_of_damaged_bytes_is_not_loaded(chromium, tmp_path):
     ("console.assert(1 === 2, 'one is two')", "console", "one is two"),
     ("throw new Error('no data for fig. 9')", "exception", "Error: no data for fig. 9"),
     ("undefinedFunction()", "exception", "ReferenceError: undefinedFunction is not defined"),
+    ("Promise.reject(new Error('late'))", "exception", "Error: late"),
+    ("setTimeout(() => { throw new Error('after a while') }, 0)", "exception", "Error: after a while"),
 ])
 def test_a_script_that_logs_an_error_or_throws_is_an_error(chromium, tmp_path, script, source, text):
     check = chromium.load(page(tmp_path, f"<h1>Report</h1><script>{script}</script>"))
@@ -163,6 +167,31 @@ def test_a_page_that_asks_the_network_for_anything_fails(chromium, tmp_path, ref
     assert not request.local
     assert request.error  # it did not load: the browser has no network
     assert f"request failed: {request}" in check.problems()
+
+
+def test_the_browser_reaches_no_server_not_even_one_on_this_host(chromium, tmp_path):
+    asked = []
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            asked.append(self.path)
+            self.send_response(200)
+            self.send_header("Content-Type", "image/png")
+            self.end_headers()
+            self.wfile.write(figure_png())
+
+        def log_message(self, *args):
+            pass
+
+    with http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler) as server:
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        port = server.server_address[1]
+        check = chromium.load(page(tmp_path, f"<h1>Report</h1><img src='http://127.0.0.1:{port}/a.png'>"
+                                             f"<img src='http://localhost:{port}/b.png'>"))
+        server.shutdown()
+    assert asked == []
+    assert [image.loaded for image in check.images] == [False, False]
+    assert len(check.failed_requests) == 2
 
 
 def test_a_file_outside_the_pages_folder_is_not_self_contained(chromium, tmp_path):
