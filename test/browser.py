@@ -202,11 +202,11 @@ class PageCheck:
         """Number of distinct colours in the screenshot."""
         return len(self.colour_counts[0])
 
-    def blank(self, min_ink: float = 1e-4, min_colours: int = 3) -> bool:
-        """Nothing drawn: fewer than min_ink of the pixels off the background, or fewer than
-        min_colours colours. A one-word heading draws ~5e-4 of a 1280x2000 window, a figure
-        a few per cent; an empty page, or one of a single colour, draws 0."""
-        return self.ink < min_ink or self.colours < min_colours
+    def blank(self, min_ink: float = 1e-4) -> bool:
+        """Nothing drawn: fewer than min_ink of the pixels off the background colour. A one-word
+        heading draws ~5e-4 of a 1280x2000 window, a figure a few per cent; an empty page, or
+        one of a single colour, draws 0."""
+        return self.ink < min_ink
 
     def problems(self) -> list[str]:
         """Everything a reader would find wrong, one line each; [] for a good page."""

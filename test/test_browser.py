@@ -212,8 +212,10 @@ def test_a_blank_page_is_blank(chromium, tmp_path, body):
     assert check.problems()[-1].startswith("blank screenshot")
 
 
-def test_a_page_of_one_short_heading_is_not_blank(chromium, tmp_path):
-    check = chromium.load(page(tmp_path, "<h1>Run</h1>"))
+@pytest.mark.parametrize("body", ["<h1>Run</h1>",
+                                  "<div style='background: #c00000; width: 40px; height: 40px'></div>"])
+def test_a_page_of_one_short_heading_or_one_small_square_is_not_blank(chromium, tmp_path, body):
+    check = chromium.load(page(tmp_path, body))
     assert not check.blank() and check.problems() == []
 
 
@@ -252,7 +254,7 @@ def test_a_page_that_never_finishes_loading_times_out_and_the_browser_is_killed(
             pgid = stuck.pid
             profile = Path(stuck.profile)
             assert len(group_members(pgid)) > 1  # the browser and its helper processes
-            stuck.load(path, timeout=3)
+            stuck.load(path, timeout=1.5)
     assert group_members(pgid) == []
     assert not profile.exists()
 
