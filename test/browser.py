@@ -264,6 +264,7 @@ class Chromium:
         self.events: list[dict[str, Any]] = []
         self.version = ""
         self.awaiting = "start"
+        self.entered = False
 
     def __enter__(self) -> Chromium:
         try:
@@ -271,12 +272,15 @@ class Chromium:
         except BaseException:
             self.stop()
             raise
+        self.entered = True
         return self
 
     def __exit__(self, *exc_info: object) -> None:
+        self.entered = False
         self.stop()
 
     def start(self) -> None:
+        self.buffer, self.events = b"", []
         self.profile = tempfile.mkdtemp(prefix="pbvs-chromium-")
         self.log_path = os.path.join(self.profile, "stderr.log")
         width, height = self.window
@@ -409,12 +413,22 @@ class Chromium:
 
     def load(self, path: str | os.PathLike, timeout: float = 30.0,
              full_page: bool = False) -> PageCheck:
-        """Open the HTML file at path and check it; see the module function load()."""
+        """Open the HTML file at path and check it; see the module function load(). A load
+        that fails kills the browser (it may be stuck); the next one starts a new one."""
         page = Path(path).resolve()
         if not page.is_file():
             raise FileNotFoundError(f"no page to open: {page}")
+        if not self.entered:
+            raise BrowserError("Chromium is not running: use it in a with block")
         if self.pid is None:
-            raise BrowserError("Chromium is not running (use it in a with block)")
+            self.start()
+        try:
+            return self.visit(page, timeout, full_page)
+        except BaseException:
+            self.stop()
+            raise
+
+    def visit(self, page: Path, timeout: float, full_page: bool) -> PageCheck:
         started = time.monotonic()
         self.budget, self.deadline = timeout, started + timeout
         context = self.call("Target.createBrowserContext")["browserContextId"]

@@ -259,6 +259,18 @@ def test_a_page_that_never_finishes_loading_times_out_and_the_browser_is_killed(
     assert not profile.exists()
 
 
+def test_a_shared_browser_starts_again_after_a_load_that_timed_out(tmp_path):
+    browser.chromium_or_skip()
+    with Chromium() as shared:
+        first = shared.pid
+        with pytest.raises(BrowserError, match="did not answer in time"):
+            shared.load(page(tmp_path, "<script>while (true) {}</script>", name="stuck.html"),
+                        timeout=1.5)
+        assert shared.pid is None and group_members(first) == []
+        assert shared.load(page(tmp_path, "<h1>Run</h1>")).problems() == []
+        assert shared.pid not in (None, first)
+
+
 def test_a_browser_closed_normally_leaves_no_process_and_no_profile(tmp_path):
     browser.chromium_or_skip()
     with Chromium() as closing:
