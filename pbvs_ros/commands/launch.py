@@ -46,6 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "subscribers; relative names in the namespace")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
+    parser.add_argument("--report", metavar="DIR",
+                        help="record the run (into DIR/bag, zstd, unless --record) and write its pbvs report into DIR at the end")
     parser.add_argument("--max-iterations", type=positive_int, default=200, help="stop after this many frames")
     parser.add_argument("--translation-tolerance", type=non_negative_float, default=1e-3, help="converged within [m] of the goal (truth)")
     parser.add_argument("--rotation-tolerance-deg", type=non_negative_float, default=0.2, help="converged within [deg] of the goal (truth)")
@@ -87,8 +89,11 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
         for text in args.overrides:
             node, name, value = graph.parse_override(text)
             overrides.setdefault(node, {})[name] = value
+        record, compression = args.record, args.record_compression
+        if args.report and not record:  # the report's own bag
+            record, compression = str(Path(args.report) / "bag"), "zstd"
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
-                             record=args.record, record_compression=args.record_compression, overrides=overrides,
+                             record=record, record_compression=compression, overrides=overrides,
                              namespace=namespace, extra_readers=tuple(args.wait_for))
         checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()), spec.namespace)
     except ValueError as error:
@@ -98,9 +103,26 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
         raise UsageError("-p recorder.output: the bag of a run is --record BAG_DIR")
     if spec.record and Path(spec.record).exists() and not checked.get(graph.RECORDER_NODE, {}).get("overwrite", False):
         # the recorder would refuse it once the graph is up
-        raise UsageError(f"--record {spec.record} exists: choose another or give -p recorder.overwrite:=true")
+        flag = "--record" if args.record else "--report"
+        raise UsageError(f"{flag} {spec.record} exists: choose another or give -p recorder.overwrite:=true")
     # the checked values: an integer given for a double parameter is then written as a double
     return replace(spec, overrides={node: {name: checked[node][name] for name in values} for node, values in overrides.items()})
+
+
+def report_run(args: argparse.Namespace, bag: str, summary: dict) -> bool:
+    """Write the report of the run's bag into --report DIR, with the run's tolerances and limit, so
+    that its summary is the run's; `summary` gets "report": DIR/index.html. False (warned) if it fails."""
+    from pbvs_ros.commands import report
+    from pbvs_ros.rosbag.errors import BagError
+
+    try:
+        written = report.write(bag, args.report, names.namespace(args.namespace), args.translation_tolerance,
+                               args.rotation_tolerance_deg, args.max_iterations)
+    except (UsageError, BagError) as error:
+        print(f"pbvs launch: warning: no report: {error}", file=sys.stderr)
+        return False
+    summary["report"] = str(written.html)
+    return True
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,6 +136,11 @@ def run(args: argparse.Namespace) -> int:
         log_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise UsageError(f"--log-dir {log_dir}: {error.strerror}") from error
+    if args.report:
+        try:
+            Path(args.report).mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise UsageError(f"--report {args.report}: {error.strerror}") from error
     # SIGINT and SIGTERM are recorded, not raised: the run stops its nodes in order and reports;
     # rclpy's own handlers would shut down the monitor that the recorder's drain still needs
     with StopSignals() as stop_signals:
@@ -133,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
         summary["recording"] = run.recording
         if not run.recording["ok"]:
             status = exit_status.FAILURE  # a recording failed: a runtime failure whatever the loop did
+    if args.report and not report_run(args, spec.record, summary):
+        status = exit_status.FAILURE
     print_summary(summary, args.json)
     # a signal during the stop itself still says the run was interrupted
     return stop_signals.status(otherwise=status)

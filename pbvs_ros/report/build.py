@@ -1,0 +1,108 @@
+"""A report written into a folder: DIR/index.html, summary.json and per figure NAME.png/.svg/.csv."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pbvs_ros.report import figures, page, summary as summaries
+from pbvs_ros.report.decay import fit_decay
+from pbvs_ros.report.series import Series
+from pbvs_ros.rosbag.reader import Bag
+
+
+@dataclass
+class Report:
+    """What `write_report` wrote."""
+
+    html: Path
+    summary_path: Path
+    figures: list[str]
+    omitted: dict[str, str]
+    summary: dict
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, (int, np.integer)):
+        return repr(int(value))
+    return repr(float(value))
+
+
+def table_csv(table: dict[str, np.ndarray]) -> str:
+    """The table as CSV: a header row, one row per sample, every float as repr (full precision)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(table)
+    for row in zip(*table.values()):
+        writer.writerow([_cell(v) for v in row])
+    return out.getvalue()
+
+
+def _json_value(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
+    return value
+
+
+def default_directory(bag: str | os.PathLike) -> Path:
+    """BAG_report beside the bag (`run.mcap` -> `run_report`)."""
+    path = Path(bag)
+    stem = path.stem if path.suffix == ".mcap" else path.name
+    return path.with_name(stem + "_report")
+
+
+def write_report(bag_path: str | os.PathLike, directory: str | os.PathLike | None = None, namespace: str | None = None,
+                 translation_tolerance: float = summaries.DEFAULT_TRANSLATION_TOLERANCE,
+                 rotation_tolerance: float = summaries.DEFAULT_ROTATION_TOLERANCE,
+                 max_iterations: int = summaries.DEFAULT_MAX_ITERATIONS) -> Report:
+    """Read the bag and write its report. BagError for the bag (damaged, undecodable), ValueError
+    for its topics (none of the graph's, an ambiguous namespace), OSError for the folder."""
+    from pbvs_ros.report.series import read_series
+
+    with Bag(bag_path) as bag:
+        series = read_series(bag, namespace)
+    return write_series_report(series, Path(directory) if directory is not None else default_directory(bag_path),
+                               translation_tolerance, rotation_tolerance, max_iterations)
+
+
+def write_series_report(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,
+                        max_iterations: int) -> Report:
+    directory.mkdir(parents=True, exist_ok=True)
+    fit = fit_decay(series.status, series.commands) if series.status is not None else "needs /controller/status"
+    table = summaries.summary(series, fit, translation_tolerance, rotation_tolerance, max_iterations)
+    drawn, omitted, blocks = [], {}, []
+    for function in figures.FIGURES:
+        name = function.__name__
+        try:
+            figure = function(series, fit)
+            png = io.BytesIO()
+            with np.errstate(all="ignore"):
+                figure.figure.savefig(png, format="png", dpi=100)
+                figure.figure.savefig(directory / f"{name}.svg", format="svg")
+        except figures.Missing as missing:
+            omitted[name] = missing.needs
+            continue
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:  # a series matplotlib cannot draw
+            omitted[name] = f"a drawable series ({error})"
+            continue
+        (directory / f"{name}.png").write_bytes(png.getvalue())
+        (directory / f"{name}.csv").write_text(table_csv(figure.table))
+        blocks.append(page.figure_block(name, figure.title, figure.caption, png.getvalue()))
+        drawn.append(name)
+    table["figures"] = drawn
+    table["omitted"] = omitted
+    summary_path = directory / "summary.json"
+    summary_path.write_text(json.dumps(_json_value(table), indent=1, allow_nan=False) + "\n")
+    html_path = directory / "index.html"
+    html_path.write_text(page.page(series.path, table, blocks, omitted))
+    return Report(html_path, summary_path, drawn, omitted, table)

@@ -1,0 +1,107 @@
+"""The decay of the task error |e| = |S - S*| and its fit against the laws' theory.
+
+e is the controller's own (the `e0..e5` of /controller/status: the signal of the pose the law ran
+on, minus S*), one per iteration; |e| its Euclidean norm (m and rad together, as the paper's e).
+Theory: the task function makes e decay as exp(-lambda t) (eq. 4, lambda [1/s]); the screw law as
+(1 - lambda)^k per iteration (eq. 24), i.e. the rate -ln(1 - lambda) / dt [1/s].
+
+Fit window, where that theory applies: the iterations of the run's last law and gain, from the
+first one whose command is below both speed limits after the last saturated one (a saturated
+command makes |e| fall linearly), up to (excluding) the first whose |e| is below `FLOOR` times
+|e| at the window's start (past two decades the perception noise, ~1e-3 of the initial |e| in
+the simulated runs, flattens it). ln|e| is fitted by least squares against time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from pbvs_ros.report.series import Status, Twists
+
+FLOOR = 1e-2
+MIN_SAMPLES = 3
+SATURATED = 1.0 - 1e-6  # a speed within 1e-6 of its limit is the limit
+
+
+@dataclass(frozen=True)
+class DecayFit:
+    """The fit over status rows first..last (inclusive): ln|e| = ln(e_start) - rate (t - t_start)."""
+
+    first: int
+    last: int
+    iterations: tuple[int, int]  # the controller's iteration numbers of rows first and last
+    law: str
+    gain: float
+    sample_period: float
+    rate_fitted: float  # [1/s]
+    intercept: float  # ln|e| of the fitted line at the window's first time
+    rate_theory: float | None  # [1/s]; None: no exponential (screw lambda >= 1)
+
+    @property
+    def factor_fitted(self) -> float:
+        """|e_k+1| / |e_k| of the fitted line."""
+        return math.exp(-self.rate_fitted * self.sample_period)
+
+    @property
+    def factor_theory(self) -> float | None:
+        if self.law == "screw":
+            return 1.0 - self.gain
+        return math.exp(-self.gain * self.sample_period)
+
+
+def error_norm(status: Status) -> np.ndarray:
+    """|e| per status row, (N,)."""
+    return np.linalg.norm(status.e, axis=1)
+
+
+def theory_rate(law: str, gain: float, sample_period: float) -> float | None:
+    """[1/s] of the theoretical decay: lambda for the task function, -ln(1 - lambda)/dt for the screw law."""
+    if law == "screw":
+        return -math.log(1.0 - gain) / sample_period if 0.0 < gain < 1.0 and sample_period > 0 else None
+    return gain
+
+
+def saturated(status: Status, commands: Twists | None) -> np.ndarray:
+    """Per status row, whether the command answering it (same stamp) reached a speed limit."""
+    out = np.zeros(len(status), bool)
+    if commands is None:
+        return out
+    first = {}
+    for i, stamp in enumerate(commands.stamp_ns):
+        first.setdefault(int(stamp), i)
+    for row, stamp in enumerate(status.stamp_ns):
+        i = first.get(int(stamp))
+        if i is not None:
+            c_T = commands.c_T[i]
+            out[row] = (np.linalg.norm(c_T[:3]) >= SATURATED * status.max_linear_speed[row]
+                        or np.linalg.norm(c_T[3:]) >= SATURATED * status.max_angular_speed[row])
+    return out
+
+
+def fit_decay(status: Status, commands: Twists | None) -> DecayFit | str:
+    """The fit of ln|e| over the window of the module docstring, or why there is none."""
+    n = len(status)
+    if n == 0:
+        return "no iteration in /controller/status"
+    law, gain = status.law[-1], float(status.gain[-1])
+    start = 0
+    for i in range(n):
+        if status.law[i] != law or status.gain[i] != gain:
+            start = i + 1
+    hit = np.flatnonzero(saturated(status, commands)[start:])
+    if hit.size:
+        start += int(hit[-1]) + 1
+    norms = error_norm(status)
+    if start >= n or not (np.isfinite(norms[start]) and norms[start] > 0):
+        return "no iteration below the speed limits with a nonzero |e|"
+    stop = start + 1
+    while stop < n and np.isfinite(norms[stop]) and norms[stop] >= FLOOR * norms[start]:
+        stop += 1
+    if stop - start < MIN_SAMPLES:
+        return f"{stop - start} iterations in the fit window (at least {MIN_SAMPLES} needed)"
+    t = status.t[start:stop]
+    slope, intercept = np.polyfit(t - t[0], np.log(norms[start:stop]), 1)
+    dt = float(status.sample_period[-1])
+    return DecayFit(start, stop - 1, (int(status.iteration[start]), int(status.iteration[stop - 1])), law, gain, dt, float(-slope), float(intercept), theory_rate(law, gain, dt))
