@@ -376,3 +376,85 @@ def test_bad_inputs_are_one_line_and_an_exit_status(task_function_run, tmp_path)
     data[len(data) // 2] ^= 0xFF  # inside a chunk of images: its CRC no longer matches
     mcap.write_bytes(bytes(data))
     assert str(mcap) in one_line_error(run_pbvs("report", str(damaged)), exit_status.FAILURE)
+
+
+def status_message(stamp_s: int, e: list[str]):
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    fields = {"law": "screw", "output": "twist", "iteration": "1", "stamp": f"{stamp_s}.000000000", "gain": "0.5",
+              "sample_period": "0.04", "max_linear_speed": "1.0", "max_angular_speed": "1.99",
+              "desired_signal": "0.0 0.0 0.75 0.2617993877991494 0.0 0.0", **{f"e{i}": v for i, v in enumerate(e)}}
+    return DiagnosticStatus(name="pbvs controller", values=[KeyValue(key=k, value=v) for k, v in fields.items()])
+
+
+def test_a_single_sample_and_nan_values_are_drawn_or_left_out_with_a_reason(tmp_path):
+    """One frame of each topic, a pose with a NaN position, a status with a NaN error, three LED
+    points: the report is written, strict JSON, every figure drawn or left out with its reason."""
+    from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped, TwistStamped
+    from rclpy.serialization import serialize_message
+
+    def stamped(msg, seconds_: int):
+        msg.header.stamp.sec, msg.header.frame_id = seconds_, "camera_optical_frame"
+        return msg
+
+    good = stamped(PoseStamped(), 0)
+    good.pose.position.z, good.pose.orientation.w = 1.5, 1.0
+    bad = stamped(PoseStamped(), 1)
+    bad.pose.position.x, bad.pose.orientation.w = float("nan"), 1.0
+    twist = stamped(TwistStamped(), 0)
+    twist.twist.linear.z = 0.5
+    points = stamped(PolygonStamped(), 0)
+    points.polygon.points = [Point32(x=float(u), y=100.0, z=20.0) for u in (10, 20, 30)]
+    messages = {
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [good, bad]),
+        "/sim/target_pose_true": ("geometry_msgs/msg/PoseStamped", [good]),
+        "/cmd_twist": ("geometry_msgs/msg/TwistStamped", [twist]),
+        "/leds/points": ("geometry_msgs/msg/PolygonStamped", [points]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status_message(0, ["0.1"] * 6), status_message(1, ["nan"] + ["0.0"] * 5)]),
+    }
+    bag = tmp_path / "tiny"
+    with rosbag.BagWriter(bag) as writer:
+        for topic, (type_name, items) in messages.items():
+            writer.add_topic(topic, type_name)
+            for k, msg in enumerate(items):
+                writer.write(topic, serialize_message(msg), 1_000 + k)
+    result = run_pbvs("report", str(bag), "--json")
+    assert result.returncode == exit_status.OK and "Traceback" not in result.stderr, result.stderr
+    printed = json.loads(result.stdout)
+    assert set(printed["figures"]) | set(printed["omitted"]) == ALL_FIGURES
+    assert set(printed["figures"]) >= {"camera_trajectory", "sensor_position", "commanded_speeds", "error_decay", "screw_angle"}
+
+    def refuse(constant: str) -> object:
+        raise ValueError(f"{constant} is not JSON")
+
+    summary = json.loads(Path(printed["summary"]).read_text(), parse_constant=refuse)
+    assert summary["dropped_messages"] == {"/target/pose": 1}
+    assert summary["detection_rate"] == 0.0  # three points, not four
+    assert "omitted" in summary["decay"]
+    assert read_csv(Path(printed["html"]).parent / "error_decay.csv")["e_norm"][1] != read_csv(
+        Path(printed["html"]).parent / "error_decay.csv")["e_norm"][1]  # NaN kept as NaN
+
+
+def test_open_without_a_browser_is_a_message(task_function_run, tmp_path):
+    _, folder, bag, _ = task_function_run
+    # BROWSER names the browser command webbrowser runs; `false` fails like a missing one
+    env = {**__import__("os").environ, "BROWSER": "false"}
+    result = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "report", str(bag), "-o", str(tmp_path / "r"), "--open"],
+                            cwd=rosproc.ROOT, capture_output=True, text=True, timeout=240, env=env)
+    assert result.returncode == exit_status.OK and "Traceback" not in result.stderr, result.stderr
+    assert "no web browser to open" in result.stderr
+
+
+def test_launch_warns_when_its_report_fails(tmp_path):
+    """`pbvs launch --report`'s last step on a bag that is not one: a one-line warning and False
+    (the launch then exits 1 with its summary printed), and no "report" in the summary."""
+    import argparse
+
+    from pbvs_ros.commands import launch
+
+    args = argparse.Namespace(report=str(tmp_path / "report"), namespace="/", translation_tolerance=1e-3,
+                              rotation_tolerance_deg=0.2, max_iterations=200)
+    summary = {"converged": True}
+    assert launch.report_run(args, str(tmp_path / "no_bag"), summary) is False
+    assert summary == {"converged": True}

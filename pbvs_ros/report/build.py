@@ -85,6 +85,7 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
         name = function.__name__
         try:
             figure = function(series, fit)
+            figure.figure.suptitle(figure.title)  # the PNG and SVG stand alone too
             png = io.BytesIO()
             with np.errstate(all="ignore"):
                 figure.figure.savefig(png, format="png", dpi=100)
