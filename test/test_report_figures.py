@@ -265,7 +265,17 @@ def test_the_decay_fit_is_the_least_squares_line_of_its_window(run):
     t, y = table["time_s"][inside], np.log(table["e_norm"][inside])
     slope = np.sum((t - t.mean()) * (y - y.mean())) / np.sum((t - t.mean()) ** 2)
     assert -slope == pytest.approx(summary["rate_fitted_per_s"], rel=1e-9)
-    assert np.all(np.isfinite(table["fitted"][inside])) and np.all(np.isnan(table["fitted"][~inside]))
+    # the drawn line: the least-squares line itself, and the theory from |e| at the window's start
+    since = t - t[0]
+    intercept = y.mean() - slope * since.mean()
+    np.testing.assert_allclose(table["fitted"][inside], np.exp(intercept + slope * since), rtol=1e-9)
+    assert np.all(np.isnan(table["fitted"][~inside])) and np.all(np.isnan(table["theory"][~inside]))
+    status = statuses(decoded(bag)["/controller/status"])
+    law, gain, dt = status[-1]["law"], status[-1]["gain"], status[-1]["dt"]
+    k = table["iteration"][inside] - first
+    theory = (1 - gain) ** k if law == "screw" else np.exp(-gain * since)
+    np.testing.assert_allclose(table["theory"][inside], table["e_norm"][inside][0] * theory, rtol=1e-9)
+    assert np.allclose(since, k * dt)  # lockstep: one iteration per sample period
     speeds = read_csv(folder / "commanded_speeds.csv")
     before = table["time_s"][table["iteration"] == first - 1]
     assert before.size and speeds["linear_speed_m_s"][speeds["time_s"] == before[0]][0] == pytest.approx(1.0, abs=1e-6)
