@@ -21,6 +21,7 @@ from rosbags.highlevel import AnyReader
 from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
+import browser
 import rosproc
 from pbvs_ros import exit_status, rosbag
 from pbvs_ros.rosbag.reader import Bag
@@ -237,6 +238,20 @@ def test_launch_report_is_named_in_the_launch_summary(screw_run):
     assert page.count('src="data:image/png;base64,') == len(ALL_FIGURES)
     with Bag(bag) as recorded:  # --report records with zstd by default
         assert recorded.checks()[0].chunks[0].compression == "zstd"
+
+
+def test_the_report_opens_in_headless_chromium_with_every_figure_and_link(run):
+    """A real browser: no error logged, nothing fetched from outside the folder, every figure
+    decoded, every SVG and CSV link pointing at a file, a screenshot that is not blank."""
+    browser.chromium_or_skip()
+    launched, folder, _ = run
+    figures = json.loads((folder / "summary.json").read_text())["figures"]
+    check = browser.load(folder / "index.html", full_page=True)
+    assert check.problems() == []
+    assert len(check.images) == len(figures) and all(image.natural_width > 100 for image in check.images)
+    linked = {Path(link.href).name for link in check.links}
+    assert {f"{name}.{kind}" for name in figures for kind in ("svg", "csv")} <= linked
+    assert launched["law"] in check.text and not check.blank()
 
 
 def test_every_csv_is_the_bag_decoded_by_rosbags(run):

@@ -44,7 +44,11 @@ class Missing(Exception):
 
 def _need(series: Series, value: object, relative: str, what: str = "") -> None:
     if value is None:
-        raise Missing(series.topic(relative) + what)
+        dropped = series.dropped.get(relative)
+        # the topic is there, but none of its messages could be used (a controller's status of
+        # before the gain, limits and goal were in it, or non-rigid poses): say so, not just its name
+        unusable = f" (the bag's {dropped} messages on it could not be used: see docs/design.md, Reports)" if dropped else ""
+        raise Missing(series.topic(relative) + what + unusable)
 
 
 def time_origin(series: Series) -> float:
