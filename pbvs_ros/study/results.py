@@ -1,0 +1,101 @@
+"""A study's results directory, resumable: what is there is done, what is missing is still to run.
+
+    DIR/study.yaml                 the spec the study ran (a resumed study must match it)
+    DIR/runs/RUN_ID/attempts.log   one line per start of the run (time, study PID)
+    DIR/runs/RUN_ID/logs/          its `pbvs launch --log-dir` (every node's log, launch.json/.log)
+    DIR/runs/RUN_ID/result.json    {"parameters": ..., "outcome": ...}, written once the run ended
+    DIR/results.csv, DIR/index.html  (page.py)
+
+Every file is written to a temporary name beside it and renamed: a study killed at any moment
+leaves whole files or none.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pbvs_ros.study.spec import Study
+
+RESULT = "result.json"
+
+
+def write_atomically(path: Path, text: str) -> None:
+    """`text` to `path` through a temporary file in the same folder, flushed to disk, then renamed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as stream:
+            stream.write(text)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+class ResultsDir:
+    """DIR of a study: its recorded spec and one folder per run."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+
+    def run_dir(self, run_id: str) -> Path:
+        return self.path / "runs" / run_id
+
+    def claim(self, study: Study, replace_spec: bool = False) -> None:
+        """Make DIR the study's: record its spec, or check it is the one recorded.
+
+        ValueError when DIR records another spec (unless `replace_spec`) or cannot be written."""
+        recorded = self.path / "study.yaml"
+        text = yaml.safe_dump(study.spec, sort_keys=True)
+        try:
+            if recorded.is_file() and not replace_spec:
+                before = yaml.safe_load(recorded.read_text())
+                if before != study.spec:
+                    changed = sorted(k for k in set(before or {}) | set(study.spec)
+                                     if (before or {}).get(k) != study.spec.get(k))
+                    raise ValueError(f"{self.path} holds another study ({recorded} differs in {', '.join(changed)}): "
+                                     "give another -o DIR, or --replace-spec to run this one into it")
+                return
+            self.path.mkdir(parents=True, exist_ok=True)
+            write_atomically(recorded, text)
+        except OSError as error:
+            raise ValueError(f"-o {self.path}: {error.strerror or error}") from None
+
+    def result(self, run_id: str) -> dict[str, Any] | None:
+        """The run's result.json, or None when it has none (never ran, or stopped before it ended)."""
+        path = self.run_dir(run_id) / RESULT
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    def begin(self, run_id: str) -> Path:
+        """A fresh attempt of the run: its old logs gone, one more line in attempts.log; the run's folder."""
+        import shutil
+
+        folder = self.run_dir(run_id)
+        shutil.rmtree(folder / "logs", ignore_errors=True)
+        (folder / "logs").mkdir(parents=True, exist_ok=True)
+        with open(folder / "attempts.log", "a") as stream:
+            stream.write(f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} pid {os.getpid()}\n")
+        return folder
+
+    def attempts(self, run_id: str) -> int:
+        try:
+            return len((self.run_dir(run_id) / "attempts.log").read_text().splitlines())
+        except OSError:
+            return 0
+
+    def record(self, run_id: str, parameters: dict[str, Any], outcome: dict[str, Any]) -> dict[str, Any]:
+        """Write the run's result.json (atomically); the result."""
+        result = {"parameters": parameters, "outcome": outcome}
+        write_atomically(self.run_dir(run_id) / RESULT, json.dumps(result, indent=1, allow_nan=False) + "\n")
+        return result
