@@ -38,6 +38,7 @@ def test_colcon_installs_ament_marker_and_share_files(colcon_install: Path):
     assert (colcon_install / "share" / "pbvs_ros" / "package.xml").is_file()
     assert (colcon_install / "share" / "pbvs_ros" / "config" / "pbvs.yaml").is_file()
     assert list((colcon_install / "share" / "pbvs_ros" / "config" / "scenarios").glob("*.yaml"))
+    assert {p.stem for p in (colcon_install / "share" / "pbvs_ros" / "config" / "studies").glob("*.yaml")} >= {"paper", "robustness"}
 
 
 def test_installed_pbvs_command_runs(colcon_install: Path):

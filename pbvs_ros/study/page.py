@@ -18,7 +18,7 @@ from pbvs_ros.study.spec import Study
 
 OUTCOME_COLUMNS = ("status", "exit_status", "converged", "iterations", "final_translation_error_m",
                    "final_rotation_error_rad", "max_linear_speed", "max_angular_speed", "path_length_m",
-                   "wall_time_s", "graph_wall_time_s", "log_dir")
+                   "wall_time_s", "graph_wall_time_s", "log_dir", "ros_domain_id")
 
 
 def rows(study: Study, results: ResultsDir) -> list[dict[str, Any]]:
@@ -112,16 +112,16 @@ def plots(table: list[dict[str, Any]]) -> list[tuple[str, str]]:
         figures.append((title, _png(figure)))
         pyplot.close(figure)
 
-    def of(law: str, key: str, column: str, group: str) -> list[dict[str, Any]]:
+    def of(law: str, key: str, group: str) -> list[dict[str, Any]]:
         return [row for row in table if row["law"] == law and (case_of(row) if key == "case" else row[key]) == group]
 
     def rate(law: str, condition: str) -> float | None:
-        runs = of(law, "condition", "converged", condition)
+        runs = of(law, "condition", condition)
         return sum(bool(row["converged"]) for row in runs) / len(runs) if runs else None
 
     def value(column: str):
         def one(law: str, case: str) -> float | None:
-            found = [row[column] for row in of(law, "case", column, case) if row[column] is not None]
+            found = [row[column] for row in of(law, "case", case) if row[column] is not None]
             return found[0] if found else None
         return one
 

@@ -114,10 +114,10 @@ def kinematic_outcome(run: Run) -> dict[str, Any]:
     return {"status": "converged" if summary["converged"] else "not_converged",
             "exit_status": exit_status.OK if summary["converged"] else exit_status.NOT_CONVERGED,
             **{key: _finite(summary[key]) for key in OUTCOME_KEYS},
-            "wall_time_s": time.monotonic() - started, "graph_wall_time_s": None, "log_dir": None}
+            "wall_time_s": time.monotonic() - started, "graph_wall_time_s": None, "log_dir": None, "ros_domain_id": None}
 
 
-def graph_outcome(run: Run, run_dir: Path, code: int, wall_time: float, timed_out: bool) -> dict[str, Any]:
+def graph_outcome(run: Run, run_dir: Path, code: int, wall_time: float, timed_out: bool, domain: int) -> dict[str, Any]:
     """The outcome of a finished `pbvs launch` process, from its exit status and its --json summary."""
     try:
         summary = json.loads((run_dir / "logs" / "launch.json").read_text().strip().splitlines()[-1])
@@ -134,7 +134,7 @@ def graph_outcome(run: Run, run_dir: Path, code: int, wall_time: float, timed_ou
         status = "failed"
     return {"status": status, "exit_status": code, **{key: _finite(summary.get(key)) for key in OUTCOME_KEYS},
             "wall_time_s": wall_time, "graph_wall_time_s": summary.get("wall_time_s"),
-            "log_dir": str(run_dir / "logs")}
+            "log_dir": str(run_dir / "logs"), "ros_domain_id": domain}
 
 
 @dataclass
@@ -205,7 +205,8 @@ class Runner:
         code = job.process.wait()
         if job.stopping_since is not None and not job.timed_out:
             return  # stopped by the study: no result, run again on resume
-        self._record(job.run, graph_outcome(job.run, job.run_dir, code, time.monotonic() - job.started, job.timed_out))
+        self._record(job.run, graph_outcome(job.run, job.run_dir, code, time.monotonic() - job.started, job.timed_out,
+                                                job.domain))
 
     def _enforce_deadlines(self) -> None:
         now = time.monotonic()

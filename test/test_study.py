@@ -1,0 +1,228 @@
+"""`pbvs study` through the command line: a graph study killed and resumed, a kinematic study
+against the closed loop called on its own, the spec's checks, and failed runs recorded."""
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+import pytest
+
+from pbvs_ros import scenario
+from pbvs_ros.control import laws, se3
+from pbvs_ros.control.closed_loop import run_loop
+from rosproc import wait_until
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_ITERATIONS = {"task_function_tx+15": 110, "screw_tx+15": 27}  # `make demo`'s, `pbvs launch --theta-x 15`'s
+
+
+def study_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pbvs_ros.cli", "study", *args]
+
+
+def pbvs_study(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(study_argv(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def write_spec(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def csv_rows(path: Path) -> list[dict[str, str]]:
+    with open(path) as stream:
+        return list(csv.DictReader(stream))
+
+
+def results(study_dir: Path) -> dict[str, dict]:
+    return {p.parent.name: json.loads(p.read_text()) for p in (study_dir / "runs").glob("*/result.json")}
+
+
+def attempts(study_dir: Path) -> dict[str, int]:
+    return {p.parent.name: len(p.read_text().splitlines()) for p in (study_dir / "runs").glob("*/attempts.log")}
+
+
+def processes_naming(text: str) -> dict[int, str]:
+    """Live processes whose command line holds `text` (a run's --log-dir, a node's --params-file)."""
+    found = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, IndexError):
+            continue
+        if state != "Z" and text in cmdline:
+            found[int(entry)] = cmdline
+    return found
+
+
+def error_lines(stderr: str) -> list[str]:
+    """stderr without the banner PyBullet prints at import."""
+    return [line for line in stderr.splitlines() if line.strip() and not line.startswith("pybullet build time")]
+
+
+@pytest.mark.dds
+def test_a_study_killed_after_its_first_result_resumes_without_running_a_run_twice(tmp_path):
+    spec = write_spec(tmp_path / "four.yaml", "name: four\ngrid:\n  law: [task_function, screw]\n  theta_x: [15, -15]\n")
+    study_dir = tmp_path / "four"
+    argv = study_argv(str(spec), "-j", "2", "-o", str(study_dir), "--json")
+    with open(tmp_path / "killed.out", "w") as out, open(tmp_path / "killed.err", "w") as err:
+        study = subprocess.Popen(argv, cwd=ROOT, stdout=out, stderr=err)
+        try:
+            assert wait_until(lambda: results(study_dir), timeout=240), (tmp_path / "killed.err").read_text()
+        finally:
+            study.send_signal(signal.SIGKILL)
+            study.wait()
+    before_results = {run_id: (study_dir / "runs" / run_id / "result.json").read_bytes() for run_id in results(study_dir)}
+    before_attempts = attempts(study_dir)
+    assert before_results and len(before_results) < 4, before_results
+    assert set(before_attempts) - set(before_results), before_attempts  # a run was killed half-way
+    # the runs going on took the study's death as SIGTERM: they stop their nodes, nothing outlives them
+    assert wait_until(lambda: not processes_naming(str(study_dir)), timeout=60), processes_naming(str(study_dir))
+
+    resumed = pbvs_study(str(spec), "-j", "2", "-o", str(study_dir), "--json")
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads(resumed.stdout)
+    assert set(summary) == {"runs", "converged", "failed", "wall_time_s", "sum_run_wall_time_s", "csv", "html"}
+    assert (summary["runs"], summary["converged"], summary["failed"]) == (4, 4, 0)
+    done = results(study_dir)
+    assert sorted(done) == sorted(["task_function_tx+15", "task_function_tx-15", "screw_tx+15", "screw_tx-15"])
+    after_attempts = attempts(study_dir)
+    for run_id in done:
+        if run_id in before_results:  # ended before the kill: not run again, its result untouched
+            assert after_attempts[run_id] == before_attempts[run_id] == 1, run_id
+            assert (study_dir / "runs" / run_id / "result.json").read_bytes() == before_results[run_id]
+        else:  # killed mid-way (one attempt before) or not started: exactly one more attempt, which ended it
+            assert after_attempts[run_id] == before_attempts.get(run_id, 0) + 1, run_id
+    for run_id, result in done.items():
+        assert result["outcome"]["status"] == "converged" and result["outcome"]["exit_status"] == 0, result
+        assert result["parameters"]["law"] == run_id.split("_tx")[0]
+        assert result["outcome"]["ros_domain_id"] != int(os.environ["ROS_DOMAIN_ID"])  # never the caller's
+        assert Path(result["outcome"]["log_dir"], "sim.log").is_file()
+    for run_id, iterations in PAPER_ITERATIONS.items():
+        assert done[run_id]["outcome"]["iterations"] == iterations, run_id
+
+    rows = csv_rows(Path(summary["csv"]))
+    assert [row["run_id"] for row in rows] == ["task_function_tx+15", "task_function_tx-15", "screw_tx+15", "screw_tx-15"]
+    for row in rows:
+        result = done[row["run_id"]]
+        for key, value in {**result["parameters"], **result["outcome"]}.items():
+            expected = "" if value is None else ("true" if value is True else "false" if value is False else str(value))
+            assert row[key] == expected, (row["run_id"], key)
+    assert summary["sum_run_wall_time_s"] == pytest.approx(sum(float(row["wall_time_s"]) for row in rows))
+
+    page = Path(summary["html"]).read_text()
+    images = re.findall(r'<img src="([^"]+)"', page)
+    assert len(images) == 5 and all(src.startswith("data:image/png;base64,") for src in images)
+    links = re.findall(r'href="([^"]+)"', page)
+    assert "runs/screw_tx-15/logs/" in links
+    assert all((study_dir / unquote(link)).exists() for link in links), links  # relative, nothing from a network
+    assert "<tr><td>tx+15</td><td>110</td><td>27</td></tr>" in page  # iterations per law and theta_x
+
+
+def test_a_kinematic_study_is_the_closed_loop_run_on_its_own(tmp_path):
+    spec = write_spec(tmp_path / "sweep.yaml", """
+grid:
+  law: [task_function, screw]
+  theta_x: [10, -20]
+  controller.screw.lambda: [0.5, 0.8]
+conditions:
+  nominal: {}
+  delay-1: {sim.command_delay_frames: 1}
+runs:
+  - {law: task_function, scenario: paper-sim, noise: 0.3, condition: noise}
+  - {law: screw, scenario: paper-sim, noise: 0.3, seed: 3, condition: noise}
+""")
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(tmp_path / "sweep"), "--json")
+    assert done.returncode == 0, done.stderr
+    rows = csv_rows(Path(json.loads(done.stdout)["csv"]))
+    assert len(rows) == 2 * 2 * 2 * 2 + 2
+    for row in rows:
+        case = scenario.load(row["scenario"])
+        if row["theta_x_deg"]:
+            case = case.with_theta_x(float(row["theta_x_deg"]))
+        config = laws.LawConfig(law=row["law"], screw_lambda=float(row.get("controller.screw.lambda") or 0.5))
+        delay = int(row.get("sim.command_delay_frames") or 0)
+        assert int(row["max_iterations"]) == case.max_iterations  # the scenario's, as `pbvs kinematic`
+        result = run_loop(case.c_M_o, case.cd_M_o, config, case.dt, case.max_iterations, noise=float(row["noise"]),
+                          seed=int(row["seed"]), delay_frames=delay)
+        expected = result.summary()
+        assert row["kinematic"] == "true"
+        assert int(row["iterations"]) == expected["iterations"], row["run_id"]
+        assert row["converged"] == str(expected["converged"]).lower(), row["run_id"]
+        for key in ("final_translation_error_m", "final_rotation_error_rad", "max_linear_speed", "max_angular_speed"):
+            assert float(row[key]) == expected[key], (row["run_id"], key)
+        centres = np.array([se3.inverse(c_M_o)[:3, 3] for c_M_o in result.poses])
+        assert float(row["path_length_m"]) == pytest.approx(np.sum(np.linalg.norm(np.diff(centres, axis=0), axis=1)), rel=1e-12)
+        if row["condition"] != "noise":
+            assert row["converged"] == "true", row["run_id"]
+    # the paper's simulation with 30 % noise still converges: S ends within the noise bound
+    # |e| <= sigma |S*| / (1 - sigma) (test_closed_loop's), far from where it started
+    case = scenario.load("paper-sim")
+    for row in (r for r in rows if r["condition"] == "noise"):
+        assert row["run_id"] in ("task_function_noise=0.3_scenario=paper-sim_kinematic", "screw_noise=0.3_scenario=paper-sim_seed=3_kinematic")
+        assert float(row["final_translation_error_m"]) <= 0.3 * np.linalg.norm(case.desired_signal[:3]) / 0.7
+        assert float(row["final_translation_error_m"]) < 0.05 * np.linalg.norm(case.initial_signal[:3] - case.desired_signal[:3])
+        assert float(row["final_rotation_error_rad"]) < 0.1 * se3.pose_error(case.c_M_o, case.cd_M_o)[1]
+
+
+@pytest.mark.parametrize("spec,message", [
+    ("grid: {law: [screw]}\nbase: {theta_x: 15}\nbogus: 1\n", "unknown key 'bogus'"),
+    ("grid: {law: [screw], sim.bogus_param: [1]}\n", "unknown parameter sim.bogus_param"),
+    ("grid: {law: [screw], nosuch.param: [1]}\n", "unknown node 'nosuch'"),
+    ("grid: {law: [screw], sim.camera_info_error.focal: [0.02, 0.9]}\n", "camera_info_error.focal must be within [-0.5, 0.5], got 0.9"),
+    ("grid: {law: [screw, bogus]}\n", "grid.law must be one of task_function, screw, got 'bogus'"),
+    ("base: {timeout: 0}\ngrid: {law: [screw]}\n", "base.timeout must be > 0"),
+    ("grid: {law: [screw]}\nruns: [{law: screw, kinematic: true, sim.robot_dynamics: dynamic}]\n",
+     "sim.robot_dynamics has no counterpart in the kinematic loop"),
+    ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
+    ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
+])
+def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, spec, message):
+    done = pbvs_study(str(write_spec(tmp_path / "bad.yaml", spec)), "-o", str(tmp_path / "out"), timeout=120)
+    assert done.returncode == 2, done.stderr
+    lines = error_lines(done.stderr)
+    assert len(lines) == 1 and lines[0].startswith("pbvs study: ") and message in lines[0], done.stderr
+    assert not (tmp_path / "out").exists()  # nothing ran
+
+
+def test_an_unknown_preset_and_a_changed_spec_are_usage_errors(tmp_path):
+    done = pbvs_study("--preset", "nope", timeout=60)
+    assert done.returncode == 2 and error_lines(done.stderr) == ["pbvs study: unknown preset 'nope': choose one of paper, robustness"]
+    first = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")), "--kinematic",
+                       "-o", str(tmp_path / "out"), "--json", timeout=120)
+    assert first.returncode == 0, first.stderr
+    changed = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [10]}\n")), "--kinematic",
+                         "-o", str(tmp_path / "out"), timeout=120)
+    assert changed.returncode == 2 and "holds another study" in error_lines(changed.stderr)[0] and "grid" in changed.stderr
+
+
+@pytest.mark.dds
+def test_a_failed_run_is_recorded_with_its_exit_status_and_the_study_goes_on(tmp_path):
+    # sim.max_frames: the sim stops by itself after 5 frames, a node exit for pbvs launch (1);
+    # timeout 1 s: the wall-time limit before the iteration limit; then a run that ends (3 iterations)
+    spec = write_spec(tmp_path / "fail.yaml", """
+base: {law: screw, theta_x: 15}
+runs:
+  - {sim.max_frames: 5}
+  - {law: task_function, timeout: 1}
+  - {max_iterations: 3}
+""")
+    done = pbvs_study(str(spec), "-j", "1", "-o", str(tmp_path / "fail"), "--json")
+    assert done.returncode == 1, done.stderr
+    summary = json.loads(done.stdout)
+    assert (summary["runs"], summary["failed"], summary["converged"]) == (3, 2, 0)
+    found = results(tmp_path / "fail")
+    died, slow, short = found["screw_tx+15_sim.max_frames=5"], found["task_function_tx+15_timeout=1"], found["screw_tx+15_max_iterations=3"]
+    assert (died["outcome"]["status"], died["outcome"]["exit_status"]) == ("failed", 1)
+    assert "exited" in (Path(died["outcome"]["log_dir"]) / "launch.log").read_text()
+    assert (slow["outcome"]["status"], slow["outcome"]["exit_status"]) == ("timeout", 3)
+    assert (short["outcome"]["status"], short["outcome"]["iterations"], short["outcome"]["converged"]) == ("not_converged", 3, False)
