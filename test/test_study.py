@@ -226,3 +226,21 @@ runs:
     assert "exited" in (Path(died["outcome"]["log_dir"]) / "launch.log").read_text()
     assert (slow["outcome"]["status"], slow["outcome"]["exit_status"]) == ("timeout", 3)
     assert (short["outcome"]["status"], short["outcome"]["iterations"], short["outcome"]["converged"]) == ("not_converged", 3, False)
+
+
+@pytest.mark.dds
+def test_a_study_stopped_by_sigterm_stops_its_runs_leaves_no_result_and_exits_143(tmp_path):
+    spec = write_spec(tmp_path / "one.yaml", "grid: {law: [task_function], theta_x: [15]}\n")
+    study_dir = tmp_path / "one"
+    with open(tmp_path / "study.out", "w") as out:
+        study = subprocess.Popen(study_argv(str(spec), "-o", str(study_dir), "--json"), cwd=ROOT, stdout=out,
+                                 stderr=subprocess.DEVNULL)
+        try:  # the run's graph is up: its sim logs
+            assert wait_until(lambda: (study_dir / "runs" / "task_function_tx+15" / "logs" / "sim.log").is_file(), timeout=120)
+        finally:
+            study.send_signal(signal.SIGTERM)
+            assert study.wait(timeout=60) == 143
+    assert not processes_naming(str(study_dir))  # the study waited for its run to stop its nodes
+    assert attempts(study_dir) == {"task_function_tx+15": 1} and results(study_dir) == {}
+    summary = json.loads((tmp_path / "study.out").read_text())
+    assert (summary["runs"], summary["failed"]) == (0, 0) and csv_rows(Path(summary["csv"])) == []

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     failed = sum(row["status"] in FAILED for row in table)
     summary = {"runs": len(table), "converged": sum(bool(row["converged"]) for row in table), "failed": failed,
                "wall_time_s": time.monotonic() - started,
-               "sum_run_wall_time_s": sum(row["wall_time_s"] or 0.0 for row in table),
+               "sum_run_wall_time_s": sum((row["wall_time_s"] or 0.0 for row in table), 0.0),
                "csv": str(csv_path), "html": str(html_path)}
     if args.json:
         print(json.dumps(summary))
