@@ -38,6 +38,10 @@ from pbvs_ros.control.rate_limit import AccelerationLimits
 TOP_KEYS = ("name", "description", "base", "grid", "conditions", "runs")
 GRAPH_MAX_ITERATIONS = 200  # `pbvs launch --max-iterations`' default
 GRAPH_TIMEOUT = 300.0  # [s] `pbvs launch --timeout`'s default
+# [s, wall] a graph run's sim waits this long for each frame's command (sim.lockstep_timeout, 1 s in
+# `pbvs launch`) unless the spec says: N graphs at once on a loaded machine answered frame 0 in
+# more than 1 s, the sim went on without it, and the run took 2 iterations more
+LOCKSTEP_TIMEOUT = 10.0
 SLUG = re.compile(r"[A-Za-z0-9._+=,%-]+")
 # node parameters that the kinematic loop has: -> (run_loop's name, how the value maps)
 KINEMATIC_PARAMETERS = {
@@ -276,6 +280,7 @@ def make_run(run_id: str, condition: str, settings: dict[str, Any], kinematic: b
                 run.max_iterations = scenarios.load(run.scenario).max_iterations
             kinematic_loop_args(run)
         else:
+            run.overrides.setdefault("sim.lockstep_timeout", LOCKSTEP_TIMEOUT)
             for key in ("noise", "seed"):
                 if settings.get(key, 0) != 0:
                     raise ValueError(f"{key} is the kinematic loop's sensor-signal noise (kinematic: true); "
