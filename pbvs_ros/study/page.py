@@ -144,7 +144,10 @@ def iterations_cell(row: dict[str, Any] | None) -> str:
         return ""
     if row["status"] in ("failed", "timeout"):
         return f"{row['status']} (exit {row['exit_status']})"
-    return f"{row['iterations']}" + ("" if row["converged"] else " (not converged)")
+    if row["converged"]:
+        return f"{row['iterations']}"
+    return (f"{row['iterations']} (not converged: |dX| {_number(row['final_translation_error_m'], 1e3)} mm, "
+            f"{_number(row['final_rotation_error_rad'], 57.29577951308232)} deg)")
 
 
 def write_html(study: Study, table: list[dict[str, Any]], results: ResultsDir, path: Path) -> None:
