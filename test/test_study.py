@@ -13,6 +13,7 @@ from urllib.parse import unquote
 import numpy as np
 import pytest
 
+import browser
 from pbvs_ros import scenario
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.closed_loop import run_loop
@@ -126,6 +127,14 @@ def test_a_study_killed_after_its_first_result_resumes_without_running_a_run_twi
     assert "runs/screw_tx-15/logs/" in links
     assert all((study_dir / unquote(link)).exists() for link in links), links  # relative, nothing from a network
     assert "<tr><td>tx+15</td><td>110</td><td>27</td></tr>" in page  # iterations per law and theta_x
+    # each graph run's own report, the killed one's written afresh by its second attempt, linked from the page
+    for run_id, result in done.items():
+        assert f"runs/{run_id}/report/index.html" in {unquote(link) for link in links}
+        report = json.loads((study_dir / "runs" / run_id / "report" / "summary.json").read_text())
+        assert report["iterations"] == result["outcome"]["iterations"] and report["law"] == result["parameters"]["law"]
+    browser.chromium_or_skip()
+    check = browser.load(Path(summary["html"]), full_page=True)
+    assert check.problems() == [] and len(check.images) == 5 and not check.blank()
 
 
 def test_a_kinematic_study_is_the_closed_loop_run_on_its_own(tmp_path):

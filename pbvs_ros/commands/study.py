@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--retry-failed", action="store_true", help="also run again the runs recorded as failed")
     parser.add_argument("--replace-spec", action="store_true",
                         help="run into a DIR that records another spec: its study.yaml is replaced, results of runs of the same id kept")
+    parser.add_argument("--no-reports", dest="reports", action="store_false",
+                        help="no bag and no `pbvs report` page per graph run (by default RUN/report/, linked from the page)")
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end, nothing else")
 
 
@@ -74,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
         bar.update(1)
 
     with StopSignals() as stop_signals:
-        runner = Runner(results, jobs, on_start, on_end, stopped=lambda: stop_signals.received is not None)
+        runner = Runner(results, jobs, on_start, on_end, stopped=lambda: stop_signals.received is not None,
+                        reports=args.reports)
         try:
             runner.run_all(todo)
         finally:

@@ -78,11 +78,13 @@ class ResultsDir:
             return None
 
     def begin(self, run_id: str) -> Path:
-        """A fresh attempt of the run: its old logs gone, one more line in attempts.log; the run's folder."""
+        """A fresh attempt of the run: its old logs and report (the bag of a killed attempt) gone, one
+        more line in attempts.log; the run's folder."""
         import shutil
 
         folder = self.run_dir(run_id)
-        shutil.rmtree(folder / "logs", ignore_errors=True)
+        for old in ("logs", "report"):
+            shutil.rmtree(folder / old, ignore_errors=True)
         (folder / "logs").mkdir(parents=True, exist_ok=True)
         with open(folder / "attempts.log", "a") as stream:
             stream.write(f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} pid {os.getpid()}\n")

@@ -1,6 +1,7 @@
 """Running a study's runs: graph runs as `pbvs launch` subprocesses in parallel, kinematic ones in-process.
 
-Each graph run is `python -m pbvs_ros.cli launch ... --json --log-dir RUN_DIR/logs` (launch_argv)
+Each graph run is `python -m pbvs_ros.cli launch ... --json --log-dir RUN_DIR/logs --report
+RUN_DIR/report` (launch_argv: the run's bag and its `pbvs report` page; not with `reports=False`)
 in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 that no run going at the same time has,
 that is not the caller's, and on whose ports (Fast DDS: 7400 + 250 * domain and the 250 after)
 no socket of this machine is bound. ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
@@ -48,10 +49,11 @@ OUTCOME_KEYS = ("iterations", "converged", "final_translation_error_m", "final_r
 FAILED = ("failed", "timeout")
 
 
-def launch_argv(run: Run, run_dir: Path) -> list[str]:
-    """The command line of a graph run."""
+def launch_argv(run: Run, run_dir: Path, report: bool = True) -> list[str]:
+    """The command line of a graph run; with `report`, recorded into RUN_DIR/report/bag and its
+    report written there (`pbvs launch --report`)."""
     return [sys.executable, "-m", "pbvs_ros.cli", "launch", *run.launch_args(), "--json",
-            "--log-dir", str(run_dir / "logs")]
+            "--log-dir", str(run_dir / "logs"), *(["--report", str(run_dir / "report")] if report else [])]
 
 
 def bound_ports() -> set[int]:
@@ -161,9 +163,10 @@ class Runner:
 
     def __init__(self, results: ResultsDir, jobs: int, on_start: Callable[[Run], None] = lambda run: None,
                  on_end: Callable[[Run, dict], None] = lambda run, result: None,
-                 stopped: Callable[[], bool] = lambda: False) -> None:
+                 stopped: Callable[[], bool] = lambda: False, reports: bool = True) -> None:
         self.results = results
         self.jobs = jobs
+        self.reports = reports
         self.on_start, self.on_end, self.stopped = on_start, on_end, stopped
         self.running: dict[int, Job] = {}
 
@@ -193,7 +196,7 @@ class Runner:
         domain = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
         with open(run_dir / "logs" / "launch.json", "w") as out, open(run_dir / "logs" / "launch.log", "w") as err:
-            process = subprocess.Popen(launch_argv(run, run_dir), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
+            process = subprocess.Popen(launch_argv(run, run_dir, self.reports), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                                        env=env, start_new_session=True, preexec_fn=_die_with_parent(os.getpid()))
         pidfd = os.pidfd_open(process.pid)
         self.running[pidfd] = Job(run, run_dir, domain, process, pidfd)
