@@ -288,7 +288,7 @@ def test_the_decay_fit_is_the_least_squares_line_of_its_window(run):
     status = statuses(decoded(bag)["/controller/status"])
     law, gain, dt = status[-1]["law"], status[-1]["gain"], status[-1]["dt"]
     k = table["iteration"][inside] - first
-    theory = (1 - gain) ** k if law == "screw" else np.exp(-gain * since)
+    theory = (1 - gain) ** k if law == "screw" else (1 - gain * dt) ** k  # the sampled loop's factor per iteration
     np.testing.assert_allclose(table["theory"][inside], table["e_norm"][inside][0] * theory, rtol=1e-9)
     assert np.allclose(since, k * dt)  # lockstep: one iteration per sample period
     speeds = read_csv(folder / "commanded_speeds.csv")
@@ -314,18 +314,20 @@ def test_screw_run_decays_as_one_minus_lambda_per_iteration(screw_run):
     assert np.median(ratios) == pytest.approx(0.5, abs=0.05)
 
 
-def test_task_function_run_decays_near_exp_minus_lambda_t(task_function_run):
+def test_task_function_run_decays_as_one_minus_lambda_dt_per_period(task_function_run):
     """The sampled loop (the command held for dt = 40 ms) makes e shrink by (1 - lambda dt) per
-    period, the rate -ln(1 - lambda dt)/dt = 1.547 1/s for lambda = 1.5, 3 % above the
-    continuous theory lambda: 6 % allows that and the paper's approximate interaction matrix."""
+    period, the rate -ln(1 - lambda dt)/dt = 1.547 1/s for lambda = 1.5, 3 % above the continuous
+    exp(-lambda t): the theory the report draws is the sampled one, and the fit meets it within 1 %
+    (the paper's approximate interaction matrix and the pose noise), which lambda itself would not."""
     _, folder, _, printed = task_function_run
     assert set(printed) == {"html", "figures", "omitted", "summary"}
     assert printed["html"] == str(folder / "index.html")
     assert printed["omitted"] == {name: "/controller/status with law screw" for name in SCREW_ONLY}
     assert set(printed["figures"]) == ALL_FIGURES - SCREW_ONLY
     decay = json.loads(Path(printed["summary"]).read_text())["decay"]
-    assert decay["rate_theory_per_s"] == 1.5
-    assert decay["rate_fitted_per_s"] == pytest.approx(1.5, rel=0.06)
+    assert decay["factor_theory_per_iteration"] == pytest.approx(1 - 1.5 * 0.04, rel=1e-12)
+    assert decay["rate_theory_per_s"] == pytest.approx(-np.log(1 - 1.5 * 0.04) / 0.04, rel=1e-12)
+    assert decay["rate_fitted_per_s"] == pytest.approx(decay["rate_theory_per_s"], rel=0.01)
 
 
 def copy_topics(source: Path, target: Path, keep: dict[str, str]) -> None:

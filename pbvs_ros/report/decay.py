@@ -2,8 +2,11 @@
 
 e is the controller's own (the `e0..e5` of /controller/status: the signal of the pose the law ran
 on, minus S*), one per iteration; |e| its Euclidean norm (m and rad together, as the paper's e).
-Theory: the task function makes e decay as exp(-lambda t) (eq. 4, lambda [1/s]); the screw law as
-(1 - lambda)^k per iteration (eq. 24), i.e. the rate -ln(1 - lambda) / dt [1/s].
+Theory, per iteration of the sampled loop (each command held for one sample period dt): the task
+function's e' = -lambda e (eq. 4, lambda [1/s]) held for dt gives e_k+1 = (1 - lambda dt) e_k, the
+rate -ln(1 - lambda dt) / dt [1/s] (1.547 for lambda 1.5 at 40 ms; the paper's exp(-lambda t) is
+its limit dt -> 0, 3 % slower there); the screw law gives (1 - lambda)^k (eq. 24), the rate
+-ln(1 - lambda) / dt.
 
 Fit window, where that theory applies: the iterations of the run's last law and gain, from the
 first one whose command is below both speed limits after the last saturated one (a saturated
@@ -37,7 +40,7 @@ class DecayFit:
     sample_period: float
     rate_fitted: float  # [1/s]
     intercept: float  # ln|e| of the fitted line at the window's first time
-    rate_theory: float | None  # [1/s]; None: no exponential (screw lambda >= 1)
+    rate_theory: float | None  # [1/s]; None: no exponential (a factor outside ]0, 1[)
 
     @property
     def factor_fitted(self) -> float:
@@ -45,10 +48,9 @@ class DecayFit:
         return math.exp(-self.rate_fitted * self.sample_period)
 
     @property
-    def factor_theory(self) -> float | None:
-        if self.law == "screw":
-            return 1.0 - self.gain
-        return math.exp(-self.gain * self.sample_period)
+    def factor_theory(self) -> float:
+        """|e_k+1| / |e_k| of the law's theory: 1 - lambda (screw), 1 - lambda dt (task function)."""
+        return theory_factor(self.law, self.gain, self.sample_period)
 
 
 def error_norm(status: Status) -> np.ndarray:
@@ -56,11 +58,16 @@ def error_norm(status: Status) -> np.ndarray:
     return np.linalg.norm(status.e, axis=1)
 
 
+def theory_factor(law: str, gain: float, sample_period: float) -> float:
+    """|e_k+1| / |e_k| of the sampled loop: 1 - lambda for the screw law, 1 - lambda dt for the task function."""
+    return 1.0 - gain if law == "screw" else 1.0 - gain * sample_period
+
+
 def theory_rate(law: str, gain: float, sample_period: float) -> float | None:
-    """[1/s] of the theoretical decay: lambda for the task function, -ln(1 - lambda)/dt for the screw law."""
-    if law == "screw":
-        return -math.log(1.0 - gain) / sample_period if 0.0 < gain < 1.0 and sample_period > 0 else None
-    return gain
+    """[1/s] of the theoretical decay, -ln(factor) / dt; None where it is no exponential decay
+    (a factor outside ]0, 1[: screw lambda >= 1, or lambda dt >= 1)."""
+    factor = theory_factor(law, gain, sample_period)
+    return -math.log(factor) / sample_period if 0.0 < factor < 1.0 and sample_period > 0 else None
 
 
 def saturated(status: Status, commands: Twists | None) -> np.ndarray:

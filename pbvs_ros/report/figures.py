@@ -313,7 +313,7 @@ def error_decay(series: Series, fit: DecayFit | str) -> Drawn:
         fitted[window] = np.exp(fit.intercept - fit.rate_fitted * t)
         if fit.rate_theory is not None:
             theory[window] = norms[fit.first] * np.exp(-fit.rate_theory * t)
-        form = "(1 - lambda)^k" if fit.law == "screw" else "exp(-lambda t)"
+        form = "(1 - lambda)^k" if fit.law == "screw" else "(1 - lambda dt)^k, the sampled exp(-lambda t),"
         theory_text = f"{fit.rate_theory:.4g}" if fit.rate_theory is not None else "none"
         caption += (f" Fit over iterations {fit.iterations[0]}-{fit.iterations[1]}: rate {fit.rate_fitted:.4g} 1/s "
                     f"(factor {fit.factor_fitted:.4g} per iteration); theory {form} with lambda = {fit.gain:g}: "
