@@ -55,8 +55,10 @@ def _json_value(value: object) -> object:
 
 
 def default_directory(bag: str | os.PathLike) -> Path:
-    """BAG_report beside the bag (`run.mcap` -> `run_report`)."""
+    """BAG_report beside the bag (`run.mcap` -> `run_report`; `.` or `..` by the folder's real name)."""
     path = Path(bag)
+    if path.name in ("", ".."):  # `pbvs report .` inside the bag: '.' has no name to put beside
+        path = path.resolve()
     stem = path.stem if path.suffix == ".mcap" else path.name
     return path.with_name(stem + "_report")
 

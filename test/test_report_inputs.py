@@ -1,0 +1,75 @@
+"""`pbvs report` on small bags written here message by message (no graph run): the bag named by a
+path without a name of its own, a folder holding an older report, an attacker's strings in the
+status, and stamps or values a real run never makes. Each is a report or a one-line error with
+its exit status, never a traceback."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import rosproc
+from pbvs_ros import exit_status, rosbag
+
+
+def run_pbvs(*argv: str, cwd: str | Path = rosproc.ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *argv], cwd=cwd, capture_output=True, text=True,
+                          timeout=120)
+
+
+def pose(stamp_s: float, z: float):
+    from geometry_msgs.msg import PoseStamped
+
+    msg = PoseStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), int(round((stamp_s % 1) * 1e9))
+    msg.header.frame_id = "camera_optical_frame"
+    msg.pose.position.z, msg.pose.orientation.w = z, 1.0
+    return msg
+
+
+def status(stamp_s: float, iteration: int, e: float, law: str = "screw", **changed: str):
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    sec, nanosec = int(stamp_s), int(round((stamp_s % 1) * 1e9))
+    fields = {"law": law, "output": "twist", "iteration": str(iteration), "stamp": f"{sec}.{nanosec:09d}", "gain": "0.5",
+              "sample_period": "0.04", "max_linear_speed": "1.0", "max_angular_speed": "1.99",
+              "desired_signal": "0.0 0.0 0.75 0.0 0.0 0.0", **{f"e{i}": "0.0" for i in range(6)}, "e2": repr(e), **changed}
+    return DiagnosticStatus(name="pbvs controller", values=[KeyValue(key=k, value=v) for k, v in fields.items()])
+
+
+def write_bag(path: Path, messages: dict[str, tuple[str, list]]) -> Path:
+    from rclpy.serialization import serialize_message
+
+    with rosbag.BagWriter(path) as writer:
+        for topic, (type_name, items) in messages.items():
+            writer.add_topic(topic, type_name)
+            for k, msg in enumerate(items):
+                writer.write(topic, serialize_message(msg), 1_000 + k)
+    return path
+
+
+def converging_bag(path: Path, law: str = "screw", frames: int = 12) -> Path:
+    """A screw-law run in numbers: z halves its distance to 0.75 m each frame, the status says so."""
+    z = [0.75 + 0.5 * 0.5 ** k for k in range(frames)]
+    t = [0.04 * k for k in range(frames)]
+    return write_bag(path, {
+        "/sim/target_pose_true": ("geometry_msgs/msg/PoseStamped", [pose(s, v) for s, v in zip(t, z)]),
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(s, v) for s, v in zip(t, z)]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status(s, k, v - 0.75, law) for k, (s, v) in enumerate(zip(t, z))]),
+    })
+
+
+def assert_report(result: subprocess.CompletedProcess) -> dict:
+    assert result.returncode == exit_status.OK and "Traceback" not in result.stderr, result.stderr
+    return json.loads(result.stdout)
+
+
+def test_a_bag_named_dot_reports_beside_it(tmp_path):
+    """`pbvs report .` inside the bag directory: BAG_report beside the bag, as for its name."""
+    bag = converging_bag(tmp_path / "run1")
+    printed = assert_report(run_pbvs("report", ".", "--json", cwd=bag))
+    assert Path(printed["html"]).resolve() == (tmp_path / "run1_report" / "index.html").resolve()
