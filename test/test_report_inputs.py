@@ -73,3 +73,17 @@ def test_a_bag_named_dot_reports_beside_it(tmp_path):
     bag = converging_bag(tmp_path / "run1")
     printed = assert_report(run_pbvs("report", ".", "--json", cwd=bag))
     assert Path(printed["html"]).resolve() == (tmp_path / "run1_report" / "index.html").resolve()
+
+
+def test_a_status_with_numbers_beyond_int64_is_dropped_not_a_traceback(tmp_path):
+    """An iteration of 23 digits and a stamp of 1e30 s parse as Python ints but no int64 column
+    holds them: those statuses are counted as unusable, the others reported."""
+    bag = tmp_path / "huge"
+    statuses = [status(0.04 * k, k, 0.5 ** k) for k in range(5)]
+    statuses += [status(0.2, 10**22, 0.01), status(0.24, 6, 0.01, stamp="1" + "0" * 30 + ".0")]
+    write_bag(bag, {"/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, 1.0) for k in range(5)]),
+                    "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus", statuses)})
+    printed = assert_report(run_pbvs("report", str(bag), "--json"))
+    summary = json.loads(Path(printed["summary"]).read_text())
+    assert summary["dropped_messages"] == {"/controller/status": 2}
+    assert "error_decay" in printed["figures"]

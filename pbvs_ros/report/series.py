@@ -202,9 +202,16 @@ def _points(messages: list) -> Points:
                   np.array(area, float), np.array([len(m.polygon.points) for m in messages], dtype=np.int64))
 
 
+def _int64(value: int) -> int:
+    """`value`, or ValueError when an int64 column cannot hold it (a status's garbage)."""
+    if not -2**63 <= value < 2**63:
+        raise ValueError(f"{value} is out of the int64 range")
+    return value
+
+
 def _status_stamp(text: str) -> int:
     sec, _, nanosec = text.partition(".")
-    return int(sec) * 1_000_000_000 + int(nanosec.ljust(9, "0")[:9])
+    return _int64(int(sec) * 1_000_000_000 + int(nanosec.ljust(9, "0")[:9]))
 
 
 def _floats(text: str, n: int) -> list[float]:
@@ -220,7 +227,7 @@ def _status(messages: list) -> tuple[Status, int]:
         fields = {kv.key: kv.value for kv in msg.values}
         try:
             rows.append((
-                _status_stamp(fields["stamp"]), int(fields["iteration"]), fields["law"],
+                _status_stamp(fields["stamp"]), _int64(int(fields["iteration"])), fields["law"],
                 [float(fields[f"e{i}"]) for i in range(6)], float(fields["gain"]), float(fields["sample_period"]),
                 float(fields["max_linear_speed"]), float(fields["max_angular_speed"]), _floats(fields["desired_signal"], 6),
                 fields,
