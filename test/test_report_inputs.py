@@ -87,3 +87,16 @@ def test_a_status_with_numbers_beyond_int64_is_dropped_not_a_traceback(tmp_path)
     summary = json.loads(Path(printed["summary"]).read_text())
     assert summary["dropped_messages"] == {"/controller/status": 2}
     assert "error_decay" in printed["figures"]
+
+
+def test_a_folder_with_an_older_report_keeps_no_figure_of_it(tmp_path):
+    """-o a folder holding a screw run's report, for a task-function bag: the screw figures this
+    bag cannot have are gone, not left beside the new page as if they were its."""
+    folder = tmp_path / "report"
+    first = assert_report(run_pbvs("report", str(converging_bag(tmp_path / "screw")), "-o", str(folder), "--json"))
+    assert "screw_angle" in first["figures"] and (folder / "screw_angle.png").is_file()
+    second = assert_report(run_pbvs("report", str(converging_bag(tmp_path / "task", "task_function")), "-o", str(folder),
+                                    "--json"))
+    assert "screw_angle" in second["omitted"]
+    names = {path.stem for path in folder.iterdir() if path.suffix in (".png", ".svg", ".csv")}
+    assert names == set(second["figures"])

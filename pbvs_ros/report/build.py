@@ -17,6 +17,9 @@ from pbvs_ros.report.series import Series
 from pbvs_ros.rosbag.reader import Bag
 
 
+FIGURE_SUFFIXES = (".png", ".svg", ".csv")  # the files of one figure
+
+
 @dataclass
 class Report:
     """What `write_report` wrote."""
@@ -94,9 +97,11 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
                 figure.figure.savefig(directory / f"{name}.svg", format="svg")
         except figures.Missing as missing:
             omitted[name] = missing.needs
-            continue
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:  # a series matplotlib cannot draw
             omitted[name] = f"a drawable series ({error})"
+        if name in omitted:  # an older report's files of it in this folder would pass for this bag's
+            for suffix in FIGURE_SUFFIXES:
+                (directory / f"{name}{suffix}").unlink(missing_ok=True)
             continue
         (directory / f"{name}.png").write_bytes(png.getvalue())
         (directory / f"{name}.csv").write_text(table_csv(figure.table))
