@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
+import pytest
 
 import rosproc
 from pbvs_ros import exit_status, rosbag
@@ -100,3 +100,21 @@ def test_a_folder_with_an_older_report_keeps_no_figure_of_it(tmp_path):
     assert "screw_angle" in second["omitted"]
     names = {path.stem for path in folder.iterdir() if path.suffix in (".png", ".svg", ".csv")}
     assert names == set(second["figures"])
+
+
+def test_a_law_switch_mid_run_names_the_starting_law_and_fits_the_last(tmp_path):
+    """Five task-function iterations, then the screw law (`pbvs param set` during a run): `law` is
+    the one the run started with (pbvs launch --json's), `laws_in_run` both in the run's order, and
+    the decay fit starts at the first screw iteration."""
+    z = [0.75 + 0.5 * 0.5 ** k for k in range(12)]
+    laws = ["task_function"] * 5 + ["screw"] * 7
+    bag = write_bag(tmp_path / "switch", {
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, v) for k, v in enumerate(z)]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status(0.04 * k, k, v - 0.75, law) for k, (v, law) in enumerate(zip(z, laws))]),
+    })
+    summary = json.loads(Path(assert_report(run_pbvs("report", str(bag), "--json"))["summary"]).read_text())
+    assert summary["law"] == "task_function"
+    assert summary["parameters"]["laws_in_run"] == ["task_function", "screw"]
+    assert summary["decay"]["window_iterations"][0] == 5
+    assert summary["decay"]["factor_fitted_per_iteration"] == pytest.approx(0.5, rel=1e-9)

@@ -77,10 +77,10 @@ def summary(series: Series, fit: DecayFit | str, translation_tolerance: float = 
     """The summary table, as summary.json holds it."""
     result: dict = {"bag": series.path, "namespace": series.namespace}
     status = series.status
-    if status is not None:
-        last = status.fields[-1]
-        result["law"] = last["law"]
-        result["output"] = last.get("output", "")
+    if status is not None:  # the law and output the run started with, as `pbvs launch --json` names them
+        first = status.fields[0]
+        result["law"] = first["law"]
+        result["output"] = first.get("output", "")
     numbers, measured_on = outcome(series, translation_tolerance, rotation_tolerance, max_iterations)
     result.update(numbers)
     result["measured_on"] = measured_on
@@ -90,7 +90,7 @@ def summary(series: Series, fit: DecayFit | str, translation_tolerance: float = 
         last = status.fields[-1]
         parameters = {key: _number(last[key]) for key in PARAMETERS if key in last}
         parameters["desired_signal"] = [float(v) for v in status.desired_signal[-1]]
-        parameters["laws_in_run"] = sorted(set(status.law))
+        parameters["laws_in_run"] = list(dict.fromkeys(status.law))  # in the order the run took them
         result["parameters"] = parameters
     result["detection_rate"] = detection_rate(series)
     result["pose_rate_hz"] = pose_rate(series)
