@@ -4,7 +4,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,16 +44,6 @@ def table_csv(table: dict[str, np.ndarray]) -> str:
     for row in zip(*table.values()):
         writer.writerow([_cell(v) for v in row])
     return out.getvalue()
-
-
-def _json_value(value: object) -> object:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_value(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_value(v) for v in value]
-    return value
 
 
 def default_directory(bag: str | os.PathLike) -> Path:
@@ -110,7 +99,7 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
     table["figures"] = drawn
     table["omitted"] = omitted
     summary_path = directory / "summary.json"
-    summary_path.write_text(json.dumps(_json_value(table), indent=1, allow_nan=False) + "\n")
+    summary_path.write_text(json.dumps(summaries.json_value(table), indent=1, allow_nan=False) + "\n")
     html_path = directory / "index.html"
     html_path.write_text(page.page(series.path, table, blocks, omitted))
     return Report(html_path, summary_path, drawn, omitted, table)

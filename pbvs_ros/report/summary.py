@@ -7,6 +7,8 @@ truth, the same is measured on the estimate (/target/pose); `measured_on` says w
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pbvs_ros import names
@@ -20,6 +22,18 @@ DEFAULT_ROTATION_TOLERANCE = float(np.deg2rad(0.2))  # [rad], pbvs launch's
 DEFAULT_MAX_ITERATIONS = 200  # pbvs launch's
 PARAMETERS = ("gain", "sample_period", "max_linear_speed", "max_angular_speed", "pose_filter", "feedforward",
               "enabled", "delay_bound")
+
+
+def json_value(value: object) -> object:
+    """`value` with every non-finite float as None: NaN and Infinity are not JSON, and a strict
+    reader (jq, JavaScript) refuses the whole summary of a run stopped before its first frame."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: json_value(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_value(item) for item in value]
+    return value
 
 
 def _number(text: str) -> object:
