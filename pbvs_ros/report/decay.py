@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pbvs_ros.report.series import Status, Twists
+from pbvs_ros.report.series import Status, Twists, first_by_stamp
 
 FLOOR = 1e-2
 MIN_SAMPLES = 3
@@ -75,9 +75,7 @@ def saturated(status: Status, commands: Twists | None) -> np.ndarray:
     out = np.zeros(len(status), bool)
     if commands is None:
         return out
-    first = {}
-    for i, stamp in enumerate(commands.stamp_ns):
-        first.setdefault(int(stamp), i)
+    first = first_by_stamp(commands.stamp_ns)
     for row, stamp in enumerate(status.stamp_ns):
         i = first.get(int(stamp))
         if i is not None:

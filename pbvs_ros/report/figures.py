@@ -17,7 +17,7 @@ from pbvs_ros import names
 from pbvs_ros.control import se3
 from pbvs_ros.control.screw import screw_from_transform
 from pbvs_ros.report.decay import DecayFit, error_norm
-from pbvs_ros.report.series import Poses, Series, seconds
+from pbvs_ros.report.series import Poses, Series, first_by_stamp, seconds
 
 SIZE = (7.0, 4.2)  # [in]
 XYZ = ("x", "y", "z")
@@ -57,14 +57,6 @@ def time_origin(series: Series) -> float:
     return float(min(firsts)) if firsts else 0.0
 
 
-def _first_by_stamp(stamps: np.ndarray) -> dict[int, int]:
-    """{stamp: index of its first row}."""
-    first: dict[int, int] = {}
-    for i, stamp in enumerate(stamps):
-        first.setdefault(int(stamp), i)
-    return first
-
-
 def _joined(a: Poses, b: Poses | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(stamps [ns], a's poses, b's poses) on the union of their stamps, the first pose of each
     stamp, NaN where one has none."""
@@ -73,7 +65,7 @@ def _joined(a: Poses, b: Poses | None) -> tuple[np.ndarray, np.ndarray, np.ndarr
     for poses in (a, b):
         M = np.full((len(stamps), 4, 4), np.nan)
         if poses is not None:
-            first = _first_by_stamp(poses.stamp_ns)
+            first = first_by_stamp(poses.stamp_ns)
             for row, stamp in enumerate(stamps):
                 if int(stamp) in first:
                     M[row] = poses.c_M_o[first[int(stamp)]]
@@ -246,7 +238,7 @@ def _commanded(series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(status rows answered by a /cmd_twist of the same stamp, Omega dt (N, 3), translation of exp(T dt) (N, 3))."""
     _need(series, series.status, names.CONTROLLER_STATUS)
     _need(series, series.commands, names.CMD_TWIST)
-    status, first = series.status, _first_by_stamp(series.commands.stamp_ns)
+    status, first = series.status, first_by_stamp(series.commands.stamp_ns)
     rows = np.array([i for i, stamp in enumerate(status.stamp_ns) if int(stamp) in first], dtype=np.int64)
     if not rows.size:
         raise Missing(series.topic(names.CMD_TWIST) + " answering the status's iterations")
@@ -338,7 +330,7 @@ def perception_error(series: Series, fit: DecayFit | str) -> Drawn:
     """Estimate against truth, at the stamps both have."""
     _need(series, series.estimate, names.TARGET_POSE)
     _need(series, series.truth, names.TRUE_POSE)
-    truth = _first_by_stamp(series.truth.stamp_ns)
+    truth = first_by_stamp(series.truth.stamp_ns)
     rows = [(i, truth[int(s)]) for i, s in enumerate(series.estimate.stamp_ns) if int(s) in truth]
     if not rows:
         raise Missing(series.topic(names.TRUE_POSE) + " at the stamps of " + series.topic(names.TARGET_POSE))

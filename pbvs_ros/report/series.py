@@ -38,6 +38,14 @@ def seconds(stamp_ns: np.ndarray) -> np.ndarray:
     return (stamp_ns // 1_000_000_000).astype(float) + 1e-9 * (stamp_ns % 1_000_000_000)
 
 
+def first_by_stamp(stamps: np.ndarray) -> dict[int, int]:
+    """{stamp [ns]: index of its first row}: a stamp sent twice counts once, its first message."""
+    first: dict[int, int] = {}
+    for i, stamp in enumerate(stamps):
+        first.setdefault(int(stamp), i)
+    return first
+
+
 @dataclass
 class Poses:
     """Poses c_M_o (N, 4, 4) of the target in the camera frame, at `stamp_ns` (N,)."""
