@@ -4,7 +4,7 @@ is one line and an exit status.
 
 Two graph runs (a screw run through `pbvs launch --report`, a task-function run through `pbvs launch
 --record` then `pbvs report`); the series are recomputed from rosbags' own decoding with SciPy
-(Rotation, expm) and numpy, never with pbvs_ros's SE(3) code.
+(Rotation) and numpy, never with pbvs_ros's SE(3) code.
 """
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 import browser
@@ -184,18 +183,13 @@ def expected_tables(bag: Path) -> dict[str, dict[str, list]]:
 
     twist_at = first_by_stamp(twists)
     answered = [row for row in status if row["stamp"] in twist_at]
-    rotation, translation = [], []
-    for row in answered:
-        tw = twist_at[row["stamp"]].twist
-        V, W = np.array([tw.linear.x, tw.linear.y, tw.linear.z]), np.array([tw.angular.x, tw.angular.y, tw.angular.z])
-        hat = np.zeros((4, 4))
-        hat[:3, :3] = [[0, -W[2], W[1]], [W[2], 0, -W[0]], [-W[1], W[0], 0]]
-        hat[:3, 3] = V
-        rotation.append(W * row["dt"])
-        translation.append(expm(hat * row["dt"])[:3, 3])
+    velocity = np.array([[getattr(getattr(twist_at[row["stamp"]].twist, part), a) for part in ("linear", "angular")
+                          for a in "xyz"] for row in answered])  # fig. 26-27: the speeds, not displacements
     base = {"iteration": [r["iteration"] for r in answered], "time_s": [seconds(r["stamp"]) for r in answered]}
-    tables["commanded_rotation"] = {**base, **{f"omega_dt_{a}_rad": np.array(rotation)[:, i] for i, a in enumerate("xyz")}}
-    tables["commanded_translation"] = {**base, **{f"translation_{a}_m": np.array(translation)[:, i] for i, a in enumerate("xyz")}}
+    tables["commanded_rotation"] = {**base, **{f"omega_{a}_rad_s": velocity[:, 3 + i] for i, a in enumerate("xyz")},
+                                    "max_angular_speed_rad_s": [r["limits"][1] for r in answered]}
+    tables["commanded_translation"] = {**base, **{f"v_{a}_m_s": velocity[:, i] for i, a in enumerate("xyz")},
+                                       "max_linear_speed_m_s": [r["limits"][0] for r in answered]}
 
     limits = [latest(status, stamp_ns(m.header.stamp)) for m in twists]
     tables["commanded_speeds"] = {

@@ -204,13 +204,20 @@ def _screw_rows(series: Series) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _per_iteration(series: Series, rows: np.ndarray, columns: dict[str, np.ndarray], scale: float, ylabel: str,
-                   name: str, title: str, caption: str, log: bool = False) -> Drawn:
+                   name: str, title: str, caption: str, limit: tuple[str, np.ndarray] | None = None) -> Drawn:
+    """Each column against the iteration number; `limit` (its header, per row in the columns' unit)
+    drawn as +-limit and written as a last column."""
     status = series.status
     table = {"iteration": status.iteration[rows], "time_s": status.t[rows], **columns}
+    if limit is not None:
+        table[limit[0]] = limit[1]
     fig = Figure(figsize=SIZE)
     ax = fig.add_subplot()
     for header, column in columns.items():
         ax.plot(table["iteration"], column * scale, ".-", ms=3, label=header)
+    if limit is not None:
+        ax.plot(table["iteration"], limit[1] * scale, "--", color="tab:red", label=limit[0])
+        ax.plot(table["iteration"], -limit[1] * scale, "--", color="tab:red")
     ax.set_xlabel("iteration"), ax.set_ylabel(ylabel), ax.grid(alpha=0.3)
     if len(columns) > 1:
         ax.legend(fontsize="small")
@@ -234,32 +241,33 @@ def screw_translation_norm(series: Series, fit: DecayFit | str) -> Drawn:
                           "|T_t|, the norm of the translation of M_t M_*^-1, iterations of the screw law (eq. 24-25, fig. 25).")
 
 
-def _commanded(series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(status rows answered by a /cmd_twist of the same stamp, Omega dt (N, 3), translation of exp(T dt) (N, 3))."""
+def _commanded(series: Series) -> tuple[np.ndarray, np.ndarray]:
+    """(status rows answered by a /cmd_twist of the same stamp, the twist c_T (N, 6) answering each)."""
     _need(series, series.status, names.CONTROLLER_STATUS)
     _need(series, series.commands, names.CMD_TWIST)
     status, first = series.status, first_by_stamp(series.commands.stamp_ns)
     rows = np.array([i for i, stamp in enumerate(status.stamp_ns) if int(stamp) in first], dtype=np.int64)
     if not rows.size:
         raise Missing(series.topic(names.CMD_TWIST) + " answering the status's iterations")
-    xi = np.array([series.commands.c_T[first[int(status.stamp_ns[i])]] * status.sample_period[i] for i in rows])
-    translation = np.array([se3.se3_exp(x)[:3, 3] for x in xi])
-    return rows, xi[:, 3:], translation
+    return rows, series.commands.c_T[[first[int(status.stamp_ns[i])] for i in rows]]
 
 
 def commanded_rotation(series: Series, fit: DecayFit | str) -> Drawn:
-    rows, rotation, _ = _commanded(series)
-    return _per_iteration(series, rows, {f"omega_dt_{a}_rad": rotation[:, i] for i, a in enumerate(XYZ)},
-                          float(np.degrees(1.0)), "Omega dt [deg]", "commanded_rotation", "Commanded rotation per period",
-                          "Omega dt, the rotation the command of each iteration makes in one sample period (fig. 26).")
+    rows, c_T = _commanded(series)
+    return _per_iteration(series, rows, {f"omega_{a}_rad_s": c_T[:, 3 + i] for i, a in enumerate(XYZ)},
+                          float(np.degrees(1.0)), "Omega [deg/s]", "commanded_rotation", "Commanded rotation speed",
+                          "Omega, the commanded angular velocity of each iteration, against the limit max_angular_speed "
+                          "(114 deg/s in the paper) dashed; deg/s in the plot, rad/s in the CSV (fig. 26).",
+                          ("max_angular_speed_rad_s", series.status.max_angular_speed[rows]))
 
 
 def commanded_translation(series: Series, fit: DecayFit | str) -> Drawn:
-    rows, _, translation = _commanded(series)
-    return _per_iteration(series, rows, {f"translation_{a}_m": translation[:, i] for i, a in enumerate(XYZ)},
-                          1.0, "translation of exp(T dt) [m]", "commanded_translation", "Commanded translation per period",
-                          "The translation of exp(T dt), the camera displacement of each iteration's command over one "
-                          "sample period (fig. 27).")
+    rows, c_T = _commanded(series)
+    return _per_iteration(series, rows, {f"v_{a}_m_s": c_T[:, i] for i, a in enumerate(XYZ)},
+                          1.0, "V [m/s]", "commanded_translation", "Commanded translation speed",
+                          "V, the commanded velocity of the optical centre of each iteration, against the limit "
+                          "max_linear_speed (1 m/s in the paper) dashed (fig. 27).",
+                          ("max_linear_speed_m_s", series.status.max_linear_speed[rows]))
 
 
 def commanded_speeds(series: Series, fit: DecayFit | str) -> Drawn:
