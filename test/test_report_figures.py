@@ -288,6 +288,9 @@ def test_the_decay_fit_is_the_least_squares_line_of_its_window(run):
     speeds = read_csv(folder / "commanded_speeds.csv")
     before = table["time_s"][table["iteration"] == first - 1]
     assert before.size and speeds["linear_speed_m_s"][speeds["time_s"] == before[0]][0] == pytest.approx(1.0, abs=1e-6)
+    start = table["time_s"][table["iteration"] == first][0]  # and the window's first is below both limits
+    at_start = speeds["time_s"] == start
+    assert speeds["linear_speed_m_s"][at_start][0] < 1.0 - 1e-6 and speeds["angular_speed_rad_s"][at_start][0] < 1.99 - 1e-6
     e = dict(zip(table["iteration"], table["e_norm"]))
     assert e[last] >= 0.01 * e[first] and (last + 1 not in e or e[last + 1] < 0.01 * e[first])
 
