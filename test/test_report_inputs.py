@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import rosproc
@@ -118,3 +119,12 @@ def test_a_law_switch_mid_run_names_the_starting_law_and_fits_the_last(tmp_path)
     assert summary["parameters"]["laws_in_run"] == ["task_function", "screw"]
     assert summary["decay"]["window_iterations"][0] == 5
     assert summary["decay"]["factor_fitted_per_iteration"] == pytest.approx(0.5, rel=1e-9)
+
+
+def test_seconds_of_a_wall_clock_stamp_are_the_launch_monitors():
+    """A robot's bag has wall-clock stamps (1.8e9 s): stamp_ns * 1e-9 rounds them otherwise than the
+    launcher's monitor (sec + 1e-9 nanosec), and Progress would see other times than the launch."""
+    from pbvs_ros.report.series import seconds
+
+    sec, nanosec = 1_765_000_000, np.arange(123_456_789, 123_456_789 + 1000)
+    assert np.array_equal(seconds(sec * 1_000_000_000 + nanosec), sec + 1e-9 * nanosec)
