@@ -4,9 +4,11 @@ status, and stamps or values a real run never makes. Each is a report or a one-l
 its exit status, never a traceback."""
 from __future__ import annotations
 
+import html
 import json
 import subprocess
 import sys
+from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
@@ -128,3 +130,35 @@ def test_seconds_of_a_wall_clock_stamp_are_the_launch_monitors():
 
     sec, nanosec = 1_765_000_000, np.arange(123_456_789, 123_456_789 + 1000)
     assert np.array_equal(seconds(sec * 1_000_000_000 + nanosec), sec + 1e-9 * nanosec)
+
+
+class Tags(HTMLParser):
+    """Every start tag of a page and its attributes, as a browser's parser finds them."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[tuple[str, dict]] = []
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        self.tags.append((tag, dict(attrs)))
+
+
+def test_an_attackers_strings_in_the_bag_are_text_on_the_page(tmp_path):
+    """A law and an output that are markup (a namespace cannot be: it is refused): the page shows
+    them as text; no script, no event handler, no tag but the report's own."""
+    law, output = "<script>alert(1)</script>", '<img src=x onerror="alert(2)">'
+    z = [0.75 + 0.5 * 0.5 ** k for k in range(6)]
+    bag = write_bag(tmp_path / "hostile", {
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, v) for k, v in enumerate(z)]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status(0.04 * k, k, v - 0.75, law, output=output) for k, v in enumerate(z)]),
+    })
+    printed = assert_report(run_pbvs("report", str(bag), "--json"))
+    page = Path(printed["html"]).read_text()
+    parser = Tags()
+    parser.feed(page)
+    assert {tag for tag, _ in parser.tags} <= {"html", "head", "meta", "title", "style", "body", "h1", "h2", "p", "code",
+                                                "a", "table", "tr", "th", "td", "ul", "li", "b", "figure", "img",
+                                                "figcaption"}
+    assert not [attrs for _, attrs in parser.tags if any(name.startswith("on") for name in attrs)]
+    assert html.escape(law) in page and html.escape(output) in page
