@@ -162,3 +162,20 @@ def test_an_attackers_strings_in_the_bag_are_text_on_the_page(tmp_path):
                                                 "figcaption"}
     assert not [attrs for _, attrs in parser.tags if any(name.startswith("on") for name in attrs)]
     assert html.escape(law) in page and html.escape(output) in page
+
+
+def test_a_status_with_a_goal_or_gain_no_controller_takes_is_dropped(tmp_path):
+    """A NaN goal first (the outcome's cd_M_o), an infinite gain, a negative period, a zero limit:
+    no controller publishes them (it refuses such parameters); they are dropped, the rest reported,
+    and the outcome is measured against the good statuses' goal."""
+    z = [0.75 + 0.5 * 0.5 ** k for k in range(12)]
+    bad = [status(0.0, 0, 0.5, desired_signal="nan 0 0.75 0 0 0"), status(0.0, 0, 0.5, gain="inf"),
+           status(0.0, 0, 0.5, sample_period="-0.04"), status(0.0, 0, 0.5, max_linear_speed="0")]
+    bag = write_bag(tmp_path / "garbage", {
+        "/sim/target_pose_true": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, v) for k, v in enumerate(z)]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               bad + [status(0.04 * k, k, v - 0.75) for k, v in enumerate(z)]),
+    })
+    summary = json.loads(Path(assert_report(run_pbvs("report", str(bag), "--json"))["summary"]).read_text())
+    assert summary["dropped_messages"] == {"/controller/status": 4}
+    assert summary["final_translation_error_m"] == pytest.approx(z[-1] - 0.75, rel=1e-9)

@@ -8,6 +8,7 @@ launcher's monitor does (sec + 1e-9 nanosec), so that a replay into `Progress` g
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -229,16 +230,26 @@ def _floats(text: str, n: int) -> list[float]:
     return values
 
 
+def _positive(text: str) -> float:
+    """A gain, period or limit: finite and > 0, as the controller's parameters are, or ValueError."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{text!r} is not a positive number")
+    return value
+
+
 def _status(messages: list) -> tuple[Status, int]:
     rows, dropped = [], 0
     for msg in messages:
         fields = {kv.key: kv.value for kv in msg.values}
         try:
-            rows.append((
+            desired = _floats(fields["desired_signal"], 6)
+            if not all(map(math.isfinite, desired)):
+                raise ValueError("a goal that is not finite")
+            rows.append((  # e may be NaN: a controller's own NaN is drawn as such
                 _status_stamp(fields["stamp"]), _int64(int(fields["iteration"])), fields["law"],
-                [float(fields[f"e{i}"]) for i in range(6)], float(fields["gain"]), float(fields["sample_period"]),
-                float(fields["max_linear_speed"]), float(fields["max_angular_speed"]), _floats(fields["desired_signal"], 6),
-                fields,
+                [float(fields[f"e{i}"]) for i in range(6)], _positive(fields["gain"]), _positive(fields["sample_period"]),
+                _positive(fields["max_linear_speed"]), _positive(fields["max_angular_speed"]), desired, fields,
             ))
         except (KeyError, ValueError):  # a status of another version of the controller, or garbage
             dropped += 1
