@@ -179,3 +179,15 @@ def test_a_status_with_a_goal_or_gain_no_controller_takes_is_dropped(tmp_path):
     summary = json.loads(Path(assert_report(run_pbvs("report", str(bag), "--json"))["summary"]).read_text())
     assert summary["dropped_messages"] == {"/controller/status": 4}
     assert summary["final_translation_error_m"] == pytest.approx(z[-1] - 0.75, rel=1e-9)
+
+
+def test_a_topic_of_another_type_or_without_messages_is_named_with_why(tmp_path):
+    """/target/pose recorded as a String, /controller/status declared but never sent: the figures
+    are left out, and the note says why the topic the bag does have gave nothing."""
+    from std_msgs.msg import String
+
+    bag = write_bag(tmp_path / "odd", {"/target/pose": ("std_msgs/msg/String", [String(data="x")]),
+                                       "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus", [])})
+    omitted = assert_report(run_pbvs("report", str(bag), "--json"))["omitted"]
+    assert omitted["sensor_position"] == "/target/pose (the bag's is std_msgs/msg/String, a report reads geometry_msgs/msg/PoseStamped)"
+    assert omitted["error_decay"] == "/controller/status (the bag has it, with no message)"

@@ -17,7 +17,7 @@ from pbvs_ros import names
 from pbvs_ros.control import se3
 from pbvs_ros.control.screw import screw_from_transform
 from pbvs_ros.report.decay import DecayFit, error_norm
-from pbvs_ros.report.series import Poses, Series, first_by_stamp, seconds
+from pbvs_ros.report.series import TOPIC_TYPES, Poses, Series, first_by_stamp, seconds
 
 SIZE = (7.0, 4.2)  # [in]
 XYZ = ("x", "y", "z")
@@ -43,12 +43,20 @@ class Missing(Exception):
 
 
 def _need(series: Series, value: object, relative: str, what: str = "") -> None:
+    """Missing(the topic) when `value` is None; a topic the bag has says why it gave nothing."""
     if value is None:
-        dropped = series.dropped.get(relative)
-        # the topic is there, but none of its messages could be used (a controller's status of
-        # before the gain, limits and goal were in it, or non-rigid poses): say so, not just its name
-        unusable = f" (the bag's {dropped} messages on it could not be used: see docs/design.md, Reports)" if dropped else ""
-        raise Missing(series.topic(relative) + what + unusable)
+        dropped, recorded = series.dropped.get(relative), series.types.get(relative)
+        # the topic is there, but of another type, empty, or none of its messages could be used (a
+        # controller's status of before the gain, limits and goal were in it, or non-rigid poses)
+        if recorded is not None and recorded != TOPIC_TYPES[relative]:
+            why = f" (the bag's is {recorded}, a report reads {TOPIC_TYPES[relative]})"
+        elif dropped:
+            why = f" (the bag's {dropped} messages on it could not be used: see docs/design.md, Reports)"
+        elif recorded is not None and not series.counts.get(relative):
+            why = " (the bag has it, with no message)"
+        else:
+            why = ""
+        raise Missing(series.topic(relative) + what + why)
 
 
 def time_origin(series: Series) -> float:

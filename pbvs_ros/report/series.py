@@ -124,6 +124,7 @@ class Series:
     counts: dict[str, int] = field(default_factory=dict)  # messages per relative topic name
     duration_s: float = 0.0
     dropped: dict[str, int] = field(default_factory=dict)  # messages that could not be used, per topic
+    types: dict[str, str] = field(default_factory=dict)  # the recorded type, per relative topic name
 
     def topic(self, relative: str) -> str:
         """The absolute name of a graph topic in this bag's namespace."""
@@ -279,6 +280,7 @@ def read_series(bag: Bag, namespace: str | None = None) -> Series:
         info = present.get(names.resolve(relative, ns))
         if info is not None:
             series.counts[relative] = info.message_count
+            series.types[relative] = info.type
     decoded: dict[str, list] = {relative: [] for relative, _ in wanted.values()}
     for message in bag.messages(list(wanted)):
         relative, cls = wanted[message.topic]
