@@ -191,3 +191,26 @@ def test_a_topic_of_another_type_or_without_messages_is_named_with_why(tmp_path)
     omitted = assert_report(run_pbvs("report", str(bag), "--json"))["omitted"]
     assert omitted["sensor_position"] == "/target/pose (the bag's is std_msgs/msg/String, a report reads geometry_msgs/msg/PoseStamped)"
     assert omitted["error_decay"] == "/controller/status (the bag has it, with no message)"
+
+
+def test_values_that_overflow_are_reported_without_warnings(tmp_path):
+    """Poses at 1e300 m, twists of inf and 1e308, a status |e| of 1e300: the report is written,
+    each figure drawn or left out with its reason, and stderr stays empty (no numpy warning)."""
+    from geometry_msgs.msg import TwistStamped
+
+    twists = []
+    for k, value in enumerate([float("inf"), 1e308, float("nan"), -1e308]):
+        msg = TwistStamped()
+        msg.header.stamp.sec, msg.twist.linear.x, msg.twist.angular.z = k, value, value
+        twists.append(msg)
+    bag = write_bag(tmp_path / "huge_values", {
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(k, z) for k, z in enumerate([1e300, -1e300, 1e-300, 1.0])]),
+        "/sim/target_pose_true": ("geometry_msgs/msg/PoseStamped", [pose(k, z) for k, z in enumerate([1e300, 1.0, 2.0, 3.0])]),
+        "/cmd_twist": ("geometry_msgs/msg/TwistStamped", twists),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status(k, k, e) for k, e in enumerate([1e300, 1e-300, 0.0, float("inf")])]),
+    })
+    result = run_pbvs("report", str(bag), "--json")
+    printed = assert_report(result)
+    assert result.stderr == ""
+    assert {"camera_trajectory", "error_decay", "perception_error"} <= set(printed["figures"])

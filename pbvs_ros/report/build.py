@@ -71,6 +71,14 @@ def write_report(bag_path: str | os.PathLike, directory: str | os.PathLike | Non
 
 def write_series_report(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,
                         max_iterations: int) -> Report:
+    """The report of `series` into `directory`; a bag's overflowing or NaN values are computed and
+    drawn as inf and NaN without numpy's warnings on stderr (its message is the report's line)."""
+    with np.errstate(all="ignore"):
+        return _write(series, directory, translation_tolerance, rotation_tolerance, max_iterations)
+
+
+def _write(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,
+           max_iterations: int) -> Report:
     directory.mkdir(parents=True, exist_ok=True)
     fit = fit_decay(series.status, series.commands) if series.status is not None else "needs /controller/status"
     table = summaries.summary(series, fit, translation_tolerance, rotation_tolerance, max_iterations)
@@ -81,9 +89,8 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
             figure = function(series, fit)
             figure.figure.suptitle(figure.title)  # the PNG and SVG stand alone too
             png = io.BytesIO()
-            with np.errstate(all="ignore"):
-                figure.figure.savefig(png, format="png", dpi=100)
-                figure.figure.savefig(directory / f"{name}.svg", format="svg")
+            figure.figure.savefig(png, format="png", dpi=100)
+            figure.figure.savefig(directory / f"{name}.svg", format="svg")
         except figures.Missing as missing:
             omitted[name] = missing.needs
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:  # a series matplotlib cannot draw
