@@ -13,7 +13,6 @@ import numpy as np
 from pbvs_ros.report import figures, page, summary as summaries
 from pbvs_ros.report.decay import fit_decay
 from pbvs_ros.report.series import Series
-from pbvs_ros.rosbag.reader import Bag
 
 
 FIGURE_SUFFIXES = (".png", ".svg", ".csv")  # the files of one figure
@@ -21,7 +20,7 @@ FIGURE_SUFFIXES = (".png", ".svg", ".csv")  # the files of one figure
 
 @dataclass
 class Report:
-    """What `write_report` wrote."""
+    """What `write_series_report` wrote."""
 
     html: Path
     summary_path: Path
@@ -53,20 +52,6 @@ def default_directory(bag: str | os.PathLike) -> Path:
         path = path.resolve()
     stem = path.stem if path.suffix == ".mcap" else path.name
     return path.with_name(stem + "_report")
-
-
-def write_report(bag_path: str | os.PathLike, directory: str | os.PathLike | None = None, namespace: str | None = None,
-                 translation_tolerance: float = summaries.DEFAULT_TRANSLATION_TOLERANCE,
-                 rotation_tolerance: float = summaries.DEFAULT_ROTATION_TOLERANCE,
-                 max_iterations: int = summaries.DEFAULT_MAX_ITERATIONS) -> Report:
-    """Read the bag and write its report. BagError for the bag (damaged, undecodable), ValueError
-    for its topics (none of the graph's, an ambiguous namespace), OSError for the folder."""
-    from pbvs_ros.report.series import read_series
-
-    with Bag(bag_path) as bag:
-        series = read_series(bag, namespace)
-    return write_series_report(series, Path(directory) if directory is not None else default_directory(bag_path),
-                               translation_tolerance, rotation_tolerance, max_iterations)
 
 
 def write_series_report(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,

@@ -369,4 +369,3 @@ FIGURES: tuple[Callable[[Series, DecayFit | str], Drawn], ...] = (
     camera_trajectory, sensor_position, sensor_orientation, led_image_paths, target_in_camera, screw_angle,
     screw_translation_norm, commanded_rotation, commanded_translation, commanded_speeds, error_decay, perception_error,
 )
-NAMES = tuple(f.__name__ for f in FIGURES)

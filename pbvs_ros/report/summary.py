@@ -17,9 +17,6 @@ from pbvs_ros.report.decay import DecayFit
 from pbvs_ros.report.series import LED_COUNT, Series
 from pbvs_ros.run import Progress
 
-DEFAULT_TRANSLATION_TOLERANCE = 1e-3  # [m], pbvs launch's
-DEFAULT_ROTATION_TOLERANCE = float(np.deg2rad(0.2))  # [rad], pbvs launch's
-DEFAULT_MAX_ITERATIONS = 200  # pbvs launch's
 PARAMETERS = ("gain", "sample_period", "max_linear_speed", "max_angular_speed", "pose_filter", "feedforward",
               "enabled", "delay_bound")
 
@@ -86,8 +83,8 @@ def decay_summary(fit: DecayFit | str) -> dict:
     }
 
 
-def summary(series: Series, fit: DecayFit | str, translation_tolerance: float = DEFAULT_TRANSLATION_TOLERANCE,
-            rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE, max_iterations: int = DEFAULT_MAX_ITERATIONS) -> dict:
+def summary(series: Series, fit: DecayFit | str, translation_tolerance: float, rotation_tolerance: float,
+            max_iterations: int) -> dict:
     """The summary table, as summary.json holds it."""
     result: dict = {"bag": series.path, "namespace": series.namespace}
     status = series.status
