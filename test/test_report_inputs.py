@@ -214,3 +214,12 @@ def test_values_that_overflow_are_reported_without_warnings(tmp_path):
     printed = assert_report(result)
     assert result.stderr == ""
     assert {"camera_trajectory", "error_decay", "perception_error"} <= set(printed["figures"])
+
+
+def test_a_bag_whose_metadata_is_not_yaml_is_one_line(tmp_path):
+    """metadata.yaml of garbage: YAML's own error spans three lines; the command's is one, exit 2."""
+    bag = converging_bag(tmp_path / "run")
+    (bag / "metadata.yaml").write_text("{{{: [\n")
+    result = run_pbvs("report", str(bag))
+    assert result.returncode == exit_status.USAGE and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "not a rosbag2 metadata file" in result.stderr

@@ -121,7 +121,8 @@ def read_metadata_file(bag_dir: str | os.PathLike) -> dict[str, Any]:
         document = yaml.load(path.read_text(), Loader=_Loader)
         return dict(document["rosbag2_bagfile_information"])
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError, ValueError) as error:
-        raise BagError(f"{path}: not a rosbag2 metadata file ({type(error).__name__}: {error})") from error
+        reason = " ".join(str(error).split())  # YAML's errors span lines; a command's error is one
+        raise BagError(f"{path}: not a rosbag2 metadata file ({type(error).__name__}: {reason})") from error
 
 
 # --- writing ------------------------------------------------------------------------------------
