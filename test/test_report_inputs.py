@@ -54,11 +54,22 @@ def write_bag(path: Path, messages: dict[str, tuple[str, list]]) -> Path:
     return path
 
 
+def twist(stamp_s: float, v_z: float):
+    from geometry_msgs.msg import TwistStamped
+
+    msg = TwistStamped()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(stamp_s), int(round((stamp_s % 1) * 1e9))
+    msg.twist.linear.z = v_z
+    return msg
+
+
 def converging_bag(path: Path, law: str = "screw", frames: int = 12) -> Path:
-    """A screw-law run in numbers: z halves its distance to 0.75 m each frame, the status says so."""
+    """A screw-law run in numbers: z halves its distance to 0.75 m each frame, the status says so,
+    each answered by a command below the speed limits."""
     z = [0.75 + 0.5 * 0.5 ** k for k in range(frames)]
     t = [0.04 * k for k in range(frames)]
     return write_bag(path, {
+        "/cmd_twist": ("geometry_msgs/msg/TwistStamped", [twist(s, -0.1) for s in t]),
         "/sim/target_pose_true": ("geometry_msgs/msg/PoseStamped", [pose(s, v) for s, v in zip(t, z)]),
         "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(s, v) for s, v in zip(t, z)]),
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
@@ -112,6 +123,7 @@ def test_a_law_switch_mid_run_names_the_starting_law_and_fits_the_last(tmp_path)
     z = [0.75 + 0.5 * 0.5 ** k for k in range(12)]
     laws = ["task_function"] * 5 + ["screw"] * 7
     bag = write_bag(tmp_path / "switch", {
+        "/cmd_twist": ("geometry_msgs/msg/TwistStamped", [twist(0.04 * k, -0.1) for k in range(12)]),
         "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, v) for k, v in enumerate(z)]),
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
                                [status(0.04 * k, k, v - 0.75, law) for k, (v, law) in enumerate(zip(z, laws))]),
@@ -223,3 +235,16 @@ def test_a_bag_whose_metadata_is_not_yaml_is_one_line(tmp_path):
     result = run_pbvs("report", str(bag))
     assert result.returncode == exit_status.USAGE and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and "not a rosbag2 metadata file" in result.stderr
+
+
+def test_a_run_without_cmd_twist_has_no_decay_fit_with_the_reason(tmp_path):
+    """A joint_velocity run publishes no /cmd_twist: the speed-limited iterations cannot be told,
+    so no fit is made over them as if they were the law's decay; the report says why."""
+    z = [0.75 + 0.5 * 0.5 ** k for k in range(12)]
+    bag = write_bag(tmp_path / "joints", {
+        "/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, v) for k, v in enumerate(z)]),
+        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
+                               [status(0.04 * k, k, v - 0.75, output="joint_velocity") for k, v in enumerate(z)]),
+    })
+    summary = json.loads(Path(assert_report(run_pbvs("report", str(bag), "--json"))["summary"]).read_text())
+    assert summary["decay"] == {"omitted": "no /cmd_twist to leave the iterations at a speed limit out of the fit window"}

@@ -70,11 +70,9 @@ def theory_rate(law: str, gain: float, sample_period: float) -> float | None:
     return -math.log(factor) / sample_period if 0.0 < factor < 1.0 and sample_period > 0 else None
 
 
-def saturated(status: Status, commands: Twists | None) -> np.ndarray:
+def saturated(status: Status, commands: Twists) -> np.ndarray:
     """Per status row, whether the command answering it (same stamp) reached a speed limit."""
     out = np.zeros(len(status), bool)
-    if commands is None:
-        return out
     first = first_by_stamp(commands.stamp_ns)
     for row, stamp in enumerate(status.stamp_ns):
         i = first.get(int(stamp))
@@ -90,6 +88,8 @@ def fit_decay(status: Status, commands: Twists | None) -> DecayFit | str:
     n = len(status)
     if n == 0:
         return "no iteration in /controller/status"
+    if commands is None:  # a joint_velocity run: a fit over its speed-limited start would pass for the law's rate
+        return "no /cmd_twist to leave the iterations at a speed limit out of the fit window"
     law, gain = status.law[-1], float(status.gain[-1])
     start = 0
     for i in range(n):
