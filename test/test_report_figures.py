@@ -4,7 +4,7 @@ is one line and an exit status.
 
 Two graph runs (a screw run through `pbvs launch --report`, a task-function run through `pbvs launch
 --record` then `pbvs report`); the series are recomputed from rosbags' own decoding with SciPy
-(Rotation, expm) and numpy, never with pbvs_ros's SE(3) code.
+(Rotation) and numpy, never with pbvs_ros's SE(3) code.
 """
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
-from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 import browser
@@ -184,18 +183,13 @@ def expected_tables(bag: Path) -> dict[str, dict[str, list]]:
 
     twist_at = first_by_stamp(twists)
     answered = [row for row in status if row["stamp"] in twist_at]
-    rotation, translation = [], []
-    for row in answered:
-        tw = twist_at[row["stamp"]].twist
-        V, W = np.array([tw.linear.x, tw.linear.y, tw.linear.z]), np.array([tw.angular.x, tw.angular.y, tw.angular.z])
-        hat = np.zeros((4, 4))
-        hat[:3, :3] = [[0, -W[2], W[1]], [W[2], 0, -W[0]], [-W[1], W[0], 0]]
-        hat[:3, 3] = V
-        rotation.append(W * row["dt"])
-        translation.append(expm(hat * row["dt"])[:3, 3])
+    velocity = np.array([[getattr(getattr(twist_at[row["stamp"]].twist, part), a) for part in ("linear", "angular")
+                          for a in "xyz"] for row in answered])  # fig. 26-27: the speeds, not displacements
     base = {"iteration": [r["iteration"] for r in answered], "time_s": [seconds(r["stamp"]) for r in answered]}
-    tables["commanded_rotation"] = {**base, **{f"omega_dt_{a}_rad": np.array(rotation)[:, i] for i, a in enumerate("xyz")}}
-    tables["commanded_translation"] = {**base, **{f"translation_{a}_m": np.array(translation)[:, i] for i, a in enumerate("xyz")}}
+    tables["commanded_rotation"] = {**base, **{f"omega_{a}_rad_s": velocity[:, 3 + i] for i, a in enumerate("xyz")},
+                                    "max_angular_speed_rad_s": [r["limits"][1] for r in answered]}
+    tables["commanded_translation"] = {**base, **{f"v_{a}_m_s": velocity[:, i] for i, a in enumerate("xyz")},
+                                       "max_linear_speed_m_s": [r["limits"][0] for r in answered]}
 
     limits = [latest(status, stamp_ns(m.header.stamp)) for m in twists]
     tables["commanded_speeds"] = {
@@ -288,12 +282,15 @@ def test_the_decay_fit_is_the_least_squares_line_of_its_window(run):
     status = statuses(decoded(bag)["/controller/status"])
     law, gain, dt = status[-1]["law"], status[-1]["gain"], status[-1]["dt"]
     k = table["iteration"][inside] - first
-    theory = (1 - gain) ** k if law == "screw" else np.exp(-gain * since)
+    theory = (1 - gain) ** k if law == "screw" else (1 - gain * dt) ** k  # the sampled loop's factor per iteration
     np.testing.assert_allclose(table["theory"][inside], table["e_norm"][inside][0] * theory, rtol=1e-9)
     assert np.allclose(since, k * dt)  # lockstep: one iteration per sample period
     speeds = read_csv(folder / "commanded_speeds.csv")
     before = table["time_s"][table["iteration"] == first - 1]
     assert before.size and speeds["linear_speed_m_s"][speeds["time_s"] == before[0]][0] == pytest.approx(1.0, abs=1e-6)
+    start = table["time_s"][table["iteration"] == first][0]  # and the window's first is below both limits
+    at_start = speeds["time_s"] == start
+    assert speeds["linear_speed_m_s"][at_start][0] < 1.0 - 1e-6 and speeds["angular_speed_rad_s"][at_start][0] < 1.99 - 1e-6
     e = dict(zip(table["iteration"], table["e_norm"]))
     assert e[last] >= 0.01 * e[first] and (last + 1 not in e or e[last + 1] < 0.01 * e[first])
 
@@ -314,18 +311,20 @@ def test_screw_run_decays_as_one_minus_lambda_per_iteration(screw_run):
     assert np.median(ratios) == pytest.approx(0.5, abs=0.05)
 
 
-def test_task_function_run_decays_near_exp_minus_lambda_t(task_function_run):
+def test_task_function_run_decays_as_one_minus_lambda_dt_per_period(task_function_run):
     """The sampled loop (the command held for dt = 40 ms) makes e shrink by (1 - lambda dt) per
-    period, the rate -ln(1 - lambda dt)/dt = 1.547 1/s for lambda = 1.5, 3 % above the
-    continuous theory lambda: 6 % allows that and the paper's approximate interaction matrix."""
+    period, the rate -ln(1 - lambda dt)/dt = 1.547 1/s for lambda = 1.5, 3 % above the continuous
+    exp(-lambda t): the theory the report draws is the sampled one, and the fit meets it within 1 %
+    (the paper's approximate interaction matrix and the pose noise), which lambda itself would not."""
     _, folder, _, printed = task_function_run
     assert set(printed) == {"html", "figures", "omitted", "summary"}
     assert printed["html"] == str(folder / "index.html")
     assert printed["omitted"] == {name: "/controller/status with law screw" for name in SCREW_ONLY}
     assert set(printed["figures"]) == ALL_FIGURES - SCREW_ONLY
     decay = json.loads(Path(printed["summary"]).read_text())["decay"]
-    assert decay["rate_theory_per_s"] == 1.5
-    assert decay["rate_fitted_per_s"] == pytest.approx(1.5, rel=0.06)
+    assert decay["factor_theory_per_iteration"] == pytest.approx(1 - 1.5 * 0.04, rel=1e-12)
+    assert decay["rate_theory_per_s"] == pytest.approx(-np.log(1 - 1.5 * 0.04) / 0.04, rel=1e-12)
+    assert decay["rate_fitted_per_s"] == pytest.approx(decay["rate_theory_per_s"], rel=0.01)
 
 
 def copy_topics(source: Path, target: Path, keep: dict[str, str]) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,12 +13,14 @@ import numpy as np
 from pbvs_ros.report import figures, page, summary as summaries
 from pbvs_ros.report.decay import fit_decay
 from pbvs_ros.report.series import Series
-from pbvs_ros.rosbag.reader import Bag
+
+
+FIGURE_SUFFIXES = (".png", ".svg", ".csv")  # the files of one figure
 
 
 @dataclass
 class Report:
-    """What `write_report` wrote."""
+    """What `write_series_report` wrote."""
 
     html: Path
     summary_path: Path
@@ -44,39 +45,25 @@ def table_csv(table: dict[str, np.ndarray]) -> str:
     return out.getvalue()
 
 
-def _json_value(value: object) -> object:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _json_value(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_value(v) for v in value]
-    return value
-
-
 def default_directory(bag: str | os.PathLike) -> Path:
-    """BAG_report beside the bag (`run.mcap` -> `run_report`)."""
+    """BAG_report beside the bag (`run.mcap` -> `run_report`; `.` or `..` by the folder's real name)."""
     path = Path(bag)
+    if path.name in ("", ".."):  # `pbvs report .` inside the bag: '.' has no name to put beside
+        path = path.resolve()
     stem = path.stem if path.suffix == ".mcap" else path.name
     return path.with_name(stem + "_report")
 
 
-def write_report(bag_path: str | os.PathLike, directory: str | os.PathLike | None = None, namespace: str | None = None,
-                 translation_tolerance: float = summaries.DEFAULT_TRANSLATION_TOLERANCE,
-                 rotation_tolerance: float = summaries.DEFAULT_ROTATION_TOLERANCE,
-                 max_iterations: int = summaries.DEFAULT_MAX_ITERATIONS) -> Report:
-    """Read the bag and write its report. BagError for the bag (damaged, undecodable), ValueError
-    for its topics (none of the graph's, an ambiguous namespace), OSError for the folder."""
-    from pbvs_ros.report.series import read_series
-
-    with Bag(bag_path) as bag:
-        series = read_series(bag, namespace)
-    return write_series_report(series, Path(directory) if directory is not None else default_directory(bag_path),
-                               translation_tolerance, rotation_tolerance, max_iterations)
-
-
 def write_series_report(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,
                         max_iterations: int) -> Report:
+    """The report of `series` into `directory`; a bag's overflowing or NaN values are computed and
+    drawn as inf and NaN without numpy's warnings on stderr (its message is the report's line)."""
+    with np.errstate(all="ignore"):
+        return _write(series, directory, translation_tolerance, rotation_tolerance, max_iterations)
+
+
+def _write(series: Series, directory: Path, translation_tolerance: float, rotation_tolerance: float,
+           max_iterations: int) -> Report:
     directory.mkdir(parents=True, exist_ok=True)
     fit = fit_decay(series.status, series.commands) if series.status is not None else "needs /controller/status"
     table = summaries.summary(series, fit, translation_tolerance, rotation_tolerance, max_iterations)
@@ -87,14 +74,15 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
             figure = function(series, fit)
             figure.figure.suptitle(figure.title)  # the PNG and SVG stand alone too
             png = io.BytesIO()
-            with np.errstate(all="ignore"):
-                figure.figure.savefig(png, format="png", dpi=100)
-                figure.figure.savefig(directory / f"{name}.svg", format="svg")
+            figure.figure.savefig(png, format="png", dpi=100)
+            figure.figure.savefig(directory / f"{name}.svg", format="svg")
         except figures.Missing as missing:
             omitted[name] = missing.needs
-            continue
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:  # a series matplotlib cannot draw
             omitted[name] = f"a drawable series ({error})"
+        if name in omitted:  # an older report's files of it in this folder would pass for this bag's
+            for suffix in FIGURE_SUFFIXES:
+                (directory / f"{name}{suffix}").unlink(missing_ok=True)
             continue
         (directory / f"{name}.png").write_bytes(png.getvalue())
         (directory / f"{name}.csv").write_text(table_csv(figure.table))
@@ -103,7 +91,7 @@ def write_series_report(series: Series, directory: Path, translation_tolerance: 
     table["figures"] = drawn
     table["omitted"] = omitted
     summary_path = directory / "summary.json"
-    summary_path.write_text(json.dumps(_json_value(table), indent=1, allow_nan=False) + "\n")
+    summary_path.write_text(json.dumps(summaries.json_value(table), indent=1, allow_nan=False) + "\n")
     html_path = directory / "index.html"
     html_path.write_text(page.page(series.path, table, blocks, omitted))
     return Report(html_path, summary_path, drawn, omitted, table)

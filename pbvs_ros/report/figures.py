@@ -17,7 +17,7 @@ from pbvs_ros import names
 from pbvs_ros.control import se3
 from pbvs_ros.control.screw import screw_from_transform
 from pbvs_ros.report.decay import DecayFit, error_norm
-from pbvs_ros.report.series import Poses, Series, seconds
+from pbvs_ros.report.series import TOPIC_TYPES, Poses, Series, first_by_stamp, seconds
 
 SIZE = (7.0, 4.2)  # [in]
 XYZ = ("x", "y", "z")
@@ -43,26 +43,26 @@ class Missing(Exception):
 
 
 def _need(series: Series, value: object, relative: str, what: str = "") -> None:
+    """Missing(the topic) when `value` is None; a topic the bag has says why it gave nothing."""
     if value is None:
-        dropped = series.dropped.get(relative)
-        # the topic is there, but none of its messages could be used (a controller's status of
-        # before the gain, limits and goal were in it, or non-rigid poses): say so, not just its name
-        unusable = f" (the bag's {dropped} messages on it could not be used: see docs/design.md, Reports)" if dropped else ""
-        raise Missing(series.topic(relative) + what + unusable)
+        dropped, recorded = series.dropped.get(relative), series.types.get(relative)
+        # the topic is there, but of another type, empty, or none of its messages could be used (a
+        # controller's status of before the gain, limits and goal were in it, or non-rigid poses)
+        if recorded is not None and recorded != TOPIC_TYPES[relative]:
+            why = f" (the bag's is {recorded}, a report reads {TOPIC_TYPES[relative]})"
+        elif dropped:
+            why = f" (the bag's {dropped} messages on it could not be used: see docs/design.md, Reports)"
+        elif recorded is not None and not series.counts.get(relative):
+            why = " (the bag has it, with no message)"
+        else:
+            why = ""
+        raise Missing(series.topic(relative) + what + why)
 
 
 def time_origin(series: Series) -> float:
     """The first stamp [s] of the bag's series: the plots' time zero."""
     firsts = [p.t[0] for p in (series.estimate, series.truth, series.commands, series.status) if p is not None and len(p.stamp_ns)]
     return float(min(firsts)) if firsts else 0.0
-
-
-def _first_by_stamp(stamps: np.ndarray) -> dict[int, int]:
-    """{stamp: index of its first row}."""
-    first: dict[int, int] = {}
-    for i, stamp in enumerate(stamps):
-        first.setdefault(int(stamp), i)
-    return first
 
 
 def _joined(a: Poses, b: Poses | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -73,7 +73,7 @@ def _joined(a: Poses, b: Poses | None) -> tuple[np.ndarray, np.ndarray, np.ndarr
     for poses in (a, b):
         M = np.full((len(stamps), 4, 4), np.nan)
         if poses is not None:
-            first = _first_by_stamp(poses.stamp_ns)
+            first = first_by_stamp(poses.stamp_ns)
             for row, stamp in enumerate(stamps):
                 if int(stamp) in first:
                     M[row] = poses.c_M_o[first[int(stamp)]]
@@ -212,13 +212,20 @@ def _screw_rows(series: Series) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _per_iteration(series: Series, rows: np.ndarray, columns: dict[str, np.ndarray], scale: float, ylabel: str,
-                   name: str, title: str, caption: str, log: bool = False) -> Drawn:
+                   name: str, title: str, caption: str, limit: tuple[str, np.ndarray] | None = None) -> Drawn:
+    """Each column against the iteration number; `limit` (its header, per row in the columns' unit)
+    drawn as +-limit and written as a last column."""
     status = series.status
     table = {"iteration": status.iteration[rows], "time_s": status.t[rows], **columns}
+    if limit is not None:
+        table[limit[0]] = limit[1]
     fig = Figure(figsize=SIZE)
     ax = fig.add_subplot()
     for header, column in columns.items():
         ax.plot(table["iteration"], column * scale, ".-", ms=3, label=header)
+    if limit is not None:
+        ax.plot(table["iteration"], limit[1] * scale, "--", color="tab:red", label=limit[0])
+        ax.plot(table["iteration"], -limit[1] * scale, "--", color="tab:red")
     ax.set_xlabel("iteration"), ax.set_ylabel(ylabel), ax.grid(alpha=0.3)
     if len(columns) > 1:
         ax.legend(fontsize="small")
@@ -242,32 +249,33 @@ def screw_translation_norm(series: Series, fit: DecayFit | str) -> Drawn:
                           "|T_t|, the norm of the translation of M_t M_*^-1, iterations of the screw law (eq. 24-25, fig. 25).")
 
 
-def _commanded(series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(status rows answered by a /cmd_twist of the same stamp, Omega dt (N, 3), translation of exp(T dt) (N, 3))."""
+def _commanded(series: Series) -> tuple[np.ndarray, np.ndarray]:
+    """(status rows answered by a /cmd_twist of the same stamp, the twist c_T (N, 6) answering each)."""
     _need(series, series.status, names.CONTROLLER_STATUS)
     _need(series, series.commands, names.CMD_TWIST)
-    status, first = series.status, _first_by_stamp(series.commands.stamp_ns)
+    status, first = series.status, first_by_stamp(series.commands.stamp_ns)
     rows = np.array([i for i, stamp in enumerate(status.stamp_ns) if int(stamp) in first], dtype=np.int64)
     if not rows.size:
         raise Missing(series.topic(names.CMD_TWIST) + " answering the status's iterations")
-    xi = np.array([series.commands.c_T[first[int(status.stamp_ns[i])]] * status.sample_period[i] for i in rows])
-    translation = np.array([se3.se3_exp(x)[:3, 3] for x in xi])
-    return rows, xi[:, 3:], translation
+    return rows, series.commands.c_T[[first[int(status.stamp_ns[i])] for i in rows]]
 
 
 def commanded_rotation(series: Series, fit: DecayFit | str) -> Drawn:
-    rows, rotation, _ = _commanded(series)
-    return _per_iteration(series, rows, {f"omega_dt_{a}_rad": rotation[:, i] for i, a in enumerate(XYZ)},
-                          float(np.degrees(1.0)), "Omega dt [deg]", "commanded_rotation", "Commanded rotation per period",
-                          "Omega dt, the rotation the command of each iteration makes in one sample period (fig. 26).")
+    rows, c_T = _commanded(series)
+    return _per_iteration(series, rows, {f"omega_{a}_rad_s": c_T[:, 3 + i] for i, a in enumerate(XYZ)},
+                          float(np.degrees(1.0)), "Omega [deg/s]", "commanded_rotation", "Commanded rotation speed",
+                          "Omega, the commanded angular velocity of each iteration, against the limit max_angular_speed "
+                          "(114 deg/s in the paper) dashed; deg/s in the plot, rad/s in the CSV (fig. 26).",
+                          ("max_angular_speed_rad_s", series.status.max_angular_speed[rows]))
 
 
 def commanded_translation(series: Series, fit: DecayFit | str) -> Drawn:
-    rows, _, translation = _commanded(series)
-    return _per_iteration(series, rows, {f"translation_{a}_m": translation[:, i] for i, a in enumerate(XYZ)},
-                          1.0, "translation of exp(T dt) [m]", "commanded_translation", "Commanded translation per period",
-                          "The translation of exp(T dt), the camera displacement of each iteration's command over one "
-                          "sample period (fig. 27).")
+    rows, c_T = _commanded(series)
+    return _per_iteration(series, rows, {f"v_{a}_m_s": c_T[:, i] for i, a in enumerate(XYZ)},
+                          1.0, "V [m/s]", "commanded_translation", "Commanded translation speed",
+                          "V, the commanded velocity of the optical centre of each iteration, against the limit "
+                          "max_linear_speed (1 m/s in the paper) dashed (fig. 27).",
+                          ("max_linear_speed_m_s", series.status.max_linear_speed[rows]))
 
 
 def commanded_speeds(series: Series, fit: DecayFit | str) -> Drawn:
@@ -313,7 +321,7 @@ def error_decay(series: Series, fit: DecayFit | str) -> Drawn:
         fitted[window] = np.exp(fit.intercept - fit.rate_fitted * t)
         if fit.rate_theory is not None:
             theory[window] = norms[fit.first] * np.exp(-fit.rate_theory * t)
-        form = "(1 - lambda)^k" if fit.law == "screw" else "exp(-lambda t)"
+        form = "(1 - lambda)^k" if fit.law == "screw" else "(1 - lambda dt)^k, the sampled exp(-lambda t),"
         theory_text = f"{fit.rate_theory:.4g}" if fit.rate_theory is not None else "none"
         caption += (f" Fit over iterations {fit.iterations[0]}-{fit.iterations[1]}: rate {fit.rate_fitted:.4g} 1/s "
                     f"(factor {fit.factor_fitted:.4g} per iteration); theory {form} with lambda = {fit.gain:g}: "
@@ -338,7 +346,7 @@ def perception_error(series: Series, fit: DecayFit | str) -> Drawn:
     """Estimate against truth, at the stamps both have."""
     _need(series, series.estimate, names.TARGET_POSE)
     _need(series, series.truth, names.TRUE_POSE)
-    truth = _first_by_stamp(series.truth.stamp_ns)
+    truth = first_by_stamp(series.truth.stamp_ns)
     rows = [(i, truth[int(s)]) for i, s in enumerate(series.estimate.stamp_ns) if int(s) in truth]
     if not rows:
         raise Missing(series.topic(names.TRUE_POSE) + " at the stamps of " + series.topic(names.TARGET_POSE))
@@ -361,4 +369,3 @@ FIGURES: tuple[Callable[[Series, DecayFit | str], Drawn], ...] = (
     camera_trajectory, sensor_position, sensor_orientation, led_image_paths, target_in_camera, screw_angle,
     screw_translation_norm, commanded_rotation, commanded_translation, commanded_speeds, error_decay, perception_error,
 )
-NAMES = tuple(f.__name__ for f in FIGURES)

@@ -8,6 +8,7 @@ launcher's monitor does (sec + 1e-9 nanosec), so that a replay into `Progress` g
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
@@ -36,6 +37,14 @@ def seconds(stamp_ns: np.ndarray) -> np.ndarray:
     """Stamps [ns] (int) in seconds, as sec + 1e-9 * nanosec is computed from a header stamp."""
     stamp_ns = np.asarray(stamp_ns, dtype=np.int64)
     return (stamp_ns // 1_000_000_000).astype(float) + 1e-9 * (stamp_ns % 1_000_000_000)
+
+
+def first_by_stamp(stamps: np.ndarray) -> dict[int, int]:
+    """{stamp [ns]: index of its first row}: a stamp sent twice counts once, its first message."""
+    first: dict[int, int] = {}
+    for i, stamp in enumerate(stamps):
+        first.setdefault(int(stamp), i)
+    return first
 
 
 @dataclass
@@ -115,6 +124,7 @@ class Series:
     counts: dict[str, int] = field(default_factory=dict)  # messages per relative topic name
     duration_s: float = 0.0
     dropped: dict[str, int] = field(default_factory=dict)  # messages that could not be used, per topic
+    types: dict[str, str] = field(default_factory=dict)  # the recorded type, per relative topic name
 
     def topic(self, relative: str) -> str:
         """The absolute name of a graph topic in this bag's namespace."""
@@ -202,9 +212,16 @@ def _points(messages: list) -> Points:
                   np.array(area, float), np.array([len(m.polygon.points) for m in messages], dtype=np.int64))
 
 
+def _int64(value: int) -> int:
+    """`value`, or ValueError when an int64 column cannot hold it (a status's garbage)."""
+    if not -2**63 <= value < 2**63:
+        raise ValueError(f"{value} is out of the int64 range")
+    return value
+
+
 def _status_stamp(text: str) -> int:
     sec, _, nanosec = text.partition(".")
-    return int(sec) * 1_000_000_000 + int(nanosec.ljust(9, "0")[:9])
+    return _int64(int(sec) * 1_000_000_000 + int(nanosec.ljust(9, "0")[:9]))
 
 
 def _floats(text: str, n: int) -> list[float]:
@@ -214,16 +231,26 @@ def _floats(text: str, n: int) -> list[float]:
     return values
 
 
+def _positive(text: str) -> float:
+    """A gain, period or limit: finite and > 0, as the controller's parameters are, or ValueError."""
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{text!r} is not a positive number")
+    return value
+
+
 def _status(messages: list) -> tuple[Status, int]:
     rows, dropped = [], 0
     for msg in messages:
         fields = {kv.key: kv.value for kv in msg.values}
         try:
-            rows.append((
-                _status_stamp(fields["stamp"]), int(fields["iteration"]), fields["law"],
-                [float(fields[f"e{i}"]) for i in range(6)], float(fields["gain"]), float(fields["sample_period"]),
-                float(fields["max_linear_speed"]), float(fields["max_angular_speed"]), _floats(fields["desired_signal"], 6),
-                fields,
+            desired = _floats(fields["desired_signal"], 6)
+            if not all(map(math.isfinite, desired)):
+                raise ValueError("a goal that is not finite")
+            rows.append((  # e may be NaN: a controller's own NaN is drawn as such
+                _status_stamp(fields["stamp"]), _int64(int(fields["iteration"])), fields["law"],
+                [float(fields[f"e{i}"]) for i in range(6)], _positive(fields["gain"]), _positive(fields["sample_period"]),
+                _positive(fields["max_linear_speed"]), _positive(fields["max_angular_speed"]), desired, fields,
             ))
         except (KeyError, ValueError):  # a status of another version of the controller, or garbage
             dropped += 1
@@ -253,6 +280,7 @@ def read_series(bag: Bag, namespace: str | None = None) -> Series:
         info = present.get(names.resolve(relative, ns))
         if info is not None:
             series.counts[relative] = info.message_count
+            series.types[relative] = info.type
     decoded: dict[str, list] = {relative: [] for relative, _ in wanted.values()}
     for message in bag.messages(list(wanted)):
         relative, cls = wanted[message.topic]

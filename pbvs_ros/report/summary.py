@@ -7,6 +7,8 @@ truth, the same is measured on the estimate (/target/pose); `measured_on` says w
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pbvs_ros import names
@@ -15,11 +17,20 @@ from pbvs_ros.report.decay import DecayFit
 from pbvs_ros.report.series import LED_COUNT, Series
 from pbvs_ros.run import Progress
 
-DEFAULT_TRANSLATION_TOLERANCE = 1e-3  # [m], pbvs launch's
-DEFAULT_ROTATION_TOLERANCE = float(np.deg2rad(0.2))  # [rad], pbvs launch's
-DEFAULT_MAX_ITERATIONS = 200  # pbvs launch's
 PARAMETERS = ("gain", "sample_period", "max_linear_speed", "max_angular_speed", "pose_filter", "feedforward",
               "enabled", "delay_bound")
+
+
+def json_value(value: object) -> object:
+    """`value` with every non-finite float as None: NaN and Infinity are not JSON, and a strict
+    reader (jq, JavaScript) refuses the whole summary of a run stopped before its first frame."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: json_value(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_value(item) for item in value]
+    return value
 
 
 def _number(text: str) -> object:
@@ -72,15 +83,15 @@ def decay_summary(fit: DecayFit | str) -> dict:
     }
 
 
-def summary(series: Series, fit: DecayFit | str, translation_tolerance: float = DEFAULT_TRANSLATION_TOLERANCE,
-            rotation_tolerance: float = DEFAULT_ROTATION_TOLERANCE, max_iterations: int = DEFAULT_MAX_ITERATIONS) -> dict:
+def summary(series: Series, fit: DecayFit | str, translation_tolerance: float, rotation_tolerance: float,
+            max_iterations: int) -> dict:
     """The summary table, as summary.json holds it."""
     result: dict = {"bag": series.path, "namespace": series.namespace}
     status = series.status
-    if status is not None:
-        last = status.fields[-1]
-        result["law"] = last["law"]
-        result["output"] = last.get("output", "")
+    if status is not None:  # the law and output the run started with, as `pbvs launch --json` names them
+        first = status.fields[0]
+        result["law"] = first["law"]
+        result["output"] = first.get("output", "")
     numbers, measured_on = outcome(series, translation_tolerance, rotation_tolerance, max_iterations)
     result.update(numbers)
     result["measured_on"] = measured_on
@@ -90,7 +101,7 @@ def summary(series: Series, fit: DecayFit | str, translation_tolerance: float = 
         last = status.fields[-1]
         parameters = {key: _number(last[key]) for key in PARAMETERS if key in last}
         parameters["desired_signal"] = [float(v) for v in status.desired_signal[-1]]
-        parameters["laws_in_run"] = sorted(set(status.law))
+        parameters["laws_in_run"] = list(dict.fromkeys(status.law))  # in the order the run took them
         result["parameters"] = parameters
     result["detection_rate"] = detection_rate(series)
     result["pose_rate_hz"] = pose_rate(series)
