@@ -50,3 +50,17 @@ def int_at_least(minimum: int):
 
 positive_int = int_at_least(1)  # a count of frames, calls, a depth
 non_negative_int = int_at_least(0)  # a seed, a number of subscribers
+
+
+# what decides a run's outcome (pbvs_ros.run.Progress): `pbvs launch` stops on them, `pbvs report`
+# takes the same, so that a run's report repeats its summary
+MAX_ITERATIONS, TRANSLATION_TOLERANCE_M, ROTATION_TOLERANCE_DEG = 200, 1e-3, 0.2
+
+
+def add_outcome_arguments(parser: argparse.ArgumentParser, limit_help: str) -> None:
+    """--max-iterations, --translation-tolerance and --rotation-tolerance-deg, with the defaults of `pbvs launch`."""
+    parser.add_argument("--max-iterations", type=positive_int, default=MAX_ITERATIONS, help=f"{limit_help} (default %(default)s)")
+    parser.add_argument("--translation-tolerance", type=non_negative_float, default=TRANSLATION_TOLERANCE_M,
+                        help="converged within [m] of the goal, 5 frames in a row (default %(default)s)")
+    parser.add_argument("--rotation-tolerance-deg", type=non_negative_float, default=ROTATION_TOLERANCE_DEG,
+                        help="converged within [deg] of the goal, 5 frames in a row (default %(default)s)")

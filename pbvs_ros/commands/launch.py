@@ -19,7 +19,7 @@ import numpy as np
 from pbvs_ros import exit_status, graph, names
 
 from pbvs_ros.commands import UsageError
-from pbvs_ros.commands._arguments import finite_float, non_negative_float, positive_float, positive_int
+from pbvs_ros.commands._arguments import add_outcome_arguments, finite_float, positive_float
 from pbvs_ros.commands._report import print_summary
 from pbvs_ros.control import laws
 from pbvs_ros.run import GraphRun, Progress
@@ -48,9 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--report", metavar="DIR",
                         help="record the run (into DIR/bag, zstd, unless --record) and write its pbvs report into DIR at the end")
-    parser.add_argument("--max-iterations", type=positive_int, default=200, help="stop after this many frames")
-    parser.add_argument("--translation-tolerance", type=non_negative_float, default=1e-3, help="converged within [m] of the goal (truth)")
-    parser.add_argument("--rotation-tolerance-deg", type=non_negative_float, default=0.2, help="converged within [deg] of the goal (truth)")
+    add_outcome_arguments(parser, "stop after this many frames")
     parser.add_argument("--timeout", type=positive_float, default=300.0, help="wall-time limit [s]")
     parser.add_argument("--log-dir", help="write each node's output to LOG_DIR/NODE.log (default: a temporary folder)")
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end")

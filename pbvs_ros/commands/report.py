@@ -15,7 +15,7 @@ import numpy as np
 
 from pbvs_ros import exit_status
 from pbvs_ros.commands import UsageError
-from pbvs_ros.commands._arguments import non_negative_float, positive_int
+from pbvs_ros.commands._arguments import add_outcome_arguments
 
 HELP = "write a bag's figures (PNG, SVG, CSV) and summary into an HTML report"
 
@@ -26,12 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--open", action="store_true", help="open index.html in the web browser afterwards")
     parser.add_argument("--json", action="store_true", help='print {"html", "figures", "omitted", "summary"} as one JSON object')
     parser.add_argument("--namespace", metavar="NS", help="the graph's namespace in the bag (default: the one that holds its topics)")
-    parser.add_argument("--translation-tolerance", type=non_negative_float, default=1e-3,
-                        help="converged within [m] of the goal, as pbvs launch (default 0.001)")
-    parser.add_argument("--rotation-tolerance-deg", type=non_negative_float, default=0.2,
-                        help="converged within [deg] of the goal, as pbvs launch (default 0.2)")
-    parser.add_argument("--max-iterations", type=positive_int, default=200, help="the run's iteration limit, as pbvs launch (default 200)")
-
+    add_outcome_arguments(parser, "the run's iteration limit, its pbvs launch --max-iterations")
 
 def write(bag_path: str, output: str | None, namespace: str | None, translation_tolerance: float,
           rotation_tolerance_deg: float, max_iterations: int):

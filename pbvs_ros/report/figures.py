@@ -211,6 +211,14 @@ def _screw_rows(series: Series) -> tuple[np.ndarray, np.ndarray]:
     return rows, corrections
 
 
+UNITS = {"rad", "s", "m", "px", "deg"}
+
+
+def legend(header: str) -> str:
+    """A CSV column's name without its unit (`omega_x_rad_s` -> `omega x`): the plot's axis has the unit it draws in."""
+    return " ".join(token for token in header.split("_") if token not in UNITS)
+
+
 def _per_iteration(series: Series, rows: np.ndarray, columns: dict[str, np.ndarray], scale: float, ylabel: str,
                    name: str, title: str, caption: str, limit: tuple[str, np.ndarray] | None = None) -> Drawn:
     """Each column against the iteration number; `limit` (its header, per row in the columns' unit)
@@ -222,9 +230,9 @@ def _per_iteration(series: Series, rows: np.ndarray, columns: dict[str, np.ndarr
     fig = Figure(figsize=SIZE)
     ax = fig.add_subplot()
     for header, column in columns.items():
-        ax.plot(table["iteration"], column * scale, ".-", ms=3, label=header)
+        ax.plot(table["iteration"], column * scale, ".-", ms=3, label=legend(header))
     if limit is not None:
-        ax.plot(table["iteration"], limit[1] * scale, "--", color="tab:red", label=limit[0])
+        ax.plot(table["iteration"], limit[1] * scale, "--", color="tab:red", label=legend(limit[0]))
         ax.plot(table["iteration"], -limit[1] * scale, "--", color="tab:red")
     ax.set_xlabel("iteration"), ax.set_ylabel(ylabel), ax.grid(alpha=0.3)
     if len(columns) > 1:
