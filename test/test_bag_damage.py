@@ -246,8 +246,9 @@ def test_reindex_rebuilds_a_file_whose_summary_alone_is_damaged(original, tmp_pa
 
 @pytest.mark.parametrize("damaged_chunk", [0, 1])
 def test_salvage_figure_of_the_sample_bag_flipped_early_then_truncated(tmp_path, damaged_chunk):
-    """The sample recording (29 chunks): one bit flipped in chunk 0 (which alone holds the schema
-    and channel records; the cut takes the summary) or chunk 1, then the file cut in chunk 20."""
+    """The sample recording (36 chunks): one bit flipped in chunk 0 (the schema and channel records
+    of the pipeline's topics; the sim's are in chunk 1, /sim/target_pose_true's channel with chunk
+    0's PoseStamped schema; the cut takes the summary) or chunk 1, then the file cut in chunk 20."""
     source = Path(ROOT) / "bags" / "sample_demo"
     sample = next(source.glob("*.mcap"))
     chunks = chunk_messages(sample)
@@ -442,3 +443,40 @@ def test_reindex_salvages_a_bag_whose_last_split_was_cut_before_its_magic(tmp_pa
     metadata, (recovery,) = rosbag.reindex(tmp_path / "cut")
     assert (recovery.path.name, recovery.messages_kept) == ("cut_1.mcap", 0)
     assert salvaged(tmp_path / "cut")[0] == expected and metadata["message_count"] == len(expected)
+
+
+def test_a_channel_whose_shared_schema_was_in_the_damaged_first_chunk_is_salvaged_with_its_type(tmp_path):
+    """Two topics of one type share one schema record, written in chunk 0 with the first topic;
+    the second topic is added later (the recorder meets a new publisher), its channel record in a
+    later chunk. With chunk 0 damaged and the file cut (a killed recording: no summary, which would
+    repeat the schema), that channel is intact but its schema is gone: metadata.yaml gives its
+    type, and every independent reader decodes its messages again."""
+    from geometry_msgs.msg import PoseStamped
+
+    def pose(k: int) -> bytes:
+        msg = PoseStamped()
+        msg.header.frame_id, msg.pose.position.x = "camera_optical_frame", float(k)
+        return serialize_message(msg)
+
+    directory = tmp_path / "shared"
+    with rosbag.BagWriter(directory, chunk_size=1024) as writer:
+        writer.add_topic("/target/pose", "geometry_msgs/msg/PoseStamped", [TOPICS["/target/pose"][2]])
+        for k in range(40):
+            writer.write("/target/pose", pose(k), T0 + 40_000_000 * k)
+            if k == 20:  # well after chunk 0
+                writer.add_topic("/sim/target_pose_true", "geometry_msgs/msg/PoseStamped", [TOPICS["/target/pose"][2]])
+            if k >= 20:
+                writer.write("/sim/target_pose_true", pose(k), T0 + 40_000_000 * k + 1000)
+    path = directory / "shared_0.mcap"
+    chunks = chunk_messages(path)
+    assert len(chunks) > 3 and all(topic == "/target/pose" for topic, _, _ in chunks[0])
+    offsets = chunk_offsets(path)
+    flipped(path, path, offsets[0][0] + offsets[0][1] // 3, 0)
+    with open(path, "r+b") as stream:
+        stream.truncate(offsets[-1][0] + 100)  # in the last chunk
+    rosbag.reindex(directory)
+    by_rosbags, decoded = salvaged(directory)
+    intact = sorted(m for messages in chunks[1:-1] for m in messages)
+    assert by_rosbags == intact
+    truth = [(t, msg.pose.position.x) for topic, t, msg in decoded if topic == "/sim/target_pose_true"]
+    assert truth and truth == [(t, float(round((t - 1000 - T0) / 40_000_000))) for topic, t, _ in intact if topic == "/sim/target_pose_true"]

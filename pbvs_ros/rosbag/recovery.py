@@ -75,6 +75,7 @@ def salvage_file(path: str | os.PathLike, keep_backup: bool = True, listed: Sequ
     library = check.header.library if check.header is not None and check.header.library else LIBRARY
     file = McapFile(recovered, compression, DEFAULT_CHUNK_SIZE, library)
     topics: dict[int, TopicInfo] = {}
+    listed_types = {t.name: t.type for t in listed}
     try:
         for channel_id, channel in sorted(check.channels.items()):
             schema = check.schemas.get(channel.schema_id)
@@ -82,10 +83,16 @@ def salvage_file(path: str | os.PathLike, keep_backup: bool = True, listed: Sequ
                 qos = load_qos_profiles(channel.metadata.get("offered_qos_profiles", ""))
             except (ValueError, yaml.YAMLError, KeyError, TypeError, AttributeError):
                 qos = []
-            topic = TopicInfo(channel.topic, schema.name if schema else "", channel.message_encoding, qos,
+            # a channel of an intact chunk whose schema record was in a damaged one (two topics of
+            # one type share it): the type metadata.yaml gives the topic, its definition rebuilt
+            type_name = schema.name if schema else listed_types.get(channel.topic, "")
+            topic = TopicInfo(channel.topic, type_name, channel.message_encoding, qos,
                               channel.metadata.get("topic_type_hash", ""))
             topics[channel_id] = topic
-            file.add_topic(topic, (schema.encoding, schema.data.decode(errors="replace")) if schema else ("", ""))
+            if schema:
+                file.add_topic(topic, (schema.encoding, schema.data.decode(errors="replace")))
+            else:
+                file.add_topic(topic, default_schema(type_name))
         for channel_id, hint in _channels_from_metadata(check, listed).items():
             topics[channel_id] = TopicInfo(hint.name, hint.type, hint.serialization_format, hint.offered_qos_profiles,
                                            hint.type_description_hash)
