@@ -253,3 +253,26 @@ def test_a_study_stopped_by_sigterm_stops_its_runs_leaves_no_result_and_exits_14
     assert attempts(study_dir) == {"task_function_tx+15": 1} and results(study_dir) == {}
     summary = json.loads((tmp_path / "study.out").read_text())
     assert (summary["runs"], summary["failed"]) == (0, 0) and csv_rows(Path(summary["csv"])) == []
+
+
+def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_frees_it(tmp_path):
+    # a kinematic run of 100000 iterations (noise: never within 1e-4) keeps the first study going;
+    # SIGSTOP holds it there, whatever the machine's speed, once its run has begun (attempts.log)
+    long = write_spec(tmp_path / "long.yaml", "runs: [{law: screw, scenario: paper-sim, noise: 0.3, max_iterations: 100000}]\n")
+    study_dir = tmp_path / "out"
+    first = subprocess.Popen(study_argv(str(long), "--kinematic", "-o", str(study_dir), "--json"), cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: attempts(study_dir), timeout=60)
+        first.send_signal(signal.SIGSTOP)
+        second = pbvs_study(str(long), "--kinematic", "-o", str(study_dir), timeout=120)
+        assert second.returncode == 2, second.stderr
+        assert error_lines(second.stderr) == [f"pbvs study: -o {study_dir}: another study (pid {first.pid}) is running into it"]
+        assert attempts(study_dir) == {"screw_max_iterations=100000_noise=0.3_scenario=paper-sim_kinematic": 1}
+    finally:
+        first.kill()
+        first.wait()
+    # the lock went with the killed study: the next one is told what DIR holds, not that it is in use
+    other = pbvs_study(str(write_spec(tmp_path / "other.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+                       "-o", str(study_dir), timeout=120)
+    assert other.returncode == 2 and "holds another study" in other.stderr, other.stderr

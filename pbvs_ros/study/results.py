@@ -1,6 +1,7 @@
 """A study's results directory, resumable: what is there is done, what is missing is still to run.
 
     DIR/study.yaml                 the spec the study ran (a resumed study must match it)
+    DIR/.lock                      flock'ed by the study running into DIR (one at a time)
     DIR/runs/RUN_ID/attempts.log   one line per start of the run (time, study PID)
     DIR/runs/RUN_ID/logs/          its `pbvs launch --log-dir` (every node's log, launch.json/.log)
     DIR/runs/RUN_ID/result.json    {"parameters": ..., "outcome": ...}, written once the run ended
@@ -11,6 +12,7 @@ leaves whole files or none.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import tempfile
@@ -45,17 +47,21 @@ class ResultsDir:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self._lock: int | None = None
 
     def run_dir(self, run_id: str) -> Path:
         return self.path / "runs" / run_id
 
     def claim(self, study: Study, replace_spec: bool = False) -> None:
-        """Make DIR the study's: record its spec, or check it is the one recorded.
+        """Make DIR the study's for this process's life (DIR/.lock), record its spec or check it is the one recorded.
 
-        ValueError when DIR records another spec (unless `replace_spec`) or cannot be written."""
+        ValueError when another study runs into DIR, DIR records another spec (unless
+        `replace_spec`) or cannot be written."""
         recorded = self.path / "study.yaml"
         text = yaml.safe_dump(study.spec, sort_keys=True)
         try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            self._take_lock()
             if recorded.is_file() and not replace_spec:
                 before = yaml.safe_load(recorded.read_text())
                 if before != study.spec:
@@ -64,10 +70,23 @@ class ResultsDir:
                     raise ValueError(f"{self.path} holds another study ({recorded} differs in {', '.join(changed)}): "
                                      "give another -o DIR, or --replace-spec to run this one into it")
                 return
-            self.path.mkdir(parents=True, exist_ok=True)
             write_atomically(recorded, text)
         except OSError as error:
             raise ValueError(f"-o {self.path}: {error.strerror or error}") from None
+
+    def _take_lock(self) -> None:
+        """flock DIR/.lock (not inherited by the runs; freed when this process ends, SIGKILL included).
+        Two studies into one DIR would run the same runs and remove each other's logs."""
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise ValueError(f"-o {self.path}: another study (pid {holder}) is running into it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._lock = fd
 
     def result(self, run_id: str) -> dict[str, Any] | None:
         """The run's result.json, or None when it has none (never ran, or stopped before it ended)."""
