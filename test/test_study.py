@@ -194,6 +194,9 @@ runs:
      "sim.robot_dynamics has no counterpart in the kinematic loop"),
     ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
     ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
+    # a typo's grid of 2 x 100^3 runs is refused at once, before each run is checked
+    ("grid: {law: [task_function, screw], theta_x: [%s], controller.screw.lambda: [%s], sim.seed: [%s]}\n"
+     % ((", ".join(str(v) for v in range(100)),) * 3), "the spec makes 2000000 runs, more than 10000"),
 ])
 def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, spec, message):
     done = pbvs_study(str(write_spec(tmp_path / "bad.yaml", spec)), "-o", str(tmp_path / "out"), timeout=120)

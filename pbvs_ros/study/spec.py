@@ -42,6 +42,9 @@ GRAPH_TIMEOUT = 300.0  # [s] `pbvs launch --timeout`'s default
 # `pbvs launch`) unless the spec says: N graphs at once on a loaded machine answered frame 0 in
 # more than 1 s, the sim went on without it, and the run took 2 iterations more
 LOCKSTEP_TIMEOUT = 10.0
+# a study of more runs is a typo (an axis of 100 values where 10 were meant), not a study: checking
+# each run as it will run takes ~1 ms, so 10^6 runs would hang before the first starts
+MAX_RUNS = 10000
 SLUG = re.compile(r"[A-Za-z0-9._+=,%-]+")
 # node parameters that the kinematic loop has: -> (run_loop's name, how the value maps)
 KINEMATIC_PARAMETERS = {
@@ -242,8 +245,12 @@ def load(source: str, is_preset: bool = False, kinematic: bool = False) -> Study
     if not isinstance(entries, list):
         raise ValueError(f"runs must be a list of mappings, got {entries!r}")
 
+    crossed = bool(grid or conditions or not entries)  # the grid's points x conditions (one run of base alone)
+    count = crossed * math.prod(len(values) for values in grid.values()) * max(len(conditions), 1) + len(entries)
+    if count > MAX_RUNS:
+        raise ValueError(f"the spec makes {count} runs, more than {MAX_RUNS}: check the grid's axes")
     runs: list[tuple[dict[str, Any], list[str], str]] = []  # (settings, id parts, condition)
-    if grid or conditions or not entries:
+    if crossed:
         for point in itertools.product(*grid.values()):
             for condition, extra in (conditions or {"nominal": {}}).items():
                 settings = {**base, **dict(zip(grid, point)), **extra}
