@@ -194,6 +194,11 @@ runs:
      "sim.robot_dynamics has no counterpart in the kinematic loop"),
     ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
     ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
+    # YAML aliases: an anchor holding its own alias, and a billion laughs (9^8 values from 80)
+    ("description: &a [*a]\ngrid: {law: [screw]}\n", "the spec nests deeper than 32"),
+    ("description:\n  a: &a [x, x, x, x, x, x, x, x, x]\n"
+     + "".join(f"  {b}: &{b} [{', '.join(['*' + a] * 9)}]\n" for a, b in zip("abcdefg", "bcdefgh"))
+     + "grid: {law: [screw]}\n", "or holds more than 100000 values"),
     # a typo's grid of 2 x 100^3 runs is refused at once, before each run is checked
     ("grid: {law: [task_function, screw], theta_x: [%s], controller.screw.lambda: [%s], sim.seed: [%s]}\n"
      % ((", ".join(str(v) for v in range(100)),) * 3), "the spec makes 2000000 runs, more than 10000"),

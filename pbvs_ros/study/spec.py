@@ -173,7 +173,23 @@ def read_spec(path_or_preset: str, is_preset: bool = False) -> tuple[str, dict[s
         raise ValueError(f"{path_or_preset}: not valid YAML ({' '.join(str(error).split())})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path_or_preset}: a study spec is a mapping with base, grid, conditions, runs")
+    _check_size(data, path_or_preset)
     return _slug_text(data.get("name", path.stem), "name"), data
+
+
+def _check_size(data: Any, source: str, max_depth: int = 32, max_values: int = 100000) -> None:
+    """ValueError for a spec nested deeper than `max_depth` (an anchor that holds its own alias) or of
+    more than `max_values` values once its aliases are expanded (a YAML bomb): comparing it with the
+    recorded study.yaml, or writing it there, would recurse without end or take hours."""
+    stack, count = [(data, 0)], 0
+    while stack:
+        value, depth = stack.pop()
+        count += 1
+        if depth > max_depth or count > max_values:
+            raise ValueError(f"{source}: the spec nests deeper than {max_depth} or holds more than {max_values} "
+                             "values (an alias inside its own anchor, or anchors expanding without bound)")
+        children = [*value.keys(), *value.values()] if isinstance(value, dict) else value if isinstance(value, list) else []
+        stack.extend((child, depth + 1) for child in children)
 
 
 def _slug_text(value: Any, key: str) -> str:
