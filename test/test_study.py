@@ -284,3 +284,15 @@ def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_fr
     other = pbvs_study(str(write_spec(tmp_path / "other.yaml", "grid: {law: [screw]}\n")), "--kinematic",
                        "-o", str(study_dir), timeout=120)
     assert other.returncode == 2 and "holds another study" in other.stderr, other.stderr
+
+
+def test_a_studys_files_have_the_mode_of_any_file_the_user_writes(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+                          "-o", str(tmp_path / "out"), timeout=120)
+    finally:
+        os.umask(umask)
+    assert done.returncode == 0, done.stderr
+    for name in ("study.yaml", "results.csv", "index.html", "runs/screw_kinematic/result.json"):
+        assert (tmp_path / "out" / name).stat().st_mode & 0o777 == 0o644, name  # readable by a web server

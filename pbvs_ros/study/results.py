@@ -28,10 +28,14 @@ RESULT = "result.json"
 
 
 def write_atomically(path: Path, text: str) -> None:
-    """`text` to `path` through a temporary file in the same folder, flushed to disk, then renamed."""
+    """`text` to `path` through a temporary file in the same folder, flushed to disk, then renamed.
+    Its mode is that of a file `open` makes (mkstemp's is 0600: a page nobody else could read)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w") as stream:
             stream.write(text)
             stream.flush()
