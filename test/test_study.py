@@ -296,3 +296,15 @@ def test_a_studys_files_have_the_mode_of_any_file_the_user_writes(tmp_path):
     assert done.returncode == 0, done.stderr
     for name in ("study.yaml", "results.csv", "index.html", "runs/screw_kinematic/result.json"):
         assert (tmp_path / "out" / name).stat().st_mode & 0o777 == 0o644, name  # readable by a web server
+
+
+def test_a_retried_run_has_no_result_until_its_new_attempt_ends(tmp_path):
+    # --retry-failed begins a failed run again; killed then, the old result must not stand for it
+    from pbvs_ros.study.results import ResultsDir
+
+    results_dir = ResultsDir(tmp_path)
+    results_dir.begin("screw_tx+15")
+    results_dir.record("screw_tx+15", {"law": "screw"}, {"status": "failed", "exit_status": 1})
+    assert results_dir.result("screw_tx+15")["outcome"]["status"] == "failed"
+    results_dir.begin("screw_tx+15")
+    assert results_dir.result("screw_tx+15") is None and results_dir.attempts("screw_tx+15") == 2

@@ -101,11 +101,13 @@ class ResultsDir:
             return None
 
     def begin(self, run_id: str) -> Path:
-        """A fresh attempt of the run: its old logs and report (the bag of a killed attempt) gone, one
-        more line in attempts.log; the run's folder."""
+        """A fresh attempt of the run: its old result (--retry-failed), logs and report (the bag of a
+        killed attempt) gone, one more line in attempts.log; the run's folder."""
         import shutil
 
         folder = self.run_dir(run_id)
+        # first: a retry killed half-way must not leave the failed result beside the new attempt's logs
+        (folder / RESULT).unlink(missing_ok=True)
         for old in ("logs", "report"):
             shutil.rmtree(folder / old, ignore_errors=True)
         (folder / "logs").mkdir(parents=True, exist_ok=True)
