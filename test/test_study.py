@@ -308,3 +308,16 @@ def test_a_retried_run_has_no_result_until_its_new_attempt_ends(tmp_path):
     assert results_dir.result("screw_tx+15")["outcome"]["status"] == "failed"
     results_dir.begin("screw_tx+15")
     assert results_dir.result("screw_tx+15") is None and results_dir.attempts("screw_tx+15") == 2
+
+
+def test_a_run_with_a_long_id_gets_a_folder_name_that_stays_the_same(tmp_path):
+    # a scenario's path of 250 characters is part of the run's id: more than a file name may hold
+    deep = tmp_path / ("d" * 120) / ("e" * 120)
+    deep.mkdir(parents=True)
+    (deep / "case.yaml").write_text((ROOT / "config" / "scenarios" / "paper-exp.yaml").read_text())
+    spec = write_spec(tmp_path / "long.yaml", f"runs: [{{law: screw, scenario: {deep / 'case.yaml'}}}, {{law: screw}}]\n")
+    for attempt in (1, 2):  # the second finds both results
+        done = pbvs_study(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json", timeout=120)
+        assert done.returncode == 0, done.stderr
+    assert len(results(tmp_path / "out")) == 2 and set(attempts(tmp_path / "out").values()) == {1}
+    assert all(len(name) <= 200 for name in results(tmp_path / "out"))

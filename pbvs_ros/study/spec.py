@@ -19,6 +19,7 @@ applies each node's own start checks), a kinematic run's settings mapped onto ru
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import math
@@ -235,6 +236,14 @@ def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9._+=,%-]", "-", text)
 
 
+def _short(run_id: str, limit: int = 200) -> str:
+    """The run id as its folder's name: beyond `limit` characters (a file name has 255 bytes at most;
+    a scenario's long path), its head and a digest of the whole, so that it stays unique and stable."""
+    if len(run_id) <= limit:
+        return run_id
+    return f"{run_id[:limit - 17]}-{hashlib.sha256(run_id.encode()).hexdigest()[:16]}"
+
+
 def _id_parts(settings: dict[str, Any]) -> list[str]:
     parts = [settings.get("law", "task_function")]
     if settings.get("theta_x") is not None:
@@ -283,7 +292,7 @@ def load(source: str, is_preset: bool = False, kinematic: bool = False) -> Study
     study_runs, seen = [], {}
     for settings, parts, condition in runs:
         is_kinematic = kinematic or settings.get("kinematic", False)
-        run_id = "_".join(parts + (["kinematic"] if is_kinematic and "kinematic" not in parts else []))
+        run_id = _short("_".join(parts + (["kinematic"] if is_kinematic and "kinematic" not in parts else [])))
         if run_id in seen:
             raise ValueError(f"two runs are the same run {run_id}: give them different settings")
         seen[run_id] = True
