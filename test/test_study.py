@@ -321,3 +321,20 @@ def test_a_run_with_a_long_id_gets_a_folder_name_that_stays_the_same(tmp_path):
         assert done.returncode == 0, done.stderr
     assert len(results(tmp_path / "out")) == 2 and set(attempts(tmp_path / "out").values()) == {1}
     assert all(len(name) <= 200 for name in results(tmp_path / "out"))
+
+
+def test_two_studies_choosing_a_domain_at_once_get_different_ones():
+    # a run's graph binds its DDS ports a second or so after its domain is chosen: a second study
+    # choosing meanwhile (consecutive PIDs: the same start) must not take the same domain
+    from pbvs_ros.study.runner import free_domain
+
+    start = os.getpid()
+    domain, lock = free_domain(set(), start)
+    try:
+        other = subprocess.run([sys.executable, "-c", "import sys; from pbvs_ros.study.runner import free_domain; "
+                                "print(free_domain(set(), int(sys.argv[1]))[0])", str(start)],
+                               cwd=ROOT, capture_output=True, text=True, timeout=60, check=True)
+        assert int(other.stdout) != domain
+        assert domain != int(os.environ["ROS_DOMAIN_ID"]) != int(other.stdout)  # never the caller's
+    finally:
+        os.close(lock)

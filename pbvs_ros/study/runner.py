@@ -4,7 +4,8 @@ Each graph run is `python -m pbvs_ros.cli launch ... --json --log-dir RUN_DIR/lo
 RUN_DIR/report` (launch_argv: the run's bag and its `pbvs report` page; not with `reports=False`)
 in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 that no run going at the same time has,
 that is not the caller's, and on whose ports (Fast DDS: 7400 + 250 * domain and the 250 after)
-no socket of this machine is bound. ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
+no socket of this machine is bound; a lock file per domain (free_domain) keeps two studies apart.
+ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
 
 A run's process is in a session of its own (a Ctrl-C at the terminal reaches the study only,
 which then stops each run in order with SIGTERM) and has PR_SET_PDEATHSIG = SIGTERM: killed by
@@ -20,13 +21,16 @@ process) or failed (any other exit: a node died, a crash); exit_status is the pr
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import json
 import math
 import os
 import select
 import signal
+import stat
 import subprocess
 import sys
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -70,19 +74,43 @@ def bound_ports() -> set[int]:
     return ports
 
 
-def free_domain(taken: set[int], start: int) -> int:
-    """A ROS_DOMAIN_ID not in `taken`, not the caller's, with no port of its range bound; from `start` on."""
+def domain_locks() -> Path:
+    """This user's folder of one lock file per ROS_DOMAIN_ID in use by a study's run (in the temp dir)."""
+    folder = Path(tempfile.gettempdir(), f"pbvs_ros-domains-{os.getuid()}")
+    folder.mkdir(mode=0o700, exist_ok=True)
+    status = folder.lstat()
+    if not stat.S_ISDIR(status.st_mode) or status.st_uid != os.getuid():
+        raise RuntimeError(f"{folder} is not a folder of this user's: remove it")
+    return folder
+
+
+def free_domain(taken: set[int], start: int) -> tuple[int, int]:
+    """A ROS_DOMAIN_ID not in `taken`, not the caller's, with no port of its range bound, from `start`
+    on; and the fd of its lock file, flock'ed (domain_locks).
+
+    The lock is what keeps two studies started together apart: their runs' graphs bind their ports
+    a second or so after the choice, so the port check alone gave both the same domain."""
     caller = os.environ.get("ROS_DOMAIN_ID", "0")
     taken = taken | ({int(caller)} if caller.isdigit() else set())
     ports = bound_ports()
     candidates = [DOMAINS[(start + i) % len(DOMAINS)] for i in range(len(DOMAINS))]
-    for domain in candidates:
+    folder = domain_locks()
+
+    def unbound(domain: int) -> bool:
         low = PORT_BASE + PORTS_PER_DOMAIN * domain
-        if domain not in taken and not any(low <= port < low + PORTS_PER_DOMAIN for port in ports):
-            return domain
-    for domain in candidates:  # every domain has a socket bound: at least not one of ours
-        if domain not in taken:
-            return domain
+        return not any(low <= port < low + PORTS_PER_DOMAIN for port in ports)
+
+    # every domain has a socket bound: at least one no run of a study holds
+    for domain in [d for d in candidates if unbound(d)] + [d for d in candidates if not unbound(d)]:
+        if domain in taken:
+            continue
+        fd = os.open(folder / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        return domain, fd
     raise RuntimeError("no free ROS_DOMAIN_ID")
 
 
@@ -193,11 +221,16 @@ class Runner:
 
     def _start(self, run: Run) -> None:
         run_dir = self.results.begin(run.run_id)
-        domain = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
+        domain, lock = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
+        # the run's process inherits the domain's lock: it holds it for as long as it lives
         with open(run_dir / "logs" / "launch.json", "w") as out, open(run_dir / "logs" / "launch.log", "w") as err:
-            process = subprocess.Popen(launch_argv(run, run_dir, self.reports), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                                       env=env, start_new_session=True, preexec_fn=_die_with_parent(os.getpid()))
+            try:
+                process = subprocess.Popen(launch_argv(run, run_dir, self.reports), stdin=subprocess.DEVNULL, stdout=out,
+                                           stderr=err, env=env, start_new_session=True, pass_fds=(lock,),
+                                           preexec_fn=_die_with_parent(os.getpid()))
+            finally:
+                os.close(lock)
         pidfd = os.pidfd_open(process.pid)
         self.running[pidfd] = Job(run, run_dir, domain, process, pidfd)
         self.on_start(run)
