@@ -194,6 +194,8 @@ runs:
      "sim.robot_dynamics has no counterpart in the kinematic loop"),
     ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
     ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
+    # a spreadsheet opening results.csv would take the condition column's =1+2 for a formula
+    ("grid: {law: [screw]}\nconditions: {a: {}, =1+2: {}}\n", "conditions.=1+2 must be letters"),
     # YAML aliases: an anchor holding its own alias, and a billion laughs (9^8 values from 80)
     ("description: &a [*a]\ngrid: {law: [screw]}\n", "the spec nests deeper than 32"),
     ("description:\n  a: &a [x, x, x, x, x, x, x, x, x]\n"

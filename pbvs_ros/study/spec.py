@@ -46,7 +46,9 @@ LOCKSTEP_TIMEOUT = 10.0
 # a study of more runs is a typo (an axis of 100 values where 10 were meant), not a study: checking
 # each run as it will run takes ~1 ms, so 10^6 runs would hang before the first starts
 MAX_RUNS = 10000
-SLUG = re.compile(r"[A-Za-z0-9._+=,%-]+")
+# a name (study, condition) starts with a letter, digit or _: a CSV cell starting with = + - @ is a
+# formula to a spreadsheet (results.csv's condition column), a folder name starting with - an option
+SLUG = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._+=,%-]*")
 # node parameters that the kinematic loop has: -> (run_loop's name, how the value maps)
 KINEMATIC_PARAMETERS = {
     "sim.command_delay_frames": "delay_frames",
@@ -196,7 +198,8 @@ def _check_size(data: Any, source: str, max_depth: int = 32, max_values: int = 1
 def _slug_text(value: Any, key: str) -> str:
     """A name that is also a file name: a study's, a condition's."""
     if not isinstance(value, str) or not SLUG.fullmatch(value):
-        raise ValueError(f"{key} must be letters, digits and . _ + - = , % only, got {value!r}")
+        raise ValueError(f"{key} must be letters, digits and . _ + - = , % only, starting with a letter, digit or _, "
+                         f"got {value!r}")
     return value
 
 
