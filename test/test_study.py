@@ -340,3 +340,17 @@ def test_two_studies_choosing_a_domain_at_once_get_different_ones():
         assert domain != int(os.environ["ROS_DOMAIN_ID"]) != int(other.stdout)  # never the caller's
     finally:
         os.close(lock)
+
+
+def test_a_replaced_spec_runs_again_the_runs_whose_settings_changed_under_the_same_id(tmp_path):
+    # base settings are not part of a run's id: screw_tx+15 of lambda 0.5 is not that of lambda 0.8
+    out = tmp_path / "out"
+    for lambda_ in (0.5, 0.8):
+        spec = write_spec(tmp_path / "s.yaml", f"base: {{controller.screw.lambda: {lambda_}}}\ngrid: {{law: [screw], theta_x: [15]}}\n")
+        done = pbvs_study(str(spec), "--kinematic", "--replace-spec", "-o", str(out), "--json", timeout=120)
+        assert done.returncode == 0, done.stderr
+    assert attempts(out) == {"screw_tx+15_kinematic": 2}
+    (row,) = csv_rows(Path(json.loads(done.stdout)["csv"]))
+    case = scenario.load("paper-exp").with_theta_x(15)
+    expected = run_loop(case.c_M_o, case.cd_M_o, laws.LawConfig(law="screw", screw_lambda=0.8), case.dt, case.max_iterations)
+    assert (row["controller.screw.lambda"], int(row["iterations"])) == ("0.8", expected.summary()["iterations"])

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kinematic", action="store_true", help="every run on the perfect model (control.closed_loop), no DDS")
     parser.add_argument("--retry-failed", action="store_true", help="also run again the runs recorded as failed")
     parser.add_argument("--replace-spec", action="store_true",
-                        help="run into a DIR that records another spec: its study.yaml is replaced, results of runs of the same id kept")
+                        help="run into a DIR that records another spec: its study.yaml is replaced, results of runs of the same id and settings kept")
     parser.add_argument("--no-reports", dest="reports", action="store_false",
                         help="no bag and no `pbvs report` page per graph run (by default RUN/report/, linked from the page)")
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end, nothing else")
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(error)) from None
     todo = []
     for run in study.runs:
-        result = results.result(run.run_id)
+        result = results.result(run.run_id, run.parameters())
         if result is None or (args.retry_failed and result["outcome"]["status"] in FAILED):
             todo.append(run)
     jobs = args.jobs or len(os.sched_getaffinity(0))

@@ -25,7 +25,7 @@ def rows(study: Study, results: ResultsDir) -> list[dict[str, Any]]:
     """One row per run of the study that has a result, in the study's order: parameters then outcome."""
     found = []
     for run in study.runs:
-        result = results.result(run.run_id)
+        result = results.result(run.run_id, run.parameters())
         if result is not None:
             found.append({**result["parameters"], **{key: result["outcome"].get(key) for key in OUTCOME_COLUMNS}})
     return found

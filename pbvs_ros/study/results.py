@@ -92,13 +92,18 @@ class ResultsDir:
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._lock = fd
 
-    def result(self, run_id: str) -> dict[str, Any] | None:
-        """The run's result.json, or None when it has none (never ran, or stopped before it ended)."""
+    def result(self, run_id: str, parameters: dict[str, Any] | None = None) -> dict[str, Any] | None:
+        """The run's result.json, or None when it has none (never ran, or stopped before it ended) or,
+        given the run's `parameters`, when it was made with others (a spec replaced by --replace-spec
+        whose base changed: same run id, other settings)."""
         path = self.run_dir(run_id) / RESULT
         try:
-            return json.loads(path.read_text())
+            result = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
+        if parameters is not None and result.get("parameters") != json.loads(json.dumps(parameters)):
+            return None
+        return result
 
     def begin(self, run_id: str) -> Path:
         """A fresh attempt of the run: its old result (--retry-failed), logs and report (the bag of a
