@@ -354,3 +354,21 @@ def test_a_replaced_spec_runs_again_the_runs_whose_settings_changed_under_the_sa
     case = scenario.load("paper-exp").with_theta_x(15)
     expected = run_loop(case.c_M_o, case.cd_M_o, laws.LawConfig(law="screw", screw_lambda=0.8), case.dt, case.max_iterations)
     assert (row["controller.screw.lambda"], int(row["iterations"])) == ("0.8", expected.summary()["iterations"])
+
+
+def test_retry_failed_runs_again_the_failed_runs_only(tmp_path):
+    spec = write_spec(tmp_path / "s.yaml", "grid: {law: [task_function, screw], theta_x: [15]}\n")
+    out = tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    # a kinematic run cannot fail: its result is made a failed one's, as a graph run's would be
+    path = out / "runs" / "screw_tx+15_kinematic" / "result.json"
+    failed = json.loads(path.read_text())
+    failed["outcome"].update(status="failed", exit_status=1, converged=None, iterations=None)
+    path.write_text(json.dumps(failed))
+    resumed = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", timeout=120)
+    assert resumed.returncode == 1 and json.loads(resumed.stdout)["failed"] == 1, resumed.stderr
+    assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 1}  # a failed run is a result
+    retried = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", "--retry-failed", timeout=120)
+    assert retried.returncode == 0 and json.loads(retried.stdout)["failed"] == 0, retried.stderr
+    assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 2}
+    assert results(out)["screw_tx+15_kinematic"]["outcome"]["status"] == "converged"
