@@ -372,3 +372,16 @@ def test_retry_failed_runs_again_the_failed_runs_only(tmp_path):
     assert retried.returncode == 0 and json.loads(retried.stdout)["failed"] == 0, retried.stderr
     assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 2}
     assert results(out)["screw_tx+15_kinematic"]["outcome"]["status"] == "converged"
+
+
+def test_the_csv_quotes_a_condition_with_a_comma_and_has_every_column_in_every_row(tmp_path):
+    spec = write_spec(tmp_path / "s.yaml", "grid: {law: [screw], theta_x: [15]}\n"
+                                           "conditions: {'x,y': {}, 'd=1,2%': {sim.command_delay_frames: 1}}\n")
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json", timeout=120)
+    assert done.returncode == 0, done.stderr
+    with open(json.loads(done.stdout)["csv"], newline="") as stream:
+        table = list(csv.reader(stream))
+    header, body = table[0], table[1:]
+    assert [len(row) for row in body] == [len(header)] * 2  # the delay column in both rows, empty in the first
+    rows = [dict(zip(header, row)) for row in body]
+    assert [(row["condition"], row["sim.command_delay_frames"]) for row in rows] == [("x,y", ""), ("d=1,2%", "1")]
