@@ -385,3 +385,14 @@ def test_the_csv_quotes_a_condition_with_a_comma_and_has_every_column_in_every_r
     assert [len(row) for row in body] == [len(header)] * 2  # the delay column in both rows, empty in the first
     rows = [dict(zip(header, row)) for row in body]
     assert [(row["condition"], row["sim.command_delay_frames"]) for row in rows] == [("x,y", ""), ("d=1,2%", "1")]
+
+
+def test_a_runs_domain_has_no_port_in_the_ephemeral_range():
+    # the kernel hands those ports to any outgoing socket; ROS 2's docs: 0..101 on Linux's default
+    from pbvs_ros.study.runner import free_domain
+
+    low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    for start in range(0, 232, 3):
+        domain, lock = free_domain(set(), start)
+        os.close(lock)
+        assert 7400 + 250 * domain + 249 < low or 7400 + 250 * domain > high, (start, domain)

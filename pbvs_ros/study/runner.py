@@ -2,7 +2,8 @@
 
 Each graph run is `python -m pbvs_ros.cli launch ... --json --log-dir RUN_DIR/logs --report
 RUN_DIR/report` (launch_argv: the run's bag and its `pbvs report` page; not with `reports=False`)
-in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 that no run going at the same time has,
+in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 whose ports are not ephemeral ones
+(usable_domains: 1..100 and 215..232 by default), that no run going at the same time has,
 that is not the caller's, and on whose ports (Fast DDS: 7400 + 250 * domain and the 250 after)
 no socket of this machine is bound; a lock file per domain (free_domain) keeps two studies apart.
 ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
@@ -45,6 +46,7 @@ from pbvs_ros.study.spec import Run
 
 DOMAINS = range(1, 233)  # ROS_DOMAIN_ID that Fast DDS can open ports for (7400 + 250 * d + ...)
 PORT_BASE, PORTS_PER_DOMAIN = 7400, 250
+EPHEMERAL_PORTS = (32768, 60999)  # Linux's default net.ipv4.ip_local_port_range
 GRACE = 60.0  # [s] beyond a run's own timeout before the study stops the process itself
 STOP_TIMEOUT = 30.0  # [s] for a run to stop its nodes after SIGTERM before it is killed
 PR_SET_PDEATHSIG = 1
@@ -74,6 +76,18 @@ def bound_ports() -> set[int]:
     return ports
 
 
+def usable_domains() -> list[int]:
+    """The DOMAINS whose ports lie outside this machine's ephemeral port range (1..100 and 215..232
+    by default; ROS 2's "About Domain ID": 0..101 is safe): the kernel gives those ports to any
+    outgoing socket, and a graph whose DDS port was taken so lost its discovery."""
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        low, high = EPHEMERAL_PORTS
+    return [domain for domain in DOMAINS
+            if PORT_BASE + PORTS_PER_DOMAIN * (domain + 1) <= low or PORT_BASE + PORTS_PER_DOMAIN * domain > high]
+
+
 def domain_locks() -> Path:
     """This user's folder of one lock file per ROS_DOMAIN_ID in use by a study's run (in the temp dir)."""
     folder = Path(tempfile.gettempdir(), f"pbvs_ros-domains-{os.getuid()}")
@@ -93,7 +107,8 @@ def free_domain(taken: set[int], start: int) -> tuple[int, int]:
     caller = os.environ.get("ROS_DOMAIN_ID", "0")
     taken = taken | ({int(caller)} if caller.isdigit() else set())
     ports = bound_ports()
-    candidates = [DOMAINS[(start + i) % len(DOMAINS)] for i in range(len(DOMAINS))]
+    usable = usable_domains()
+    candidates = [usable[(start + i) % len(usable)] for i in range(len(usable))]
     folder = domain_locks()
 
     def unbound(domain: int) -> bool:
