@@ -51,7 +51,6 @@ class ResultsDir:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self._lock: int | None = None
 
     def run_dir(self, run_id: str) -> Path:
         return self.path / "runs" / run_id
@@ -89,8 +88,7 @@ class ResultsDir:
             os.close(fd)
             raise ValueError(f"-o {self.path}: another study (pid {holder}) is running into it") from None
         os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        self._lock = fd
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # fd left open: the lock lasts as long as this process
 
     def result(self, run_id: str, parameters: dict[str, Any] | None = None) -> dict[str, Any] | None:
         """The run's result.json, or None when it has none (never ran, or stopped before it ended) or,
