@@ -201,6 +201,9 @@ runs:
     ("description:\n  a: &a [x, x, x, x, x, x, x, x, x]\n"
      + "".join(f"  {b}: &{b} [{', '.join(['*' + a] * 9)}]\n" for a, b in zip("abcdefg", "bcdefgh"))
      + "grid: {law: [screw]}\n", "or holds more than 100000 values"),
+    # a key given twice: YAML would take the last one and lose the first condition's runs
+    ("grid: {law: [screw]}\nconditions:\n  delay: {sim.command_delay_frames: 1}\n  delay: {sim.command_delay_frames: 2}\n",
+     "found the key 'delay' twice"),
     # a typo's grid of 2 x 100^3 runs is refused at once, before each run is checked
     ("grid: {law: [task_function, screw], theta_x: [%s], controller.screw.lambda: [%s], sim.seed: [%s]}\n"
      % ((", ".join(str(v) for v in range(100)),) * 3), "the spec makes 2000000 runs, more than 10000"),

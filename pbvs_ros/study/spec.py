@@ -163,13 +163,29 @@ def presets() -> list[str]:
     return sorted(p.stem for p in studies_dir().glob("*.yaml"))
 
 
+class _SpecLoader(yaml.SafeLoader):
+    """yaml.SafeLoader refusing a key given twice in one mapping, which it would take the last of
+    silently: two conditions of one name, an axis written twice, are a typo that loses runs."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = self.construct_object(key_node)
+                if key in seen:
+                    raise yaml.constructor.ConstructorError("while reading a mapping", node.start_mark,
+                                                            f"found the key {key!r} twice", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def read_spec(path_or_preset: str, is_preset: bool = False) -> tuple[str, dict[str, Any]]:
     """(name, the spec mapping) of a YAML file or of a preset; ValueError saying what is wrong."""
     path = studies_dir() / f"{path_or_preset}.yaml" if is_preset else Path(path_or_preset)
     if is_preset and not path.is_file():
         raise ValueError(f"unknown preset {path_or_preset!r}: choose one of {', '.join(presets())}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_SpecLoader)
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{path_or_preset}: cannot read it ({getattr(error, 'strerror', None) or error})") from None
     except yaml.YAMLError as error:
