@@ -399,3 +399,13 @@ def test_a_runs_domain_has_no_port_in_the_ephemeral_range():
         domain, lock = free_domain(set(), start)
         os.close(lock)
         assert 7400 + 250 * domain + 249 < low or 7400 + 250 * domain > high, (start, domain)
+
+
+def test_a_directory_that_holds_other_files_and_no_study_is_refused_untouched(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<p>the user's own page</p>")
+    done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic", "-o", str(site), timeout=120)
+    assert done.returncode == 2 and error_lines(done.stderr) == [
+        f"pbvs study: -o {site}: it holds files (index.html, ...) and no study (study.yaml): give a new or empty DIR"], done.stderr
+    assert [p.name for p in site.iterdir()] == ["index.html"] and (site / "index.html").read_text() == "<p>the user's own page</p>"

@@ -59,10 +59,17 @@ class ResultsDir:
         """Make DIR the study's for this process's life (DIR/.lock), record its spec or check it is the one recorded.
 
         ValueError when another study runs into DIR, DIR records another spec (unless
-        `replace_spec`) or cannot be written."""
+        `replace_spec`), holds files and no study (`-o .` would overwrite its index.html), or
+        cannot be written."""
         recorded = self.path / "study.yaml"
         text = yaml.safe_dump(study.spec, sort_keys=True)
         try:
+            if self.path.is_dir() and not recorded.is_file():
+                # a study killed before its study.yaml was written leaves only its lock and temporary file
+                others = [p.name for p in self.path.iterdir() if p.name != ".lock" and not p.name.startswith(".study.yaml.")]
+                if others:
+                    raise ValueError(f"-o {self.path}: it holds files ({', '.join(sorted(others)[:3])}, ...) and no study "
+                                     "(study.yaml): give a new or empty DIR")
             self.path.mkdir(parents=True, exist_ok=True)
             self._take_lock()
             if recorded.is_file() and not replace_spec:
