@@ -409,3 +409,15 @@ def test_a_directory_that_holds_other_files_and_no_study_is_refused_untouched(tm
     assert done.returncode == 2 and error_lines(done.stderr) == [
         f"pbvs study: -o {site}: it holds files (index.html, ...) and no study (study.yaml): give a new or empty DIR"], done.stderr
     assert [p.name for p in site.iterdir()] == ["index.html"] and (site / "index.html").read_text() == "<p>the user's own page</p>"
+
+
+@pytest.mark.parametrize("damage", [b"[", b"[1]\n", b"\xff\n"])
+def test_a_damaged_study_yaml_is_a_usage_error_and_replace_spec_mends_it(tmp_path, damage):
+    spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    (out / "study.yaml").write_bytes(damage)
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120)
+    assert done.returncode == 2 and error_lines(done.stderr) == [
+        f"pbvs study: -o {out}: its study.yaml is not a study's spec: give another -o DIR, or --replace-spec to run this one into it"]
+    mended = pbvs_study(str(spec), "--kinematic", "--replace-spec", "-o", str(out), timeout=120)
+    assert mended.returncode == 0 and attempts(out) == {"screw_kinematic": 1}, mended.stderr  # its result kept

@@ -73,10 +73,15 @@ class ResultsDir:
             self.path.mkdir(parents=True, exist_ok=True)
             self._take_lock()
             if recorded.is_file() and not replace_spec:
-                before = yaml.safe_load(recorded.read_text())
+                try:
+                    before = yaml.safe_load(recorded.read_text())
+                except (yaml.YAMLError, UnicodeDecodeError):
+                    before = None
+                if not isinstance(before, dict):  # edited by hand, or not ours
+                    raise ValueError(f"-o {self.path}: its study.yaml is not a study's spec: give another -o DIR, "
+                                     "or --replace-spec to run this one into it")
                 if before != study.spec:
-                    changed = sorted(k for k in set(before or {}) | set(study.spec)
-                                     if (before or {}).get(k) != study.spec.get(k))
+                    changed = sorted(k for k in set(before) | set(study.spec) if before.get(k) != study.spec.get(k))
                     raise ValueError(f"{self.path} holds another study ({recorded} differs in {', '.join(changed)}): "
                                      "give another -o DIR, or --replace-spec to run this one into it")
                 return
