@@ -421,3 +421,13 @@ def test_a_damaged_study_yaml_is_a_usage_error_and_replace_spec_mends_it(tmp_pat
         f"pbvs study: -o {out}: its study.yaml is not a study's spec: give another -o DIR, or --replace-spec to run this one into it"]
     mended = pbvs_study(str(spec), "--kinematic", "--replace-spec", "-o", str(out), timeout=120)
     assert mended.returncode == 0 and attempts(out) == {"screw_kinematic": 1}, mended.stderr  # its result kept
+
+
+@pytest.mark.parametrize("damage", ["[1]", "{}", '{"parameters": {}, "outcome": 1}'])
+def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, damage):
+    spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    (out / "runs" / "screw_kinematic" / "result.json").write_text(damage)
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", timeout=120)
+    assert done.returncode == 0 and json.loads(done.stdout)["converged"] == 1, done.stderr
+    assert attempts(out) == {"screw_kinematic": 2}

@@ -103,7 +103,7 @@ class ResultsDir:
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # fd left open: the lock lasts as long as this process
 
     def result(self, run_id: str, parameters: dict[str, Any] | None = None) -> dict[str, Any] | None:
-        """The run's result.json, or None when it has none (never ran, or stopped before it ended) or,
+        """The run's result.json, or None when it has none (never ran, or stopped before it ended), a damaged one, or,
         given the run's `parameters`, when it was made with others (a spec replaced by --replace-spec
         whose base changed: same run id, other settings)."""
         path = self.run_dir(run_id) / RESULT
@@ -111,7 +111,10 @@ class ResultsDir:
             result = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
-        if parameters is not None and result.get("parameters") != json.loads(json.dumps(parameters)):
+        if not (isinstance(result, dict) and isinstance(result.get("parameters"), dict)
+                and isinstance(result.get("outcome"), dict) and "status" in result["outcome"]):
+            return None  # not one that record() wrote (edited by hand): the run is run again
+        if parameters is not None and result["parameters"] != json.loads(json.dumps(parameters)):
             return None
         return result
 
