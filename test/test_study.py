@@ -431,3 +431,34 @@ def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, d
     done = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", timeout=120)
     assert done.returncode == 0 and json.loads(done.stdout)["converged"] == 1, done.stderr
     assert attempts(out) == {"screw_kinematic": 2}
+
+
+@pytest.mark.dds
+def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
+    # other studies (here: this test) hold every usable ROS_DOMAIN_ID but one: -j 2 runs one at a time
+    import fcntl
+
+    from pbvs_ros.study.runner import domain_locks, free_domain, usable_domains
+
+    free, lock = free_domain(set(), 0)
+    os.close(lock)
+    held = []
+    try:
+        for domain in usable_domains():
+            if domain != free:
+                fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    held.append(fd)
+                except BlockingIOError:  # held by a study going on meanwhile
+                    os.close(fd)
+        spec = write_spec(tmp_path / "two.yaml", "base: {max_iterations: 3}\ngrid: {law: [task_function, screw], theta_x: [15]}\n")
+        done = pbvs_study(str(spec), "-j", "2", "--no-reports", "-o", str(tmp_path / "two"), "--json")
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert done.returncode == 0, done.stderr
+    found = results(tmp_path / "two")
+    assert {run_id: result["outcome"]["ros_domain_id"] for run_id, result in found.items()} == {
+        "task_function_tx+15": free, "screw_tx+15": free}
+    assert all(result["outcome"]["status"] == "not_converged" for result in found.values())

@@ -98,9 +98,9 @@ def domain_locks() -> Path:
     return folder
 
 
-def free_domain(taken: set[int], start: int) -> tuple[int, int]:
+def free_domain(taken: set[int], start: int) -> tuple[int, int] | None:
     """A ROS_DOMAIN_ID not in `taken`, not the caller's, with no port of its range bound, from `start`
-    on; and the fd of its lock file, flock'ed (domain_locks).
+    on; and the fd of its lock file, flock'ed (domain_locks). None when every domain is held.
 
     The lock is what keeps two studies started together apart: their runs' graphs bind their ports
     a second or so after the choice, so the port check alone gave both the same domain."""
@@ -126,7 +126,7 @@ def free_domain(taken: set[int], start: int) -> tuple[int, int]:
             os.close(fd)
             continue
         return domain, fd
-    raise RuntimeError("no free ROS_DOMAIN_ID")
+    return None
 
 
 def _die_with_parent(parent: int) -> Callable[[], None]:
@@ -222,8 +222,8 @@ class Runner:
                     self.results.begin(run.run_id)
                     self._record(run, kinematic_outcome(run))
             while (graph_runs or self.running) and not self.stopped():
-                while graph_runs and len(self.running) < self.jobs and not self.stopped():
-                    self._start(graph_runs.popleft())
+                while graph_runs and len(self.running) < self.jobs and not self.stopped() and self._start(graph_runs[0]):
+                    graph_runs.popleft()
                 ready, _, _ = select.select(list(self.running), [], [], 0.5)
                 for pidfd in ready:
                     self._reap(pidfd)
@@ -234,9 +234,16 @@ class Runner:
     def _record(self, run: Run, outcome: dict[str, Any]) -> None:
         self.on_end(run, self.results.record(run.run_id, run.parameters(), outcome))
 
-    def _start(self, run: Run) -> None:
+    def _start(self, run: Run) -> bool:
+        """Start the run; False when every ROS_DOMAIN_ID is held (-j beyond them, other studies) and a
+        run of ours is going, whose end frees one. RuntimeError when none of ours is."""
+        chosen = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
+        if chosen is None:
+            if self.running:
+                return False
+            raise RuntimeError("no ROS_DOMAIN_ID is free: every usable one is held by another study's runs")
+        domain, lock = chosen
         run_dir = self.results.begin(run.run_id)
-        domain, lock = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
         # the run's process inherits the domain's lock: it holds it for as long as it lives
         with open(run_dir / "logs" / "launch.json", "w") as out, open(run_dir / "logs" / "launch.log", "w") as err:
@@ -249,6 +256,7 @@ class Runner:
         pidfd = os.pidfd_open(process.pid)
         self.running[pidfd] = Job(run, run_dir, domain, process, pidfd)
         self.on_start(run)
+        return True
 
     def _reap(self, pidfd: int) -> None:
         job = self.running.pop(pidfd)
