@@ -462,3 +462,27 @@ def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
     assert {run_id: result["outcome"]["ros_domain_id"] for run_id, result in found.items()} == {
         "task_function_tx+15": free, "screw_tx+15": free}
     assert all(result["outcome"]["status"] == "not_converged" for result in found.values())
+
+
+def test_a_graph_study_with_every_domain_held_is_one_line_and_exit_1(tmp_path):
+    import fcntl
+
+    from pbvs_ros.study.runner import domain_locks, usable_domains
+
+    held = []
+    try:
+        for domain in usable_domains():
+            fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held.append(fd)
+            except BlockingIOError:  # held by a study going on meanwhile
+                os.close(fd)
+        done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")),
+                          "-o", str(tmp_path / "out"), "--json", timeout=120)
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert done.returncode == 1 and error_lines(done.stderr) == [
+        "pbvs study: no ROS_DOMAIN_ID is free: every usable one is held by another study's runs"], done.stderr
+    assert results(tmp_path / "out") == {} and attempts(tmp_path / "out") == {}  # the run was not begun

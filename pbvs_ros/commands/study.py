@@ -1,7 +1,7 @@
 """`pbvs study`: a grid of runs (law x theta_x x node parameters) in parallel, resumable, compared in one page.
 
 Exit status: 0 every run ended (converged or not), 1 a run failed (recorded with its exit status
-and logs; the study went on), 2 a bad spec, preset, flag or output directory (checked before any
+and logs; the study went on) or no ROS_DOMAIN_ID was free for a graph run (other studies hold them), 2 a bad spec, preset, flag or output directory (checked before any
 run starts), 130 / 143 interrupted by SIGINT / SIGTERM (the runs going on are stopped and left
 without a result, so that running the study again into the same directory does them).
 """
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from pbvs_ros.stopping import StopSignals
     from pbvs_ros.study import page, spec
     from pbvs_ros.study.results import ResultsDir
-    from pbvs_ros.study.runner import FAILED, Runner
+    from pbvs_ros.study.runner import FAILED, NoFreeDomain, Runner
 
     if (args.spec is None) == (args.preset is None):
         raise UsageError("give a SPEC.yaml or --preset NAME (one of them)")
@@ -80,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
                         reports=args.reports)
         try:
             runner.run_all(todo)
+        except NoFreeDomain as error:  # a runtime failure: the runs still to do keep no result
+            bar.close()
+            print(f"pbvs study: {error}", file=sys.stderr)
+            return exit_status.FAILURE
         finally:
             bar.close()
             csv_path, html_path = page.write_page(study, results)

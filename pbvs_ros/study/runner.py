@@ -55,6 +55,10 @@ OUTCOME_KEYS = ("iterations", "converged", "final_translation_error_m", "final_r
 FAILED = ("failed", "timeout")
 
 
+class NoFreeDomain(RuntimeError):
+    """Every usable ROS_DOMAIN_ID is held by other studies' runs, and none of this study's is going."""
+
+
 def launch_argv(run: Run, run_dir: Path, report: bool = True) -> list[str]:
     """The command line of a graph run; with `report`, recorded into RUN_DIR/report/bag and its
     report written there (`pbvs launch --report`)."""
@@ -236,12 +240,12 @@ class Runner:
 
     def _start(self, run: Run) -> bool:
         """Start the run; False when every ROS_DOMAIN_ID is held (-j beyond them, other studies) and a
-        run of ours is going, whose end frees one. RuntimeError when none of ours is."""
+        run of ours is going, whose end frees one. NoFreeDomain when none of ours is."""
         chosen = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
         if chosen is None:
             if self.running:
                 return False
-            raise RuntimeError("no ROS_DOMAIN_ID is free: every usable one is held by another study's runs")
+            raise NoFreeDomain("no ROS_DOMAIN_ID is free: every usable one is held by another study's runs")
         domain, lock = chosen
         run_dir = self.results.begin(run.run_id)
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
