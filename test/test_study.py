@@ -194,6 +194,19 @@ runs:
      "sim.robot_dynamics has no counterpart in the kinematic loop"),
     ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
     ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
+    # a spreadsheet opening results.csv would take the condition column's =1+2 for a formula
+    ("grid: {law: [screw]}\nconditions: {a: {}, =1+2: {}}\n", "conditions.=1+2 must be letters"),
+    # YAML aliases: an anchor holding its own alias, and a billion laughs (9^8 values from 80)
+    ("description: &a [*a]\ngrid: {law: [screw]}\n", "the spec nests deeper than 32"),
+    ("description:\n  a: &a [x, x, x, x, x, x, x, x, x]\n"
+     + "".join(f"  {b}: &{b} [{', '.join(['*' + a] * 9)}]\n" for a, b in zip("abcdefg", "bcdefgh"))
+     + "grid: {law: [screw]}\n", "or holds more than 100000 values"),
+    # a key given twice: YAML would take the last one and lose the first condition's runs
+    ("grid: {law: [screw]}\nconditions:\n  delay: {sim.command_delay_frames: 1}\n  delay: {sim.command_delay_frames: 2}\n",
+     "found the key 'delay' twice"),
+    # a typo's grid of 2 x 100^3 runs is refused at once, before each run is checked
+    ("grid: {law: [task_function, screw], theta_x: [%s], controller.screw.lambda: [%s], sim.seed: [%s]}\n"
+     % ((", ".join(str(v) for v in range(100)),) * 3), "the spec makes 2000000 runs, more than 10000"),
 ])
 def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, spec, message):
     done = pbvs_study(str(write_spec(tmp_path / "bad.yaml", spec)), "-o", str(tmp_path / "out"), timeout=120)
@@ -253,3 +266,223 @@ def test_a_study_stopped_by_sigterm_stops_its_runs_leaves_no_result_and_exits_14
     assert attempts(study_dir) == {"task_function_tx+15": 1} and results(study_dir) == {}
     summary = json.loads((tmp_path / "study.out").read_text())
     assert (summary["runs"], summary["failed"]) == (0, 0) and csv_rows(Path(summary["csv"])) == []
+
+
+def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_frees_it(tmp_path):
+    # a kinematic run of 100000 iterations (noise: never within 1e-4) keeps the first study going;
+    # SIGSTOP holds it there, whatever the machine's speed, once its run has begun (attempts.log)
+    long = write_spec(tmp_path / "long.yaml", "runs: [{law: screw, scenario: paper-sim, noise: 0.3, max_iterations: 100000}]\n")
+    study_dir = tmp_path / "out"
+    first = subprocess.Popen(study_argv(str(long), "--kinematic", "-o", str(study_dir), "--json"), cwd=ROOT,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert wait_until(lambda: attempts(study_dir), timeout=60)
+        first.send_signal(signal.SIGSTOP)
+        second = pbvs_study(str(long), "--kinematic", "-o", str(study_dir), timeout=120)
+        assert second.returncode == 2, second.stderr
+        assert error_lines(second.stderr) == [f"pbvs study: -o {study_dir}: another study (pid {first.pid}) is running into it"]
+        assert attempts(study_dir) == {"screw_max_iterations=100000_noise=0.3_scenario=paper-sim_kinematic": 1}
+    finally:
+        first.kill()
+        first.wait()
+    # the lock went with the killed study: the next one is told what DIR holds, not that it is in use
+    other = pbvs_study(str(write_spec(tmp_path / "other.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+                       "-o", str(study_dir), timeout=120)
+    assert other.returncode == 2 and "holds another study" in other.stderr, other.stderr
+
+
+def test_a_studys_files_have_the_mode_of_any_file_the_user_writes(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+                          "-o", str(tmp_path / "out"), timeout=120)
+    finally:
+        os.umask(umask)
+    assert done.returncode == 0, done.stderr
+    for name in ("study.yaml", "results.csv", "index.html", "runs/screw_kinematic/result.json"):
+        assert (tmp_path / "out" / name).stat().st_mode & 0o777 == 0o644, name  # readable by a web server
+
+
+def test_a_retried_run_has_no_result_until_its_new_attempt_ends(tmp_path):
+    # --retry-failed begins a failed run again; killed then, the old result must not stand for it
+    from pbvs_ros.study.results import ResultsDir
+
+    results_dir = ResultsDir(tmp_path)
+    results_dir.begin("screw_tx+15")
+    results_dir.record("screw_tx+15", {"law": "screw"}, {"status": "failed", "exit_status": 1})
+    assert results_dir.result("screw_tx+15")["outcome"]["status"] == "failed"
+    results_dir.begin("screw_tx+15")
+    assert results_dir.result("screw_tx+15") is None and results_dir.attempts("screw_tx+15") == 2
+
+
+def test_a_run_with_a_long_id_gets_a_folder_name_that_stays_the_same(tmp_path):
+    # a scenario's path of 250 characters is part of the run's id: more than a file name may hold
+    deep = tmp_path / ("d" * 120) / ("e" * 120)
+    deep.mkdir(parents=True)
+    (deep / "case.yaml").write_text((ROOT / "config" / "scenarios" / "paper-exp.yaml").read_text())
+    spec = write_spec(tmp_path / "long.yaml", f"runs: [{{law: screw, scenario: {deep / 'case.yaml'}}}, {{law: screw}}]\n")
+    for attempt in (1, 2):  # the second finds both results
+        done = pbvs_study(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json", timeout=120)
+        assert done.returncode == 0, done.stderr
+    assert len(results(tmp_path / "out")) == 2 and set(attempts(tmp_path / "out").values()) == {1}
+    assert all(len(name) <= 200 for name in results(tmp_path / "out"))
+
+
+def test_two_studies_choosing_a_domain_at_once_get_different_ones():
+    # a run's graph binds its DDS ports a second or so after its domain is chosen: a second study
+    # choosing meanwhile (consecutive PIDs: the same start) must not take the same domain
+    from pbvs_ros.study.runner import free_domain
+
+    start = os.getpid()
+    domain, lock = free_domain(set(), start)
+    try:
+        other = subprocess.run([sys.executable, "-c", "import sys; from pbvs_ros.study.runner import free_domain; "
+                                "print(free_domain(set(), int(sys.argv[1]))[0])", str(start)],
+                               cwd=ROOT, capture_output=True, text=True, timeout=60, check=True)
+        assert int(other.stdout) != domain
+        assert domain != int(os.environ["ROS_DOMAIN_ID"]) != int(other.stdout)  # never the caller's
+    finally:
+        os.close(lock)
+
+
+def test_a_replaced_spec_runs_again_the_runs_whose_settings_changed_under_the_same_id(tmp_path):
+    # base settings are not part of a run's id: screw_tx+15 of lambda 0.5 is not that of lambda 0.8
+    out = tmp_path / "out"
+    for lambda_ in (0.5, 0.8):
+        spec = write_spec(tmp_path / "s.yaml", f"base: {{controller.screw.lambda: {lambda_}}}\ngrid: {{law: [screw], theta_x: [15]}}\n")
+        done = pbvs_study(str(spec), "--kinematic", "--replace-spec", "-o", str(out), "--json", timeout=120)
+        assert done.returncode == 0, done.stderr
+    assert attempts(out) == {"screw_tx+15_kinematic": 2}
+    (row,) = csv_rows(Path(json.loads(done.stdout)["csv"]))
+    case = scenario.load("paper-exp").with_theta_x(15)
+    expected = run_loop(case.c_M_o, case.cd_M_o, laws.LawConfig(law="screw", screw_lambda=0.8), case.dt, case.max_iterations)
+    assert (row["controller.screw.lambda"], int(row["iterations"])) == ("0.8", expected.summary()["iterations"])
+
+
+def test_retry_failed_runs_again_the_failed_runs_only(tmp_path):
+    spec = write_spec(tmp_path / "s.yaml", "grid: {law: [task_function, screw], theta_x: [15]}\n")
+    out = tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    # a kinematic run cannot fail: its result is made a failed one's, as a graph run's would be
+    path = out / "runs" / "screw_tx+15_kinematic" / "result.json"
+    failed = json.loads(path.read_text())
+    failed["outcome"].update(status="failed", exit_status=1, converged=None, iterations=None)
+    path.write_text(json.dumps(failed))
+    resumed = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", timeout=120)
+    assert resumed.returncode == 1 and json.loads(resumed.stdout)["failed"] == 1, resumed.stderr
+    assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 1}  # a failed run is a result
+    retried = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", "--retry-failed", timeout=120)
+    assert retried.returncode == 0 and json.loads(retried.stdout)["failed"] == 0, retried.stderr
+    assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 2}
+    assert results(out)["screw_tx+15_kinematic"]["outcome"]["status"] == "converged"
+
+
+def test_the_csv_quotes_a_condition_with_a_comma_and_has_every_column_in_every_row(tmp_path):
+    spec = write_spec(tmp_path / "s.yaml", "grid: {law: [screw], theta_x: [15]}\n"
+                                           "conditions: {'x,y': {}, 'd=1,2%': {sim.command_delay_frames: 1}}\n")
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json", timeout=120)
+    assert done.returncode == 0, done.stderr
+    with open(json.loads(done.stdout)["csv"], newline="") as stream:
+        table = list(csv.reader(stream))
+    header, body = table[0], table[1:]
+    assert [len(row) for row in body] == [len(header)] * 2  # the delay column in both rows, empty in the first
+    rows = [dict(zip(header, row)) for row in body]
+    assert [(row["condition"], row["sim.command_delay_frames"]) for row in rows] == [("x,y", ""), ("d=1,2%", "1")]
+
+
+def test_a_runs_domain_has_no_port_in_the_ephemeral_range():
+    # the kernel hands those ports to any outgoing socket; ROS 2's docs: 0..101 on Linux's default
+    from pbvs_ros.study.runner import free_domain
+
+    low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    for start in range(0, 232, 3):
+        domain, lock = free_domain(set(), start)
+        os.close(lock)
+        assert 7400 + 250 * domain + 249 < low or 7400 + 250 * domain > high, (start, domain)
+
+
+def test_a_directory_that_holds_other_files_and_no_study_is_refused_untouched(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<p>the user's own page</p>")
+    done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic", "-o", str(site), timeout=120)
+    assert done.returncode == 2 and error_lines(done.stderr) == [
+        f"pbvs study: -o {site}: it holds files (index.html, ...) and no study (study.yaml): give a new or empty DIR"], done.stderr
+    assert [p.name for p in site.iterdir()] == ["index.html"] and (site / "index.html").read_text() == "<p>the user's own page</p>"
+
+
+@pytest.mark.parametrize("damage", [b"[", b"[1]\n", b"\xff\n"])
+def test_a_damaged_study_yaml_is_a_usage_error_and_replace_spec_mends_it(tmp_path, damage):
+    spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    (out / "study.yaml").write_bytes(damage)
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120)
+    assert done.returncode == 2 and error_lines(done.stderr) == [
+        f"pbvs study: -o {out}: its study.yaml is not a study's spec: give another -o DIR, or --replace-spec to run this one into it"]
+    mended = pbvs_study(str(spec), "--kinematic", "--replace-spec", "-o", str(out), timeout=120)
+    assert mended.returncode == 0 and attempts(out) == {"screw_kinematic": 1}, mended.stderr  # its result kept
+
+
+@pytest.mark.parametrize("damage", ["[1]", "{}", '{"parameters": {}, "outcome": 1}'])
+def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, damage):
+    spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
+    assert pbvs_study(str(spec), "--kinematic", "-o", str(out), timeout=120).returncode == 0
+    (out / "runs" / "screw_kinematic" / "result.json").write_text(damage)
+    done = pbvs_study(str(spec), "--kinematic", "-o", str(out), "--json", timeout=120)
+    assert done.returncode == 0 and json.loads(done.stdout)["converged"] == 1, done.stderr
+    assert attempts(out) == {"screw_kinematic": 2}
+
+
+@pytest.mark.dds
+def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
+    # other studies (here: this test) hold every usable ROS_DOMAIN_ID but one: -j 2 runs one at a time
+    import fcntl
+
+    from pbvs_ros.study.runner import domain_locks, free_domain, usable_domains
+
+    free, lock = free_domain(set(), 0)
+    os.close(lock)
+    held = []
+    try:
+        for domain in usable_domains():
+            if domain != free:
+                fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    held.append(fd)
+                except BlockingIOError:  # held by a study going on meanwhile
+                    os.close(fd)
+        spec = write_spec(tmp_path / "two.yaml", "base: {max_iterations: 3}\ngrid: {law: [task_function, screw], theta_x: [15]}\n")
+        done = pbvs_study(str(spec), "-j", "2", "--no-reports", "-o", str(tmp_path / "two"), "--json")
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert done.returncode == 0, done.stderr
+    found = results(tmp_path / "two")
+    assert {run_id: result["outcome"]["ros_domain_id"] for run_id, result in found.items()} == {
+        "task_function_tx+15": free, "screw_tx+15": free}
+    assert all(result["outcome"]["status"] == "not_converged" for result in found.values())
+
+
+def test_a_graph_study_with_every_domain_held_is_one_line_and_exit_1(tmp_path):
+    import fcntl
+
+    from pbvs_ros.study.runner import domain_locks, usable_domains
+
+    held = []
+    try:
+        for domain in usable_domains():
+            fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held.append(fd)
+            except BlockingIOError:  # held by a study going on meanwhile
+                os.close(fd)
+        done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")),
+                          "-o", str(tmp_path / "out"), "--json", timeout=120)
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert done.returncode == 1 and error_lines(done.stderr) == [
+        "pbvs study: no ROS_DOMAIN_ID is free: every usable one is held by another study's runs"], done.stderr
+    assert results(tmp_path / "out") == {} and attempts(tmp_path / "out") == {}  # the run was not begun

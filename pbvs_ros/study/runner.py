@@ -2,9 +2,11 @@
 
 Each graph run is `python -m pbvs_ros.cli launch ... --json --log-dir RUN_DIR/logs --report
 RUN_DIR/report` (launch_argv: the run's bag and its `pbvs report` page; not with `reports=False`)
-in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 that no run going at the same time has,
+in a DDS domain of its own: a ROS_DOMAIN_ID in 1..232 whose ports are not ephemeral ones
+(usable_domains: 1..100 and 215..232 by default), that no run going at the same time has,
 that is not the caller's, and on whose ports (Fast DDS: 7400 + 250 * domain and the 250 after)
-no socket of this machine is bound. ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
+no socket of this machine is bound; a lock file per domain (free_domain) keeps two studies apart.
+ROS_AUTOMATIC_DISCOVERY_RANGE is the caller's.
 
 A run's process is in a session of its own (a Ctrl-C at the terminal reaches the study only,
 which then stops each run in order with SIGTERM) and has PR_SET_PDEATHSIG = SIGTERM: killed by
@@ -20,13 +22,16 @@ process) or failed (any other exit: a node died, a crash); exit_status is the pr
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import json
 import math
 import os
 import select
 import signal
+import stat
 import subprocess
 import sys
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -41,12 +46,17 @@ from pbvs_ros.study.spec import Run
 
 DOMAINS = range(1, 233)  # ROS_DOMAIN_ID that Fast DDS can open ports for (7400 + 250 * d + ...)
 PORT_BASE, PORTS_PER_DOMAIN = 7400, 250
+EPHEMERAL_PORTS = (32768, 60999)  # Linux's default net.ipv4.ip_local_port_range
 GRACE = 60.0  # [s] beyond a run's own timeout before the study stops the process itself
 STOP_TIMEOUT = 30.0  # [s] for a run to stop its nodes after SIGTERM before it is killed
 PR_SET_PDEATHSIG = 1
 OUTCOME_KEYS = ("iterations", "converged", "final_translation_error_m", "final_rotation_error_rad",
                 "max_linear_speed", "max_angular_speed", "path_length_m")
 FAILED = ("failed", "timeout")
+
+
+class NoFreeDomain(RuntimeError):
+    """Every usable ROS_DOMAIN_ID is held by other studies' runs, and none of this study's is going."""
 
 
 def launch_argv(run: Run, run_dir: Path, report: bool = True) -> list[str]:
@@ -70,20 +80,57 @@ def bound_ports() -> set[int]:
     return ports
 
 
-def free_domain(taken: set[int], start: int) -> int:
-    """A ROS_DOMAIN_ID not in `taken`, not the caller's, with no port of its range bound; from `start` on."""
+def usable_domains() -> list[int]:
+    """The DOMAINS whose ports lie outside this machine's ephemeral port range (1..100 and 215..232
+    by default; ROS 2's "About Domain ID": 0..101 is safe): the kernel gives those ports to any
+    outgoing socket, and a graph whose DDS port was taken so lost its discovery."""
+    try:
+        low, high = map(int, Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        low, high = EPHEMERAL_PORTS
+    return [domain for domain in DOMAINS
+            if PORT_BASE + PORTS_PER_DOMAIN * (domain + 1) <= low or PORT_BASE + PORTS_PER_DOMAIN * domain > high]
+
+
+def domain_locks() -> Path:
+    """This user's folder of one lock file per ROS_DOMAIN_ID in use by a study's run (in the temp dir)."""
+    folder = Path(tempfile.gettempdir(), f"pbvs_ros-domains-{os.getuid()}")
+    folder.mkdir(mode=0o700, exist_ok=True)
+    status = folder.lstat()
+    if not stat.S_ISDIR(status.st_mode) or status.st_uid != os.getuid():
+        raise RuntimeError(f"{folder} is not a folder of this user's: remove it")
+    return folder
+
+
+def free_domain(taken: set[int], start: int) -> tuple[int, int] | None:
+    """A ROS_DOMAIN_ID not in `taken`, not the caller's, with no port of its range bound, from `start`
+    on; and the fd of its lock file, flock'ed (domain_locks). None when every domain is held.
+
+    The lock is what keeps two studies started together apart: their runs' graphs bind their ports
+    a second or so after the choice, so the port check alone gave both the same domain."""
     caller = os.environ.get("ROS_DOMAIN_ID", "0")
     taken = taken | ({int(caller)} if caller.isdigit() else set())
     ports = bound_ports()
-    candidates = [DOMAINS[(start + i) % len(DOMAINS)] for i in range(len(DOMAINS))]
-    for domain in candidates:
+    usable = usable_domains()
+    candidates = [usable[(start + i) % len(usable)] for i in range(len(usable))]
+    folder = domain_locks()
+
+    def unbound(domain: int) -> bool:
         low = PORT_BASE + PORTS_PER_DOMAIN * domain
-        if domain not in taken and not any(low <= port < low + PORTS_PER_DOMAIN for port in ports):
-            return domain
-    for domain in candidates:  # every domain has a socket bound: at least not one of ours
-        if domain not in taken:
-            return domain
-    raise RuntimeError("no free ROS_DOMAIN_ID")
+        return not any(low <= port < low + PORTS_PER_DOMAIN for port in ports)
+
+    # every domain has a socket bound: at least one no run of a study holds
+    for domain in [d for d in candidates if unbound(d)] + [d for d in candidates if not unbound(d)]:
+        if domain in taken:
+            continue
+        fd = os.open(folder / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        return domain, fd
+    return None
 
 
 def _die_with_parent(parent: int) -> Callable[[], None]:
@@ -179,8 +226,8 @@ class Runner:
                     self.results.begin(run.run_id)
                     self._record(run, kinematic_outcome(run))
             while (graph_runs or self.running) and not self.stopped():
-                while graph_runs and len(self.running) < self.jobs and not self.stopped():
-                    self._start(graph_runs.popleft())
+                while graph_runs and len(self.running) < self.jobs and not self.stopped() and self._start(graph_runs[0]):
+                    graph_runs.popleft()
                 ready, _, _ = select.select(list(self.running), [], [], 0.5)
                 for pidfd in ready:
                     self._reap(pidfd)
@@ -191,16 +238,29 @@ class Runner:
     def _record(self, run: Run, outcome: dict[str, Any]) -> None:
         self.on_end(run, self.results.record(run.run_id, run.parameters(), outcome))
 
-    def _start(self, run: Run) -> None:
+    def _start(self, run: Run) -> bool:
+        """Start the run; False when every ROS_DOMAIN_ID is held (-j beyond them, other studies) and a
+        run of ours is going, whose end frees one. NoFreeDomain when none of ours is."""
+        chosen = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
+        if chosen is None:
+            if self.running:
+                return False
+            raise NoFreeDomain("no ROS_DOMAIN_ID is free: every usable one is held by another study's runs")
+        domain, lock = chosen
         run_dir = self.results.begin(run.run_id)
-        domain = free_domain({job.domain for job in self.running.values()}, start=os.getpid() + len(self.running))
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain)}
+        # the run's process inherits the domain's lock: it holds it for as long as it lives
         with open(run_dir / "logs" / "launch.json", "w") as out, open(run_dir / "logs" / "launch.log", "w") as err:
-            process = subprocess.Popen(launch_argv(run, run_dir, self.reports), stdin=subprocess.DEVNULL, stdout=out, stderr=err,
-                                       env=env, start_new_session=True, preexec_fn=_die_with_parent(os.getpid()))
+            try:
+                process = subprocess.Popen(launch_argv(run, run_dir, self.reports), stdin=subprocess.DEVNULL, stdout=out,
+                                           stderr=err, env=env, start_new_session=True, pass_fds=(lock,),
+                                           preexec_fn=_die_with_parent(os.getpid()))
+            finally:
+                os.close(lock)
         pidfd = os.pidfd_open(process.pid)
         self.running[pidfd] = Job(run, run_dir, domain, process, pidfd)
         self.on_start(run)
+        return True
 
     def _reap(self, pidfd: int) -> None:
         job = self.running.pop(pidfd)

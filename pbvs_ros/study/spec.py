@@ -19,6 +19,7 @@ applies each node's own start checks), a kinematic run's settings mapped onto ru
 from __future__ import annotations
 
 import argparse
+import hashlib
 import itertools
 import json
 import math
@@ -42,7 +43,12 @@ GRAPH_TIMEOUT = 300.0  # [s] `pbvs launch --timeout`'s default
 # `pbvs launch`) unless the spec says: N graphs at once on a loaded machine answered frame 0 in
 # more than 1 s, the sim went on without it, and the run took 2 iterations more
 LOCKSTEP_TIMEOUT = 10.0
-SLUG = re.compile(r"[A-Za-z0-9._+=,%-]+")
+# a study of more runs is a typo (an axis of 100 values where 10 were meant), not a study: checking
+# each run as it will run takes ~1 ms, so 10^6 runs would hang before the first starts
+MAX_RUNS = 10000
+# a name (study, condition) starts with a letter, digit or _: a CSV cell starting with = + - @ is a
+# formula to a spreadsheet (results.csv's condition column), a folder name starting with - an option
+SLUG = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._+=,%-]*")
 # node parameters that the kinematic loop has: -> (run_loop's name, how the value maps)
 KINEMATIC_PARAMETERS = {
     "sim.command_delay_frames": "delay_frames",
@@ -157,26 +163,59 @@ def presets() -> list[str]:
     return sorted(p.stem for p in studies_dir().glob("*.yaml"))
 
 
+class _SpecLoader(yaml.SafeLoader):
+    """yaml.SafeLoader refusing a key given twice in one mapping, which it would take the last of
+    silently: two conditions of one name, an axis written twice, are a typo that loses runs."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            if isinstance(key_node, yaml.ScalarNode) and key_node.tag != "tag:yaml.org,2002:merge":
+                key = self.construct_object(key_node)
+                if key in seen:
+                    raise yaml.constructor.ConstructorError("while reading a mapping", node.start_mark,
+                                                            f"found the key {key!r} twice", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
 def read_spec(path_or_preset: str, is_preset: bool = False) -> tuple[str, dict[str, Any]]:
     """(name, the spec mapping) of a YAML file or of a preset; ValueError saying what is wrong."""
     path = studies_dir() / f"{path_or_preset}.yaml" if is_preset else Path(path_or_preset)
     if is_preset and not path.is_file():
         raise ValueError(f"unknown preset {path_or_preset!r}: choose one of {', '.join(presets())}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_SpecLoader)
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{path_or_preset}: cannot read it ({getattr(error, 'strerror', None) or error})") from None
     except yaml.YAMLError as error:
         raise ValueError(f"{path_or_preset}: not valid YAML ({' '.join(str(error).split())})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path_or_preset}: a study spec is a mapping with base, grid, conditions, runs")
+    _check_size(data, path_or_preset)
     return _slug_text(data.get("name", path.stem), "name"), data
+
+
+def _check_size(data: Any, source: str, max_depth: int = 32, max_values: int = 100000) -> None:
+    """ValueError for a spec nested deeper than `max_depth` (an anchor that holds its own alias) or of
+    more than `max_values` values once its aliases are expanded (a YAML bomb): comparing it with the
+    recorded study.yaml, or writing it there, would recurse without end or take hours."""
+    stack, count = [(data, 0)], 0
+    while stack:
+        value, depth = stack.pop()
+        count += 1
+        if depth > max_depth or count > max_values:
+            raise ValueError(f"{source}: the spec nests deeper than {max_depth} or holds more than {max_values} "
+                             "values (an alias inside its own anchor, or anchors expanding without bound)")
+        children = [*value.keys(), *value.values()] if isinstance(value, dict) else value if isinstance(value, list) else []
+        stack.extend((child, depth + 1) for child in children)
 
 
 def _slug_text(value: Any, key: str) -> str:
     """A name that is also a file name: a study's, a condition's."""
     if not isinstance(value, str) or not SLUG.fullmatch(value):
-        raise ValueError(f"{key} must be letters, digits and . _ + - = , % only, got {value!r}")
+        raise ValueError(f"{key} must be letters, digits and . _ + - = , % only, starting with a letter, digit or _, "
+                         f"got {value!r}")
     return value
 
 
@@ -216,6 +255,14 @@ def _slug(value: Any) -> str:
     return re.sub(r"[^A-Za-z0-9._+=,%-]", "-", text)
 
 
+def _short(run_id: str, limit: int = 200) -> str:
+    """The run id as its folder's name: beyond `limit` characters (a file name has 255 bytes at most;
+    a scenario's long path), its head and a digest of the whole, so that it stays unique and stable."""
+    if len(run_id) <= limit:
+        return run_id
+    return f"{run_id[:limit - 17]}-{hashlib.sha256(run_id.encode()).hexdigest()[:16]}"
+
+
 def _id_parts(settings: dict[str, Any]) -> list[str]:
     parts = [settings.get("law", "task_function")]
     if settings.get("theta_x") is not None:
@@ -242,8 +289,12 @@ def load(source: str, is_preset: bool = False, kinematic: bool = False) -> Study
     if not isinstance(entries, list):
         raise ValueError(f"runs must be a list of mappings, got {entries!r}")
 
+    crossed = bool(grid or conditions or not entries)  # the grid's points x conditions (one run of base alone)
+    count = crossed * math.prod(len(values) for values in grid.values()) * max(len(conditions), 1) + len(entries)
+    if count > MAX_RUNS:
+        raise ValueError(f"the spec makes {count} runs, more than {MAX_RUNS}: check the grid's axes")
     runs: list[tuple[dict[str, Any], list[str], str]] = []  # (settings, id parts, condition)
-    if grid or conditions or not entries:
+    if crossed:
         for point in itertools.product(*grid.values()):
             for condition, extra in (conditions or {"nominal": {}}).items():
                 settings = {**base, **dict(zip(grid, point)), **extra}
@@ -260,7 +311,7 @@ def load(source: str, is_preset: bool = False, kinematic: bool = False) -> Study
     study_runs, seen = [], {}
     for settings, parts, condition in runs:
         is_kinematic = kinematic or settings.get("kinematic", False)
-        run_id = "_".join(parts + (["kinematic"] if is_kinematic and "kinematic" not in parts else []))
+        run_id = _short("_".join(parts + (["kinematic"] if is_kinematic and "kinematic" not in parts else [])))
         if run_id in seen:
             raise ValueError(f"two runs are the same run {run_id}: give them different settings")
         seen[run_id] = True
