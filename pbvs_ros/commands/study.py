@@ -13,11 +13,16 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pbvs_ros import exit_status
 
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import positive_int
+
+if TYPE_CHECKING:  # the study's modules import numpy and yaml: loaded by `run`, not with the CLI
+    from pbvs_ros.study.results import ResultsDir
+    from pbvs_ros.study.spec import Study
 
 HELP = "run a study: a grid of runs through the graph (or --kinematic), in parallel, resumable, with a CSV and an HTML page"
 
@@ -40,10 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pbvs_ros.stopping import StopSignals
-    from pbvs_ros.study import page, spec
+    from pbvs_ros.study import spec
     from pbvs_ros.study.results import ResultsDir
-    from pbvs_ros.study.runner import FAILED, NoFreeDomain, Runner
 
     if (args.spec is None) == (args.preset is None):
         raise UsageError("give a SPEC.yaml or --preset NAME (one of them)")
@@ -56,6 +59,18 @@ def run(args: argparse.Namespace) -> int:
         results.claim(study, replace_spec=args.replace_spec)
     except ValueError as error:
         raise UsageError(str(error)) from None
+    try:
+        return run_claimed(args, study, results)
+    finally:
+        results.release()  # DIR is free for the next study (of this process too)
+
+
+def run_claimed(args: argparse.Namespace, study: Study, results: ResultsDir) -> int:
+    """The study's runs that have no result yet, then its page; DIR is the study's (ResultsDir.claim)."""
+    from pbvs_ros.stopping import StopSignals
+    from pbvs_ros.study import page, spec
+    from pbvs_ros.study.runner import FAILED, NoFreeDomain, Runner
+
     todo = []
     for run in study.runs:
         result = results.result(run.run_id, run.parameters())

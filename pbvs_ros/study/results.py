@@ -87,7 +87,11 @@ class ResultsDir:
                 return
             write_atomically(recorded, text)
         except OSError as error:
+            self.release()
             raise ValueError(f"-o {self.path}: {error.strerror or error}") from None
+        except ValueError:
+            self.release()
+            raise
 
     def _take_lock(self) -> None:
         """flock DIR/.lock (not inherited by the runs; freed when this process ends, SIGKILL included).
@@ -100,7 +104,14 @@ class ResultsDir:
             os.close(fd)
             raise ValueError(f"-o {self.path}: another study (pid {holder}) is running into it") from None
         os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # fd left open: the lock lasts as long as this process
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)  # fd left open: the lock lasts until release() or this process's end
+        self._lock_fd = fd
+
+    def release(self) -> None:
+        """Give DIR up (the study is over): close the lock's descriptor, if this process holds it."""
+        fd, self._lock_fd = getattr(self, "_lock_fd", None), None
+        if fd is not None:
+            os.close(fd)
 
     def result(self, run_id: str, parameters: dict[str, Any] | None = None) -> dict[str, Any] | None:
         """The run's result.json, or None when it has none (never ran, or stopped before it ended), a damaged one, or,
