@@ -445,6 +445,7 @@ def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, d
 
 
 @pytest.mark.dds
+@pytest.mark.slow  # two graph runs for a rare case (make test-all runs it)
 def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
     # other studies (here: this test) hold every usable ROS_DOMAIN_ID but one: -j 2 runs one at a time
     import fcntl
