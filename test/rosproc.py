@@ -6,6 +6,7 @@ started here and every listener share one isolated domain.
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
+from pbvs_ros import cli
 from pbvs_ros.graph import stop_process
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -197,3 +199,14 @@ def alive(pid: int) -> bool:
             return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
     except (FileNotFoundError, ProcessLookupError):
         return False
+
+
+def pbvs_here(*argv: str) -> subprocess.CompletedProcess:
+    """`pbvs ARGV` run in this process, as a subprocess.run of it gives it (exit status, stdout,
+    stderr), without a Python and ROS start-up per call: for commands that start no process of
+    their own (a report, a kinematic study, a refused command line). Tests of what reaches stderr
+    from C code or Python's warnings keep a real subprocess."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli.main(list(argv))
+    return subprocess.CompletedProcess(["pbvs", *argv], code, out.getvalue(), err.getvalue())

@@ -8,9 +8,7 @@ Two graph runs (a screw run through `pbvs launch --report`, a task-function run 
 """
 from __future__ import annotations
 
-import contextlib
 import csv
-import io
 import json
 import shutil
 import subprocess
@@ -24,7 +22,8 @@ from scipy.spatial.transform import Rotation
 
 import browser
 import rosproc
-from pbvs_ros import cli, exit_status, rosbag
+from pbvs_ros import exit_status, rosbag
+from rosproc import pbvs_here
 from pbvs_ros.rosbag.reader import Bag
 
 pytestmark = pytest.mark.dds
@@ -39,15 +38,6 @@ SCREW_ONLY = {"screw_angle", "screw_translation_norm"}
 def run_pbvs(*argv: str, timeout: float = 240) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *argv], cwd=rosproc.ROOT, capture_output=True, text=True,
                           timeout=timeout)
-
-
-def report_here(*argv: str) -> subprocess.CompletedProcess:
-    """`pbvs report ARGV` in this process, as `run_pbvs("report", ...)` gives it, without a Python
-    and ROS start-up per call (the tests of what reaches stderr keep the subprocess)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(["report", *argv])
-    return subprocess.CompletedProcess(["pbvs", "report", *argv], code, out.getvalue(), err.getvalue())
 
 
 @pytest.fixture(scope="module")
@@ -352,7 +342,7 @@ def test_a_bag_of_pose_and_twist_only_in_a_namespace_leaves_out_what_needs_more(
     _, _, bag, _ = task_function_run
     robot = tmp_path / "robot"
     copy_topics(bag, robot, {"/target/pose": "/robot1/target/pose", "/cmd_twist": "/robot1/cmd_twist"})
-    result = report_here(str(robot), "--json")
+    result = pbvs_here("report", str(robot), "--json")
     assert result.returncode == exit_status.OK, result.stderr
     printed = json.loads(result.stdout)
     assert printed["html"] == str(tmp_path / "robot_report" / "index.html")  # beside the bag by default
@@ -370,9 +360,9 @@ def test_a_bag_of_pose_and_twist_only_in_a_namespace_leaves_out_what_needs_more(
     # two graphs in one bag: the namespace must be chosen
     two = tmp_path / "two"
     copy_topics(bag, two, {"/target/pose": "/a/target/pose", "/cmd_twist": "/b/cmd_twist"})
-    ambiguous = report_here(str(two))
+    ambiguous = pbvs_here("report", str(two))
     assert ambiguous.returncode == exit_status.USAGE and "/a, /b" in ambiguous.stderr
-    chosen = report_here(str(two), "--namespace", "b", "--json")
+    chosen = pbvs_here("report", str(two), "--namespace", "b", "--json")
     assert chosen.returncode == exit_status.OK and json.loads(chosen.stdout)["figures"] == ["commanded_speeds"]
 
 
@@ -380,7 +370,7 @@ def test_a_bag_without_the_truth_measures_the_outcome_on_the_estimate(task_funct
     _, _, bag, _ = task_function_run
     estimate_only = tmp_path / "estimate_only"
     copy_topics(bag, estimate_only, {t: t for t in ("/target/pose", "/cmd_twist", "/controller/status")})
-    result = report_here(str(estimate_only), "--json")
+    result = pbvs_here("report", str(estimate_only), "--json")
     assert result.returncode == exit_status.OK, result.stderr
     summary = json.loads(Path(json.loads(result.stdout)["summary"]).read_text())
     assert summary["measured_on"] == "estimate" and summary["converged"] is True
@@ -395,22 +385,22 @@ def one_line_error(result: subprocess.CompletedProcess, status: int) -> str:
 
 def test_bad_inputs_are_one_line_and_an_exit_status(task_function_run, tmp_path):
     _, _, bag, _ = task_function_run
-    assert "no such bag" in one_line_error(report_here(str(tmp_path / "missing")), exit_status.USAGE)
+    assert "no such bag" in one_line_error(pbvs_here("report", str(tmp_path / "missing")), exit_status.USAGE)
     text = tmp_path / "notes.txt"
     text.write_text("not a bag\n")
-    assert "not an MCAP file" in one_line_error(report_here(str(text)), exit_status.USAGE)
+    assert "not an MCAP file" in one_line_error(pbvs_here("report", str(text)), exit_status.USAGE)
     other = tmp_path / "other"
     with rosbag.BagWriter(other) as writer:
         writer.add_topic("/chatter", "std_msgs/msg/String")
-    assert "no topic of the graph" in one_line_error(report_here(str(other)), exit_status.USAGE)
-    assert "cannot write" in one_line_error(report_here(str(bag), "-o", str(text / "report")), exit_status.USAGE)
+    assert "no topic of the graph" in one_line_error(pbvs_here("report", str(other)), exit_status.USAGE)
+    assert "cannot write" in one_line_error(pbvs_here("report", str(bag), "-o", str(text / "report")), exit_status.USAGE)
     damaged = tmp_path / "damaged"
     shutil.copytree(bag, damaged)
     mcap = next(damaged.glob("*.mcap"))
     data = bytearray(mcap.read_bytes())
     data[len(data) // 2] ^= 0xFF  # inside a chunk of images: its CRC no longer matches
     mcap.write_bytes(bytes(data))
-    assert str(mcap) in one_line_error(report_here(str(damaged)), exit_status.FAILURE)
+    assert str(mcap) in one_line_error(pbvs_here("report", str(damaged)), exit_status.FAILURE)
 
 
 def status_message(stamp_s: int, e: list[str]):
@@ -454,7 +444,7 @@ def test_a_single_sample_and_nan_values_are_drawn_or_left_out_with_a_reason(tmp_
             writer.add_topic(topic, type_name)
             for k, msg in enumerate(items):
                 writer.write(topic, serialize_message(msg), 1_000 + k)
-    result = report_here(str(bag), "--json")
+    result = pbvs_here("report", str(bag), "--json")
     assert result.returncode == exit_status.OK and "Traceback" not in result.stderr, result.stderr
     printed = json.loads(result.stdout)
     assert set(printed["figures"]) | set(printed["omitted"]) == ALL_FIGURES

@@ -4,9 +4,7 @@ status, and stamps or values a real run never makes. Each is a report or a one-l
 its exit status, never a traceback."""
 from __future__ import annotations
 
-import contextlib
 import html
-import io
 import json
 import subprocess
 import sys
@@ -17,21 +15,13 @@ import numpy as np
 import pytest
 
 import rosproc
-from pbvs_ros import cli, exit_status, rosbag
+from pbvs_ros import exit_status, rosbag
+from rosproc import pbvs_here
 
 
 def run_pbvs(*argv: str, cwd: str | Path = rosproc.ROOT) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *argv], cwd=cwd, capture_output=True, text=True,
                           timeout=120)
-
-
-def report_here(*argv: str) -> subprocess.CompletedProcess:
-    """`pbvs report ARGV` in this process, as `run_pbvs("report", ...)` gives it, without a Python
-    and ROS start-up per call (the tests of what reaches stderr keep the subprocess)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(["report", *argv])
-    return subprocess.CompletedProcess(["pbvs", "report", *argv], code, out.getvalue(), err.getvalue())
 
 
 def pose(stamp_s: float, z: float):
@@ -108,7 +98,7 @@ def test_a_status_with_numbers_beyond_int64_is_dropped_not_a_traceback(tmp_path)
     statuses += [status(0.2, 10**22, 0.01), status(0.24, 6, 0.01, stamp="1" + "0" * 30 + ".0")]
     write_bag(bag, {"/target/pose": ("geometry_msgs/msg/PoseStamped", [pose(0.04 * k, 1.0) for k in range(5)]),
                     "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus", statuses)})
-    printed = assert_report(report_here(str(bag), "--json"))
+    printed = assert_report(pbvs_here("report", str(bag), "--json"))
     summary = json.loads(Path(printed["summary"]).read_text())
     assert summary["dropped_messages"] == {"/controller/status": 2}
     assert "error_decay" in printed["figures"]
@@ -118,9 +108,9 @@ def test_a_folder_with_an_older_report_keeps_no_figure_of_it(tmp_path):
     """-o a folder holding a screw run's report, for a task-function bag: the screw figures this
     bag cannot have are gone, not left beside the new page as if they were its."""
     folder = tmp_path / "report"
-    first = assert_report(report_here(str(converging_bag(tmp_path / "screw")), "-o", str(folder), "--json"))
+    first = assert_report(pbvs_here("report", str(converging_bag(tmp_path / "screw")), "-o", str(folder), "--json"))
     assert "screw_angle" in first["figures"] and (folder / "screw_angle.png").is_file()
-    second = assert_report(report_here(str(converging_bag(tmp_path / "task", "task_function")), "-o", str(folder),
+    second = assert_report(pbvs_here("report", str(converging_bag(tmp_path / "task", "task_function")), "-o", str(folder),
                                     "--json"))
     assert "screw_angle" in second["omitted"]
     names = {path.stem for path in folder.iterdir() if path.suffix in (".png", ".svg", ".csv")}
@@ -139,7 +129,7 @@ def test_a_law_switch_mid_run_names_the_starting_law_and_fits_the_last(tmp_path)
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
                                [status(0.04 * k, k, v - 0.75, law) for k, (v, law) in enumerate(zip(z, laws))]),
     })
-    summary = json.loads(Path(assert_report(report_here(str(bag), "--json"))["summary"]).read_text())
+    summary = json.loads(Path(assert_report(pbvs_here("report", str(bag), "--json"))["summary"]).read_text())
     assert summary["law"] == "task_function"
     assert summary["parameters"]["laws_in_run"] == ["task_function", "screw"]
     assert summary["decay"]["window_iterations"][0] == 5
@@ -176,7 +166,7 @@ def test_an_attackers_strings_in_the_bag_are_text_on_the_page(tmp_path):
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
                                [status(0.04 * k, k, v - 0.75, law, output=output) for k, v in enumerate(z)]),
     })
-    printed = assert_report(report_here(str(bag), "--json"))
+    printed = assert_report(pbvs_here("report", str(bag), "--json"))
     page = Path(printed["html"]).read_text()
     parser = Tags()
     parser.feed(page)
@@ -199,7 +189,7 @@ def test_a_status_with_a_goal_or_gain_no_controller_takes_is_dropped(tmp_path):
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
                                bad + [status(0.04 * k, k, v - 0.75) for k, v in enumerate(z)]),
     })
-    summary = json.loads(Path(assert_report(report_here(str(bag), "--json"))["summary"]).read_text())
+    summary = json.loads(Path(assert_report(pbvs_here("report", str(bag), "--json"))["summary"]).read_text())
     assert summary["dropped_messages"] == {"/controller/status": 4}
     assert summary["final_translation_error_m"] == pytest.approx(z[-1] - 0.75, rel=1e-9)
 
@@ -211,7 +201,7 @@ def test_a_topic_of_another_type_or_without_messages_is_named_with_why(tmp_path)
 
     bag = write_bag(tmp_path / "odd", {"/target/pose": ("std_msgs/msg/String", [String(data="x")]),
                                        "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus", [])})
-    omitted = assert_report(report_here(str(bag), "--json"))["omitted"]
+    omitted = assert_report(pbvs_here("report", str(bag), "--json"))["omitted"]
     assert omitted["sensor_position"] == "/target/pose (the bag's is std_msgs/msg/String, a report reads geometry_msgs/msg/PoseStamped)"
     assert omitted["error_decay"] == "/controller/status (the bag has it, with no message)"
 
@@ -243,7 +233,7 @@ def test_a_bag_whose_metadata_is_not_yaml_is_one_line(tmp_path):
     """metadata.yaml of garbage: YAML's own error spans three lines; the command's is one, exit 2."""
     bag = converging_bag(tmp_path / "run")
     (bag / "metadata.yaml").write_text("{{{: [\n")
-    result = report_here(str(bag))
+    result = pbvs_here("report", str(bag))
     assert result.returncode == exit_status.USAGE and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and "not a rosbag2 metadata file" in result.stderr
 
@@ -257,5 +247,5 @@ def test_a_run_without_cmd_twist_has_no_decay_fit_with_the_reason(tmp_path):
         "/controller/status": ("diagnostic_msgs/msg/DiagnosticStatus",
                                [status(0.04 * k, k, v - 0.75, output="joint_velocity") for k, v in enumerate(z)]),
     })
-    summary = json.loads(Path(assert_report(report_here(str(bag), "--json"))["summary"]).read_text())
+    summary = json.loads(Path(assert_report(pbvs_here("report", str(bag), "--json"))["summary"]).read_text())
     assert summary["decay"] == {"omitted": "no /cmd_twist to leave the iterations at a speed limit out of the fit window"}

@@ -1,8 +1,6 @@
 """`pbvs study` through the command line: a graph study killed and resumed, a kinematic study
 against the closed loop called on its own, the spec's checks, and failed runs recorded."""
-import contextlib
 import csv
-import io
 import json
 import os
 import re
@@ -16,10 +14,10 @@ import numpy as np
 import pytest
 
 import browser
-from pbvs_ros import cli, scenario
+from pbvs_ros import scenario
 from pbvs_ros.control import laws, se3
 from pbvs_ros.control.closed_loop import run_loop
-from rosproc import wait_until
+from rosproc import pbvs_here, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_ITERATIONS = {"task_function_tx+15": 110, "screw_tx+15": 27}  # `make demo`'s, `pbvs launch --theta-x 15`'s
@@ -31,15 +29,6 @@ def study_argv(*args: str) -> list[str]:
 
 def pbvs_study(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(study_argv(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
-
-
-def study_here(*args: str) -> subprocess.CompletedProcess:
-    """`pbvs study ARGS` run in this process, as `pbvs_study` gives it: for the studies that start no
-    process (kinematic ones, refused specs), which need not pay a Python and ROS start-up each."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = cli.main(["study", *args])
-    return subprocess.CompletedProcess(["pbvs", "study", *args], code, out.getvalue(), err.getvalue())
 
 
 def write_spec(path: Path, text: str) -> Path:
@@ -161,7 +150,7 @@ runs:
   - {law: task_function, scenario: paper-sim, noise: 0.3, condition: noise}
   - {law: screw, scenario: paper-sim, noise: 0.3, seed: 3, condition: noise}
 """)
-    done = study_here(str(spec), "--kinematic", "-o", str(tmp_path / "sweep"), "--json")
+    done = pbvs_here("study", str(spec), "--kinematic", "-o", str(tmp_path / "sweep"), "--json")
     assert done.returncode == 0, done.stderr
     rows = csv_rows(Path(json.loads(done.stdout)["csv"]))
     assert len(rows) == 2 * 2 * 2 * 2 + 2
@@ -220,7 +209,7 @@ runs:
      % ((", ".join(str(v) for v in range(100)),) * 3), "the spec makes 2000000 runs, more than 10000"),
 ])
 def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, spec, message):
-    done = study_here(str(write_spec(tmp_path / "bad.yaml", spec)), "-o", str(tmp_path / "out"))
+    done = pbvs_here("study", str(write_spec(tmp_path / "bad.yaml", spec)), "-o", str(tmp_path / "out"))
     assert done.returncode == 2, done.stderr
     lines = error_lines(done.stderr)
     assert len(lines) == 1 and lines[0].startswith("pbvs study: ") and message in lines[0], done.stderr
@@ -228,12 +217,12 @@ def test_a_bad_spec_is_one_line_naming_the_key_and_exit_2(tmp_path, spec, messag
 
 
 def test_an_unknown_preset_and_a_changed_spec_are_usage_errors(tmp_path):
-    done = study_here("--preset", "nope")
+    done = pbvs_here("study", "--preset", "nope")
     assert done.returncode == 2 and error_lines(done.stderr) == ["pbvs study: unknown preset 'nope': choose one of paper, robustness"]
-    first = study_here(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")), "--kinematic",
+    first = pbvs_here("study", str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")), "--kinematic",
                        "-o", str(tmp_path / "out"), "--json")
     assert first.returncode == 0, first.stderr
-    changed = study_here(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [10]}\n")), "--kinematic",
+    changed = pbvs_here("study", str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [10]}\n")), "--kinematic",
                          "-o", str(tmp_path / "out"))
     assert changed.returncode == 2 and "holds another study" in error_lines(changed.stderr)[0] and "grid" in changed.stderr
 
@@ -289,7 +278,7 @@ def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_fr
     try:
         assert wait_until(lambda: attempts(study_dir), timeout=60)
         first.send_signal(signal.SIGSTOP)
-        second = study_here(str(long), "--kinematic", "-o", str(study_dir))
+        second = pbvs_here("study", str(long), "--kinematic", "-o", str(study_dir))
         assert second.returncode == 2, second.stderr
         assert error_lines(second.stderr) == [f"pbvs study: -o {study_dir}: another study (pid {first.pid}) is running into it"]
         assert attempts(study_dir) == {"screw_max_iterations=100000_noise=0.3_scenario=paper-sim_kinematic": 1}
@@ -297,7 +286,7 @@ def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_fr
         first.kill()
         first.wait()
     # the lock went with the killed study: the next one is told what DIR holds, not that it is in use
-    other = study_here(str(write_spec(tmp_path / "other.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+    other = pbvs_here("study", str(write_spec(tmp_path / "other.yaml", "grid: {law: [screw]}\n")), "--kinematic",
                        "-o", str(study_dir))
     assert other.returncode == 2 and "holds another study" in other.stderr, other.stderr
 
@@ -305,7 +294,7 @@ def test_a_second_study_into_a_directory_in_use_is_refused_and_a_killed_study_fr
 def test_a_studys_files_have_the_mode_of_any_file_the_user_writes(tmp_path):
     umask = os.umask(0o022)
     try:
-        done = study_here(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic",
+        done = pbvs_here("study", str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic",
                           "-o", str(tmp_path / "out"))
     finally:
         os.umask(umask)
@@ -333,7 +322,7 @@ def test_a_run_with_a_long_id_gets_a_folder_name_that_stays_the_same(tmp_path):
     (deep / "case.yaml").write_text((ROOT / "config" / "scenarios" / "paper-exp.yaml").read_text())
     spec = write_spec(tmp_path / "long.yaml", f"runs: [{{law: screw, scenario: {deep / 'case.yaml'}}}, {{law: screw}}]\n")
     for attempt in (1, 2):  # the second finds both results
-        done = study_here(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json")
+        done = pbvs_here("study", str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json")
         assert done.returncode == 0, done.stderr
     assert len(results(tmp_path / "out")) == 2 and set(attempts(tmp_path / "out").values()) == {1}
     assert all(len(name) <= 200 for name in results(tmp_path / "out"))
@@ -361,7 +350,7 @@ def test_a_replaced_spec_runs_again_the_runs_whose_settings_changed_under_the_sa
     out = tmp_path / "out"
     for lambda_ in (0.5, 0.8):
         spec = write_spec(tmp_path / "s.yaml", f"base: {{controller.screw.lambda: {lambda_}}}\ngrid: {{law: [screw], theta_x: [15]}}\n")
-        done = study_here(str(spec), "--kinematic", "--replace-spec", "-o", str(out), "--json")
+        done = pbvs_here("study", str(spec), "--kinematic", "--replace-spec", "-o", str(out), "--json")
         assert done.returncode == 0, done.stderr
     assert attempts(out) == {"screw_tx+15_kinematic": 2}
     (row,) = csv_rows(Path(json.loads(done.stdout)["csv"]))
@@ -373,16 +362,16 @@ def test_a_replaced_spec_runs_again_the_runs_whose_settings_changed_under_the_sa
 def test_retry_failed_runs_again_the_failed_runs_only(tmp_path):
     spec = write_spec(tmp_path / "s.yaml", "grid: {law: [task_function, screw], theta_x: [15]}\n")
     out = tmp_path / "out"
-    assert study_here(str(spec), "--kinematic", "-o", str(out)).returncode == 0
+    assert pbvs_here("study", str(spec), "--kinematic", "-o", str(out)).returncode == 0
     # a kinematic run cannot fail: its result is made a failed one's, as a graph run's would be
     path = out / "runs" / "screw_tx+15_kinematic" / "result.json"
     failed = json.loads(path.read_text())
     failed["outcome"].update(status="failed", exit_status=1, converged=None, iterations=None)
     path.write_text(json.dumps(failed))
-    resumed = study_here(str(spec), "--kinematic", "-o", str(out), "--json")
+    resumed = pbvs_here("study", str(spec), "--kinematic", "-o", str(out), "--json")
     assert resumed.returncode == 1 and json.loads(resumed.stdout)["failed"] == 1, resumed.stderr
     assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 1}  # a failed run is a result
-    retried = study_here(str(spec), "--kinematic", "-o", str(out), "--json", "--retry-failed")
+    retried = pbvs_here("study", str(spec), "--kinematic", "-o", str(out), "--json", "--retry-failed")
     assert retried.returncode == 0 and json.loads(retried.stdout)["failed"] == 0, retried.stderr
     assert attempts(out) == {"task_function_tx+15_kinematic": 1, "screw_tx+15_kinematic": 2}
     assert results(out)["screw_tx+15_kinematic"]["outcome"]["status"] == "converged"
@@ -391,7 +380,7 @@ def test_retry_failed_runs_again_the_failed_runs_only(tmp_path):
 def test_the_csv_quotes_a_condition_with_a_comma_and_has_every_column_in_every_row(tmp_path):
     spec = write_spec(tmp_path / "s.yaml", "grid: {law: [screw], theta_x: [15]}\n"
                                            "conditions: {'x,y': {}, 'd=1,2%': {sim.command_delay_frames: 1}}\n")
-    done = study_here(str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json")
+    done = pbvs_here("study", str(spec), "--kinematic", "-o", str(tmp_path / "out"), "--json")
     assert done.returncode == 0, done.stderr
     with open(json.loads(done.stdout)["csv"], newline="") as stream:
         table = list(csv.reader(stream))
@@ -416,7 +405,7 @@ def test_a_directory_that_holds_other_files_and_no_study_is_refused_untouched(tm
     site = tmp_path / "site"
     site.mkdir()
     (site / "index.html").write_text("<p>the user's own page</p>")
-    done = study_here(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic", "-o", str(site))
+    done = pbvs_here("study", str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n")), "--kinematic", "-o", str(site))
     assert done.returncode == 2 and error_lines(done.stderr) == [
         f"pbvs study: -o {site}: it holds files (index.html, ...) and no study (study.yaml): give a new or empty DIR"], done.stderr
     assert [p.name for p in site.iterdir()] == ["index.html"] and (site / "index.html").read_text() == "<p>the user's own page</p>"
@@ -425,21 +414,21 @@ def test_a_directory_that_holds_other_files_and_no_study_is_refused_untouched(tm
 @pytest.mark.parametrize("damage", [b"[", b"[1]\n", b"\xff\n"])
 def test_a_damaged_study_yaml_is_a_usage_error_and_replace_spec_mends_it(tmp_path, damage):
     spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
-    assert study_here(str(spec), "--kinematic", "-o", str(out)).returncode == 0
+    assert pbvs_here("study", str(spec), "--kinematic", "-o", str(out)).returncode == 0
     (out / "study.yaml").write_bytes(damage)
-    done = study_here(str(spec), "--kinematic", "-o", str(out))
+    done = pbvs_here("study", str(spec), "--kinematic", "-o", str(out))
     assert done.returncode == 2 and error_lines(done.stderr) == [
         f"pbvs study: -o {out}: its study.yaml is not a study's spec: give another -o DIR, or --replace-spec to run this one into it"]
-    mended = study_here(str(spec), "--kinematic", "--replace-spec", "-o", str(out))
+    mended = pbvs_here("study", str(spec), "--kinematic", "--replace-spec", "-o", str(out))
     assert mended.returncode == 0 and attempts(out) == {"screw_kinematic": 1}, mended.stderr  # its result kept
 
 
 @pytest.mark.parametrize("damage", ["[1]", "{}", '{"parameters": {}, "outcome": 1}'])
 def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, damage):
     spec, out = write_spec(tmp_path / "a.yaml", "grid: {law: [screw]}\n"), tmp_path / "out"
-    assert study_here(str(spec), "--kinematic", "-o", str(out)).returncode == 0
+    assert pbvs_here("study", str(spec), "--kinematic", "-o", str(out)).returncode == 0
     (out / "runs" / "screw_kinematic" / "result.json").write_text(damage)
-    done = study_here(str(spec), "--kinematic", "-o", str(out), "--json")
+    done = pbvs_here("study", str(spec), "--kinematic", "-o", str(out), "--json")
     assert done.returncode == 0 and json.loads(done.stdout)["converged"] == 1, done.stderr
     assert attempts(out) == {"screw_kinematic": 2}
 
