@@ -1,5 +1,6 @@
 """`pbvs study` through the command line: a graph study killed and resumed, a kinematic study
 against the closed loop called on its own, the spec's checks, and failed runs recorded."""
+import contextlib
 import csv
 import json
 import os
@@ -29,6 +30,30 @@ def study_argv(*args: str) -> list[str]:
 
 def pbvs_study(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     return subprocess.run(study_argv(*args), cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@contextlib.contextmanager
+def domains_held(but: int | None = None):
+    """Every usable ROS_DOMAIN_ID's study lock held by this process (but `but`), as other studies would hold them."""
+    import fcntl
+
+    from pbvs_ros.study.runner import domain_locks, usable_domains
+
+    held = []
+    try:
+        for domain in usable_domains():
+            if domain == but:
+                continue
+            fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held.append(fd)
+            except BlockingIOError:  # held by a study going on meanwhile
+                os.close(fd)
+        yield
+    finally:
+        for fd in held:
+            os.close(fd)
 
 
 def write_spec(path: Path, text: str) -> Path:
@@ -437,27 +462,13 @@ def test_a_damaged_result_json_is_no_result_and_its_run_is_run_again(tmp_path, d
 @pytest.mark.slow  # two graph runs for a rare case (make test-all runs it)
 def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
     # other studies (here: this test) hold every usable ROS_DOMAIN_ID but one: -j 2 runs one at a time
-    import fcntl
-
-    from pbvs_ros.study.runner import domain_locks, free_domain, usable_domains
+    from pbvs_ros.study.runner import free_domain
 
     free, lock = free_domain(set(), 0)
     os.close(lock)
-    held = []
-    try:
-        for domain in usable_domains():
-            if domain != free:
-                fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    held.append(fd)
-                except BlockingIOError:  # held by a study going on meanwhile
-                    os.close(fd)
+    with domains_held(but=free):
         spec = write_spec(tmp_path / "two.yaml", "base: {max_iterations: 3}\ngrid: {law: [task_function, screw], theta_x: [15]}\n")
         done = pbvs_study(str(spec), "-j", "2", "--no-reports", "-o", str(tmp_path / "two"), "--json")
-    finally:
-        for fd in held:
-            os.close(fd)
     assert done.returncode == 0, done.stderr
     found = results(tmp_path / "two")
     assert {run_id: result["outcome"]["ros_domain_id"] for run_id, result in found.items()} == {
@@ -466,24 +477,9 @@ def test_runs_wait_for_a_domain_when_every_other_one_is_held(tmp_path):
 
 
 def test_a_graph_study_with_every_domain_held_is_one_line_and_exit_1(tmp_path):
-    import fcntl
-
-    from pbvs_ros.study.runner import domain_locks, usable_domains
-
-    held = []
-    try:
-        for domain in usable_domains():
-            fd = os.open(domain_locks() / f"{domain}.lock", os.O_RDWR | os.O_CREAT, 0o600)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                held.append(fd)
-            except BlockingIOError:  # held by a study going on meanwhile
-                os.close(fd)
+    with domains_held():
         done = pbvs_study(str(write_spec(tmp_path / "a.yaml", "grid: {law: [screw], theta_x: [15]}\n")),
                           "-o", str(tmp_path / "out"), "--json", timeout=120)
-    finally:
-        for fd in held:
-            os.close(fd)
     assert done.returncode == 1 and error_lines(done.stderr) == [
         "pbvs study: no ROS_DOMAIN_ID is free: every usable one is held by another study's runs"], done.stderr
     assert results(tmp_path / "out") == {} and attempts(tmp_path / "out") == {}  # the run was not begun

@@ -55,6 +55,7 @@ non_negative_int = int_at_least(0)  # a seed, a number of subscribers
 # what decides a run's outcome (pbvs_ros.run.Progress): `pbvs launch` stops on them, `pbvs report`
 # takes the same, so that a run's report repeats its summary
 MAX_ITERATIONS, TRANSLATION_TOLERANCE_M, ROTATION_TOLERANCE_DEG = 200, 1e-3, 0.2
+TIMEOUT_S = 300.0  # [s, wall] of a `pbvs launch` run
 
 
 def add_outcome_arguments(parser: argparse.ArgumentParser, limit_help: str) -> None:

@@ -19,7 +19,7 @@ import numpy as np
 from pbvs_ros import exit_status, graph, names
 
 from pbvs_ros.commands import UsageError
-from pbvs_ros.commands._arguments import add_outcome_arguments, finite_float, positive_float
+from pbvs_ros.commands._arguments import TIMEOUT_S, add_outcome_arguments, finite_float, positive_float
 from pbvs_ros.commands._report import print_summary
 from pbvs_ros.control import laws
 from pbvs_ros.run import GraphRun, Progress
@@ -49,7 +49,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", metavar="DIR",
                         help="record the run (into DIR/bag, zstd, unless --record) and write its pbvs report into DIR at the end")
     add_outcome_arguments(parser, "stop after this many frames")
-    parser.add_argument("--timeout", type=positive_float, default=300.0, help="wall-time limit [s]")
+    parser.add_argument("--timeout", type=positive_float, default=TIMEOUT_S, help="wall-time limit [s]")
     parser.add_argument("--log-dir", help="write each node's output to LOG_DIR/NODE.log (default: a temporary folder)")
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end")
     parser.add_argument("-p", dest="overrides", action="append", default=[], metavar="NODE.PARAM:=VALUE", help="set a node parameter")

@@ -32,13 +32,14 @@ import numpy as np
 import yaml
 
 from pbvs_ros import graph, scenario as scenarios
+from pbvs_ros.commands._arguments import MAX_ITERATIONS, TIMEOUT_S
 from pbvs_ros.control import laws
 from pbvs_ros.control.delay import check_delay_frames
 from pbvs_ros.control.rate_limit import AccelerationLimits
 
 TOP_KEYS = ("name", "description", "base", "grid", "conditions", "runs")
-GRAPH_MAX_ITERATIONS = 200  # `pbvs launch --max-iterations`' default
-GRAPH_TIMEOUT = 300.0  # [s] `pbvs launch --timeout`'s default
+GRAPH_MAX_ITERATIONS = MAX_ITERATIONS  # `pbvs launch --max-iterations`' default
+GRAPH_TIMEOUT = TIMEOUT_S  # [s] `pbvs launch --timeout`'s default
 # [s, wall] a graph run's sim waits this long for each frame's command (sim.lockstep_timeout, 1 s in
 # `pbvs launch`) unless the spec says: N graphs at once on a loaded machine answered frame 0 in
 # more than 1 s, the sim went on without it, and the run took 2 iterations more
