@@ -97,6 +97,10 @@
 /**/controller:
   ros__parameters:
     task_function.gain: 1.5       # task-function gain lambda [1/s]: e decays as exp(-lambda t); range [1e-06, 100]
+    task_function.gain_schedule: constant # constant: task_function.gain throughout (the paper's); adaptive: ViSP's adaptive gain lambda(|e|_inf) = a exp(-b |e|_inf) + c from task_function.adaptive.* (one of: constant, adaptive)
+    task_function.adaptive.gain_at_zero: 15.0 # adaptive: lambda(0), the gain at zero error [1/s]; at least gain_at_infinity; range [1e-06, 100]
+    task_function.adaptive.gain_at_infinity: 1.5 # adaptive: lambda(inf), the gain's limit for a large error [1/s]; at most gain_at_zero; range [1e-06, 100]
+    task_function.adaptive.slope_at_zero: 30.0 # adaptive: -lambda'(0), the gain's decrease per unit of |e|_inf at zero error [1/s per m or rad] (ViSP's slope_at_zero); range [0, 10000]
     task_function.interaction: desired # signal the interaction matrix L is taken at (one of: desired, current)
     task_function.interaction_model: paper # paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian (one of: paper, exact)
     screw.lambda: 0.5             # fraction of the screw motion commanded per sample [-] (eq. 24: 0 stands still, 2 oscillates; ]0, 1[ decreases monotonically) (within ]0, 2[: 0 and 2 refused)

@@ -169,6 +169,8 @@ def test_a_params_file_section_applies_under_a_namespace_as_keyed(key, namespace
 COMPANIONS = {
     ("controller", "lower_singularity_threshold"): ("hard_stop_singularity_threshold", "high"),
     ("controller", "hard_stop_singularity_threshold"): ("lower_singularity_threshold", "low"),
+    ("controller", "task_function.adaptive.gain_at_zero"): ("task_function.adaptive.gain_at_infinity", "low"),
+    ("controller", "task_function.adaptive.gain_at_infinity"): ("task_function.adaptive.gain_at_zero", "high"),
     ("led_detector", "min_area"): ("max_area", "high"),
     ("led_detector", "max_area"): ("min_area", "low"),
     ("sim", "rate_hz"): ("physics_substeps", "high"),

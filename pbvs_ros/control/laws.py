@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pbvs_ros.control import se3
+from pbvs_ros.control.gain_schedule import SCHEDULES, AdaptiveGain, scheduled_gain
 from pbvs_ros.control.screw import screw_power
 
 LAWS = ("task_function", "screw")
@@ -140,6 +141,8 @@ class LawConfig:
 
     law: str = "task_function"
     gain: float = 1.5
+    gain_schedule: str = "constant"  # constant: `gain`; adaptive: `adaptive`(|e|_inf) (gain_schedule.py)
+    adaptive: AdaptiveGain = AdaptiveGain()
     interaction: str = "desired"
     interaction_model: str = "paper"
     screw_lambda: float = 0.5
@@ -151,6 +154,9 @@ class LawConfig:
             raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
         if not (np.isfinite(self.gain) and self.gain > 0.0):
             raise ValueError(f"task_function.gain must be a positive number [1/s], got {self.gain}")
+        if self.gain_schedule not in SCHEDULES:
+            raise ValueError(f"task_function.gain_schedule must be one of {SCHEDULES}, got {self.gain_schedule!r}")
+        self.adaptive.validate()
         if self.interaction not in INTERACTION_AT:
             raise ValueError(f"task_function.interaction must be one of {INTERACTION_AT}, got {self.interaction!r}")
         if self.interaction_model not in INTERACTION_MODELS:
@@ -162,22 +168,26 @@ class LawConfig:
             if not (np.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be positive, got {value}")
 
+    @property
+    def largest_gain(self) -> float:
+        """The task function's largest gain [1/s]: `gain`, or the adaptive gain at zero error."""
+        return self.gain if self.gain_schedule == "constant" else self.adaptive.gain_at_zero
+
 
 def camera_twist(c_M_o: np.ndarray, cd_M_o: np.ndarray, config: LawConfig, dt: float,
                  S_desired: np.ndarray | None = None, c_T_ff: np.ndarray | None = None) -> np.ndarray:
     """The saturated camera twist (6,) that the configured law commands for the pose c_M_o.
 
+    The task function's gain is `config.gain`, or with gain_schedule adaptive lambda(|e|_inf)
+    (pbvs_ros.control.gain_schedule).
     `S_desired`: signal_from_pose(cd_M_o), for a caller that keeps it while the goal stays.
     `c_T_ff`: a feed-forward twist (feedforward_twist) added to the law's before saturation.
     """
     if config.law == "task_function":
-        c_T = task_function_twist(
-            se3.signal_from_pose(c_M_o),
-            se3.signal_from_pose(cd_M_o) if S_desired is None else S_desired,
-            config.gain,
-            config.interaction,
-            config.interaction_model,
-        )
+        S = se3.signal_from_pose(c_M_o)
+        S_desired = se3.signal_from_pose(cd_M_o) if S_desired is None else S_desired
+        gain = scheduled_gain(config.gain_schedule, config.gain, config.adaptive, task_error(S, S_desired))
+        c_T = task_function_twist(S, S_desired, gain, config.interaction, config.interaction_model)
     elif config.law == "screw":
         c_T = screw_twist(c_M_o, cd_M_o, config.screw_lambda, dt)
     else:

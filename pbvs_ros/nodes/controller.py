@@ -30,7 +30,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from pbvs_ros import names
-from pbvs_ros.control import laws, pose_filter, se3
+from pbvs_ros.control import gain_schedule, laws, pose_filter, se3
 from pbvs_ros.control.delay import stability_bound
 from pbvs_ros.control.freshness import Freshness
 from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
@@ -58,6 +58,14 @@ COMMAND_HISTORY = 1000
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
     Param("task_function.gain", 1.5, "task-function gain lambda [1/s]: e decays as exp(-lambda t)", 1e-6, 100.0),
+    Param("task_function.gain_schedule", "constant", "constant: task_function.gain throughout (the paper's); adaptive: "
+          "ViSP's adaptive gain lambda(|e|_inf) = a exp(-b |e|_inf) + c from task_function.adaptive.*", choices=gain_schedule.SCHEDULES),
+    Param("task_function.adaptive.gain_at_zero", gain_schedule.DEFAULT_GAIN_AT_ZERO, "adaptive: lambda(0), the gain at zero "
+          "error [1/s]; at least gain_at_infinity", 1e-6, 100.0),
+    Param("task_function.adaptive.gain_at_infinity", gain_schedule.DEFAULT_GAIN_AT_INFINITY, "adaptive: lambda(inf), the "
+          "gain's limit for a large error [1/s]; at most gain_at_zero", 1e-6, 100.0),
+    Param("task_function.adaptive.slope_at_zero", gain_schedule.DEFAULT_SLOPE_AT_ZERO, "adaptive: -lambda'(0), the gain's "
+          "decrease per unit of |e|_inf at zero error [1/s per m or rad] (ViSP's slope_at_zero)", 0.0, 1e4),
     Param("task_function.interaction", "desired", "signal the interaction matrix L is taken at", choices=laws.INTERACTION_AT),
     Param("task_function.interaction_model", "paper", "paper: eq. 12-13 (orientation block -I); exact: with the SO(3) Jacobian", choices=laws.INTERACTION_MODELS),
     # open ends: eq. 24 converges for lambda in ]0, 2[ only (the paper's condition), laws.check_screw_lambda refuses 0 and 2
@@ -156,6 +164,12 @@ class Controller(GuardedNode):
         config = laws.LawConfig(
             law=values["law"],
             gain=float(values["task_function.gain"]),
+            gain_schedule=values["task_function.gain_schedule"],
+            adaptive=gain_schedule.AdaptiveGain(
+                float(values["task_function.adaptive.gain_at_zero"]),
+                float(values["task_function.adaptive.gain_at_infinity"]),
+                float(values["task_function.adaptive.slope_at_zero"]),
+            ),
             interaction=values["task_function.interaction"],
             interaction_model=values["task_function.interaction_model"],
             screw_lambda=float(values["screw.lambda"]),
@@ -238,8 +252,9 @@ class Controller(GuardedNode):
             source = f"screw.lambda = {lam:g}"
         else:
             dt = float(self.values["sample_period"])
-            lam = self.config.gain * dt
-            source = f"task_function.gain * sample_period = {self.config.gain:g} * {dt:g} = {lam:g}"
+            lam = self.config.largest_gain * dt
+            gain = "task_function.gain" if self.config.gain_schedule == "constant" else "task_function.adaptive.gain_at_zero"
+            source = f"{gain} * sample_period = {self.config.largest_gain:g} * {dt:g} = {lam:g}"
         beyond = lam >= self.delay_bound
         if beyond and self._delay_warned != (self.config.law, lam, delay):
             self.get_logger().warning(
