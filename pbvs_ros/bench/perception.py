@@ -2,12 +2,23 @@
 
 All figures are medians of single calls timed with perf_counter, measured in the same run on the
 same inputs, interleaved so that machine load affects every method alike:
-- detection: `leds.detect_image` on 640x480 mono8 frames of the default target, anti-aliased
-  discs of the LEDs' projected radii at random poses (0.5-2 m), with sensor noise;
+- detection: `leds.detect_image` on mono8 frames of the default target, anti-aliased discs of the
+  LEDs' projected radii at random poses (0.5-2 m), with sensor noise, at 640x480 (`detect_ms_median`,
+  also `detect_ms_median_640x480`), 1280x960 and 1920x1080 (`detect_ms_median_WxH`). The
+  intrinsics scale with the image width (f = 800 px x W / 640, principal point at the centre), so
+  the LEDs are as large, in pixels per unit of width, as the simulator draws them at that
+  resolution; the same poses (visible in the narrowest field, 1920x1080's) at every size.
+  `detect_ms_per_megapixel` is the slope of the least-squares line through the three
+  (megapixels, median ms) points: the cost that grows with the image, without the fixed part;
 - pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
   cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`); POSIT's time split
   into its parts (numpy set-up per image incl. validation, the float iteration, pose + reprojection RMS), to show
   where the time goes on four points (per-call overhead, not arithmetic);
+- pose against the model's size: POSIT (`Posit.estimate`, as the pose estimator calls it,
+  validation and reprojection RMS included) and the bare SQPnP call on random non-coplanar
+  models of N = 4, 8, 16, 32 points (uniform in a 0.1 m cube) at random visible poses,
+  noise-free: `posit_us_median_N`, `sqpnp_us_median_N`, their ratio `posit_over_sqpnp_N` and the
+  worst ratio `posit_over_sqpnp_max`;
 - labelling: one tracked frame, and one acquisition (24 assignments fitted) from the size cue.
 """
 from __future__ import annotations
@@ -62,6 +73,30 @@ def led_frame(c_M_o: np.ndarray, model: TargetModel, camera: CameraIntrinsics, r
     return np.clip(frame + noise, 0, 255).astype(np.uint8)
 
 
+DETECT_SIZES = ((640, 480), (1280, 960), (1920, 1080))
+MODEL_SIZES = (4, 8, 16, 32)
+
+
+def scaled_camera(width: int, height: int) -> CameraIntrinsics:
+    """The default camera's intrinsics for a (width, height) image: f x width / 640, centred."""
+    f = CameraIntrinsics().fx * width / 640.0
+    return CameraIntrinsics(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
+
+
+def random_model(rng: np.random.Generator, points: int) -> np.ndarray:
+    """(points, 3) [m] uniform in a 0.1 m cube, well away from coplanar (POSIT needs a 3D model)."""
+    while True:
+        model = rng.uniform(-0.05, 0.05, (points, 3))
+        singular = np.linalg.svd(model - model.mean(axis=0), compute_uv=False)
+        if singular[-1] > 0.2 * singular[0]:
+            return model
+
+
+def least_squares_slope(x: list[float], y: list[float]) -> float:
+    """Slope of the least-squares line y = a + b x."""
+    return float(np.polyfit(x, y, 1)[0])
+
+
 def time_call(call: Callable[[], object], repeats: int) -> list[float]:
     """Durations [s] of `repeats` calls."""
     durations = []
@@ -79,16 +114,35 @@ def run(args: argparse.Namespace) -> dict:
     estimator = PoseEstimator(model.points)
     posit = estimator.posit
     poses = [random_visible_pose(rng, model, camera) for _ in range(args.poses)]
+    K = camera.K
 
-    detect_s = []
-    for c_M_o in poses[: max(args.poses // 4, 1)]:
-        frame = led_frame(c_M_o, model, camera, rng)
-        detect_s += time_call(lambda: detect_image(frame, "mono8"), max(args.repeats // 4, 1))
+    cameras = {size: scaled_camera(*size) for size in DETECT_SIZES}
+    narrowest = cameras[DETECT_SIZES[-1]]
+    detect_s: dict[tuple[int, int], list[float]] = {size: [] for size in DETECT_SIZES}
+    for _ in range(max(args.poses // 4, 1)):
+        c_M_o = random_visible_pose(rng, model, narrowest)
+        for size, sized in cameras.items():  # interleaved: load hits every size alike
+            frame = led_frame(c_M_o, model, sized, rng)
+            detect_s[size] += time_call(lambda: detect_image(frame, "mono8"), max(args.repeats // 4, 1))
+    detect_ms = {size: 1e3 * float(np.median(values)) for size, values in detect_s.items()}
+    megapixels = [w * h / 1e6 for w, h in DETECT_SIZES]
+
+    by_points: dict[str, list[float]] = {f"{method}_{n}": [] for n in MODEL_SIZES for method in ("posit", "sqpnp")}
+    for _ in range(max(args.poses // 4, 1)):
+        for n in MODEL_SIZES:
+            points = random_model(rng, n)
+            shaped = TargetModel(points, np.full(n, 0.004))
+            n_posit = PoseEstimator(points).posit
+            n_uv, _ = reprojection(random_visible_pose(rng, shaped, camera), points, camera)
+            by_points[f"posit_{n}"] += time_call(lambda: n_posit.estimate(n_uv, camera), args.repeats)
+            by_points[f"sqpnp_{n}"] += time_call(
+                lambda: cv2.solvePnP(points, n_uv, K, None, flags=cv2.SOLVEPNP_SQPNP), args.repeats)
+    n_us = {key: 1e6 * float(np.median(values)) for key, values in by_points.items()}
+    ratios = {n: n_us[f"posit_{n}"] / n_us[f"sqpnp_{n}"] for n in MODEL_SIZES}
 
     times: dict[str, list[float]] = {k: [] for k in ("posit", "posit_lm", "sqpnp", "setup", "iterate", "finish")}
     iterations = []
     sqpnp_failures = 0
-    K = camera.K
     for c_M_o in poses:
         uv, _ = reprojection(c_M_o, model.points, camera)
         times["posit"] += time_call(lambda: posit.estimate(uv, camera), args.repeats)
@@ -133,7 +187,9 @@ def run(args: argparse.Namespace) -> dict:
 
     us = {key: 1e6 * float(np.median(values)) for key, values in times.items()}
     return {
-        "detect_ms_median": 1e3 * float(np.median(detect_s)),
+        "detect_ms_median": detect_ms[DETECT_SIZES[0]],
+        **{f"detect_ms_median_{w}x{h}": detect_ms[(w, h)] for w, h in DETECT_SIZES},
+        "detect_ms_per_megapixel": least_squares_slope(megapixels, [detect_ms[size] for size in DETECT_SIZES]),
         "posit_us_median": us["posit"],
         "posit_iterations_median": float(np.median(iterations)),
         "posit_setup_us_median": us["setup"],
@@ -146,6 +202,10 @@ def run(args: argparse.Namespace) -> dict:
         "label_acquire_ms_median": 1e3 * float(np.median(acquire_s)),
         "label_acquire_5_blobs_ms_median": 1e3 * float(np.median(acquire_more_s[5])),
         "label_acquire_6_blobs_ms_median": 1e3 * float(np.median(acquire_more_s[6])),
+        **{f"posit_us_median_{n}": n_us[f"posit_{n}"] for n in MODEL_SIZES},
+        **{f"sqpnp_us_median_{n}": n_us[f"sqpnp_{n}"] for n in MODEL_SIZES},
+        **{f"posit_over_sqpnp_{n}": ratios[n] for n in MODEL_SIZES},
+        "posit_over_sqpnp_max": max(ratios.values()),
         "sqpnp_failures": sqpnp_failures,
         "poses": args.poses,
     }

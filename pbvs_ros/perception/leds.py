@@ -7,9 +7,15 @@ The paper's low-level processing is "a simple barycenter computation for each of
 2. `threshold_level`: fixed, or automatic = background + `auto_fraction` (peak - background),
    background being the frame mean (LEDs cover a tiny fraction of it). A frame whose peak stands
    less than `min_contrast` above its mean (all black, all white, flat) has no LEDs.
-3. `cv2.findContours` on the thresholded image finds the blobs (about 40 us at 640x480, ten times
-   faster than connected-component labelling of the whole frame); area limits drop salt noise and
-   large bright regions; at most `max_blobs` are kept, the largest first.
+3. `candidate_regions`: the frame is cut into boxes that hold every pixel above the threshold,
+   each with none above it on its outside rim (recursive cuts along rows and columns whose maximum
+   is at or below the threshold: a blob never crosses such a row or column, so each blob lies
+   whole in one box). Only the boxes are thresholded and traced, so the cost of a frame beyond
+   its mean and row maxima does not grow with its pixel count; a single bright pixel still makes
+   a box, so nothing a full-frame pass finds is missed, and the blobs are the same.
+   `cv2.findContours` in each box finds the blobs (ten times faster than connected-component
+   labelling); area limits drop salt noise and large bright regions; at most `max_blobs` are
+   kept, the largest first.
 4. `barycenter`: in a window around each blob, the weights are the intensity above the background,
    over the blob and a `margin`-pixel ring around it (the dim anti-aliased rim carries sub-pixel
    information that the threshold alone would cut), excluding other blobs' pixels.
@@ -98,10 +104,14 @@ def gray_image(image: np.ndarray, encoding: str) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY if encoding == "rgb8" else cv2.COLOR_BGR2GRAY)
 
 
-def threshold_level(gray: np.ndarray, config: DetectorConfig) -> tuple[int | None, float]:
-    """(threshold grey level or None if the frame has no contrast, background level)."""
+def threshold_level(gray: np.ndarray, config: DetectorConfig, peak: float | None = None) -> tuple[int | None, float]:
+    """(threshold grey level or None if the frame has no contrast, background level).
+
+    `peak`: the frame's maximum if the caller has it already (else it is computed here).
+    """
     background = float(cv2.mean(gray)[0])
-    peak = float(cv2.minMaxLoc(gray)[1])
+    if peak is None:
+        peak = float(cv2.minMaxLoc(gray)[1])
     if peak - background < config.min_contrast:
         return None, background
     if config.threshold > 0:
@@ -109,13 +119,90 @@ def threshold_level(gray: np.ndarray, config: DetectorConfig) -> tuple[int | Non
     return int(background + config.auto_fraction * (peak - background)), background
 
 
-def blob_contours(binary: np.ndarray, config: DetectorConfig) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
-    """Outer contours of the thresholded blobs with their bounding boxes (x, y, w, h).
+# A box of at most PIXELS_PER_RUN pixels is traced as it is, and a cut into more runs than a box's
+# pixels / PIXELS_PER_RUN (salt noise, a textured scene) keeps the box whole: each cut or run costs
+# about 10 us of Python and numpy calls, about what thresholding and tracing 16k pixels costs.
+PIXELS_PER_RUN = 16384
+
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1: columns [x0, x1), rows [y0, y1)
+
+
+def _runs(above: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of each run of True in a 1-D bool array."""
+    edges = (np.flatnonzero(above[1:] != above[:-1]) + 1).tolist()
+    if above[0]:
+        edges.insert(0, 0)
+    if above[-1]:
+        edges.append(len(above))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def candidate_regions(gray: np.ndarray, level: int, config: DetectorConfig,
+                      row_peaks: np.ndarray | None = None) -> list[Box]:
+    """Boxes holding every pixel of `gray` above `level`, none above it just outside any box.
+
+    Cuts alternate between rows and columns: a box's rows (columns) whose maximum is at most
+    `level` split it into runs, each of which is cut along the other axis in turn, until a box is
+    one run both ways. Every pixel 8-connected to a box's pixel above `level` is then in the box,
+    so each blob (an 8-connected set of such pixels, as findContours traces them) lies whole in
+    one box. Boxes smaller than `min_area` pixels are dropped (no blob in them can be kept);
+    boxes of at most PIXELS_PER_RUN pixels are not cut further, and a cut into more runs than
+    the box's pixels / PIXELS_PER_RUN keeps the box whole. `row_peaks`: gray.max(axis=1)
+    if the caller has it.
+    """
+    boxes: list[Box] = []
+    height, width = gray.shape
+    if row_peaks is None:
+        row_peaks = gray.max(axis=1)
+    # (box, axis of its next cut (0: rows, 1: columns), the box's maxima along that axis or None,
+    # True when the previous cut along the other axis left it whole)
+    stack: list[tuple[Box, int, np.ndarray | None, bool]] = [((0, 0, width, height), 0, row_peaks, False)]
+    while stack:
+        box, axis, peaks, settled = stack.pop()
+        x0, y0, x1, y1 = box
+        if peaks is None:
+            peaks = gray[y0:y1, x0:x1].max(axis=1 - axis)
+        runs = _runs(peaks > level)
+        extent = len(peaks)
+        if len(runs) == 1 and runs[0] == (0, extent):
+            if settled:
+                boxes.append(box)
+            else:
+                stack.append((box, 1 - axis, None, True))
+            continue
+        if len(runs) > (x1 - x0) * (y1 - y0) // PIXELS_PER_RUN:
+            boxes.append(box)
+            continue
+        for start, stop in runs:
+            part = (x0, y0 + start, x1, y0 + stop) if axis == 0 else (x0 + start, y0, x0 + stop, y1)
+            pixels = (part[2] - part[0]) * (part[3] - part[1])
+            if pixels > PIXELS_PER_RUN:
+                stack.append((part, 1 - axis, None, False))
+            elif pixels >= config.min_area:
+                boxes.append(part)
+    return boxes
+
+
+def region_contours(gray: np.ndarray, level: int, box: Box) -> tuple[np.ndarray, ...]:
+    """Outer contours (image coordinates) of the blobs of `gray` above `level` in `box`.
+
+    The box is traced with a one-pixel rim (below the threshold by construction, or the image's
+    own border), so each contour is the one a trace of the whole thresholded frame finds.
+    """
+    height, width = gray.shape
+    x0, y0, x1, y1 = box
+    x0, y0, x1, y1 = max(x0 - 1, 0), max(y0 - 1, 0), min(x1 + 1, width), min(y1 + 1, height)
+    _, binary = cv2.threshold(gray[y0:y1, x0:x1], level, 255, cv2.THRESH_BINARY)
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
+    return contours
+
+
+def blob_contours(contours, config: DetectorConfig) -> list[tuple[np.ndarray, tuple[int, int, int, int]]]:
+    """The contours worth measuring with their bounding boxes (x, y, w, h).
 
     A first cheap cut on the bounding box (w h >= min_area, the area cannot exceed it) keeps salt
     noise from costing a pixel count each.
     """
-    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     kept = []
     for contour in contours:
         box = cv2.boundingRect(contour)
@@ -150,32 +237,31 @@ def _square_kernel(margin: int) -> np.ndarray:
     return np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)
 
 
-def measure_blob(gray: np.ndarray, binary: np.ndarray, contour: np.ndarray, box: tuple[int, int, int, int],
+def measure_blob(gray: np.ndarray, level: int, contour: np.ndarray, box: tuple[int, int, int, int],
                  background: float, config: DetectorConfig) -> Blob | None:
-    """The Blob of one contour, or None if its area is outside the limits."""
+    """The Blob of one contour (of the pixels of `gray` above `level`), or None if its area is outside the limits."""
     height, width = gray.shape
     x, y, w, h = box
     m = config.margin
     x0, y0, x1, y1 = max(x - m, 0), max(y - m, 0), min(x + w + m, width), min(y + h + m, height)
     own = np.zeros((y1 - y0, x1 - x0), np.uint8)
     cv2.drawContours(own, [contour], 0, 1, thickness=cv2.FILLED, offset=(-x0, -y0))
-    in_blobs = binary[y0:y1, x0:x1] > 0
+    window = gray[y0:y1, x0:x1]
+    in_blobs = window > level  # the thresholded image, here only
     own &= in_blobs  # a filled contour also fills the blob's holes
-    pixels = int(np.count_nonzero(own))
+    pixels = cv2.countNonZero(own)
     if not config.min_area <= pixels <= config.max_area:
         return None
-    window = gray[y0:y1, x0:x1]
     ring = cv2.dilate(own, _square_kernel(m)) if m else own
-    is_own = own > 0
-    others = in_blobs & ~is_own
-    weights = np.where((ring > 0) & ~others, np.maximum(window - np.float32(background), 0.0), 0.0)  # float32
-    if not weights.sum() > 0.0:
+    # weighted: the ring without other blobs' pixels, i.e. own where thresholded, the ring elsewhere
+    weights = np.maximum(window - np.float32(background), np.float32(0.0))  # float32, >= 0
+    weights *= np.where(in_blobs, own, ring)  # x 1 or x 0: exact
+    if not cv2.countNonZero(weights):
         return None
     u, v, moments, total = barycenter(weights)
-    own_values = window[is_own]
-    peak = int(own_values.max())
+    peak = int(cv2.minMaxLoc(window, own)[1])
     area = total / max(peak - background, 1.0)
-    saturated = peak >= 255 and int(np.count_nonzero(own_values >= 255)) > 1
+    saturated = peak >= 255 and int(np.count_nonzero(window[own.view(bool)] >= 255)) > 1
     merged = pixels >= config.min_area_for_shape and elongation(*moments) > config.max_elongation
     touches = x <= 0 or y <= 0 or x + w >= width or y + h >= height
     return Blob(u + x0, v + y0, area, pixels, peak, touches, saturated, merged)
@@ -185,18 +271,20 @@ def detect(gray: np.ndarray, config: DetectorConfig = DetectorConfig()) -> list[
     """The LED blobs of a (H, W) uint8 image: largest area first (ties: pixels, then v, then u).
 
     Deterministic: the same image gives the same list. An image without contrast gives [].
+    The blobs are those of thresholding and tracing the whole frame; only their regions are traced.
     """
-    if gray.ndim != 2 or gray.dtype != np.uint8:
-        raise ValueError(f"detect needs an (H, W) uint8 image, got {gray.shape} {gray.dtype}")
-    level, background = threshold_level(gray, config)
+    if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
+        raise ValueError(f"detect needs a non-empty (H, W) uint8 image, got {gray.shape} {gray.dtype}")
+    row_peaks = gray.max(axis=1)
+    level, background = threshold_level(gray, config, float(row_peaks.max()))
     if level is None:
         return []
-    _, binary = cv2.threshold(gray, level, 255, cv2.THRESH_BINARY)
     blobs = []
-    for contour, box in blob_contours(binary, config):
-        blob = measure_blob(gray, binary, contour, box, background, config)
-        if blob is not None:
-            blobs.append(blob)
+    for region in candidate_regions(gray, level, config, row_peaks):
+        for contour, box in blob_contours(region_contours(gray, level, region), config):
+            blob = measure_blob(gray, level, contour, box, background, config)
+            if blob is not None:
+                blobs.append(blob)
     blobs.sort(key=lambda b: (-b.area, -b.pixels, b.v, b.u))
     return blobs[: config.max_blobs]
 
