@@ -16,6 +16,9 @@ matrix product with W (`pos_terms_matrix`, once per model) gives a and C per ima
 iteration then runs on 3-vectors in plain floats. It is the same
 fixed-point iteration as the paper's, rearranged so that its cost does not depend on the number of
 points and has no numpy per-call overhead (4 points: a few microseconds, see `pbvs bench perception`).
+What does depend on N (the normalised points, the reprojection RMS) runs on plain floats for
+small models and on numpy arrays from `Posit.VECTOR_POINTS` points on, where a Python loop over
+the points would cost more than numpy's per-call overhead.
 
 Image points are normalised by the intrinsics first (x = (u - cx) / fx), so f = 1 below.
 `posit_lm` refines POSIT on the reprojection error (cv2.solvePnPRefineLM); `sqpnp` is OpenCV's
@@ -149,6 +152,22 @@ def _reprojection_rms_floats(R: list, t: list, model: list, xy: list, intrinsics
     return math.sqrt(total / len(model))
 
 
+def _reprojection_rms_array(c_M_o: np.ndarray, model_h: np.ndarray, xy: np.ndarray, focal: np.ndarray) -> float:
+    """reprojection_rms on arrays (many points: one numpy call per step, not a Python loop per point).
+
+    `model_h` (N, 4) are the model points in homogeneous coordinates, `xy` (N, 2) the normalised
+    image points; `focal` (fx, fy) scales the residuals to pixels.
+    """
+    c_points = np.dot(model_h, c_M_o[:3].T)
+    z = c_points[:, 2:]
+    if not z.min() > 0.0:
+        raise PoseError("pose puts model points behind the camera (z <= 0)")
+    residuals = c_points[:, :2] / z
+    residuals -= xy
+    residuals *= focal
+    return math.sqrt(float(np.vdot(residuals, residuals)) / len(model_h))
+
+
 def validate_image_points(image_points: np.ndarray, n_model: int) -> np.ndarray:
     """(N, 2) float array of finite image points matching the model's N points, else PoseError."""
     image_points = np.asarray(image_points, dtype=float)
@@ -168,7 +187,13 @@ class Posit:
 
     `object_points` (N, 3) [m] in the target frame, N >= 4, not coplanar; point 0 is M0, the
     reference point of D&D (its image is taken as exact under scaled orthography).
+    The iteration's cost does not depend on N; the per-image steps that do (the normalised points
+    and the reprojection RMS) run on plain floats below VECTOR_POINTS points and on numpy arrays
+    from there on, where a Python loop over the points would cost more than numpy's per-call
+    overhead.
     """
+
+    VECTOR_POINTS = 16
 
     def __init__(self, object_points: np.ndarray, tolerance: float = DEFAULT_TOLERANCE,
                  max_iterations: int = DEFAULT_MAX_ITERATIONS) -> None:
@@ -187,6 +212,8 @@ class Posit:
         self._radius = float(np.linalg.norm(self.A, axis=1).max())
         self._M0 = self.object_points[0].tolist()
         self._model = self.object_points.tolist()
+        self._vectorised = len(self.object_points) >= self.VECTOR_POINTS
+        self._model_h = np.hstack([self.object_points, np.ones((len(self.object_points), 1))])
         self._intrinsics: CameraIntrinsics | None = None
 
     def _normalisation(self, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -195,6 +222,7 @@ class Posit:
             self._intrinsics = intrinsics
             self._centre = np.array([intrinsics.cx, intrinsics.cy])
             self._inverse_focal = np.array([1.0 / intrinsics.fx, 1.0 / intrinsics.fy])
+            self._focal = np.array([intrinsics.fx, intrinsics.fy])
         return self._centre, self._inverse_focal
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> PoseEstimate:
@@ -204,24 +232,34 @@ class Posit:
         c_M_o, rms = self._finish(I, J, nI, nJ, xy_list, intrinsics)
         return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
 
-    def _setup(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[list, list, list]:
-        """Per-image set-up: validation, normalised points (as lists) and POS's a and C terms."""
+    def _setup(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[list, list, list | np.ndarray]:
+        """Per-image set-up: validation, normalised points (lists, or (N, 2) when vectorised), POS's a and C."""
         uv = np.asarray(image_points, dtype=float)
         if uv.shape != (len(self._model), 2):
             validate_image_points(uv, len(self._model))
         centre, inverse_focal = self._normalisation(intrinsics)
         xy = (uv - centre) * inverse_focal
-        xy_list = xy.tolist()
-        x0, y0 = xy_list[0]
+        if self._vectorised:
+            xy_list = xy
+            x0, y0 = xy[0].tolist()
+        else:
+            xy_list = xy.tolist()
+            x0, y0 = xy_list[0]
         G = (xy[1:].T @ self.W).tolist()
         a, C = self._linear_terms(G, x0, y0)
         if not math.isfinite(sum(a) + sum(C)):
             raise PoseError("image points must be finite")
         return a, C, xy_list
 
-    def _finish(self, I: tuple, J: tuple, nI: float, nJ: float, xy_list: list,
+    def _finish(self, I: tuple, J: tuple, nI: float, nJ: float, xy_list: list | np.ndarray,
                 intrinsics: CameraIntrinsics) -> tuple[np.ndarray, float]:
         """c_M_o (4, 4) and its reprojection RMS [px] from the last POS (I, J)."""
+        if self._vectorised:
+            x0, y0 = xy_list[0].tolist()
+            R, t = self._pose(I, J, nI, nJ, x0, y0)
+            c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
+            self._normalisation(intrinsics)
+            return c_M_o, _reprojection_rms_array(c_M_o, self._model_h, xy_list, self._focal)
         x0, y0 = xy_list[0]
         R, t = self._pose(I, J, nI, nJ, x0, y0)
         rms = _reprojection_rms_floats(R, t, self._model, xy_list, intrinsics)
