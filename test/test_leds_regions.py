@@ -1,4 +1,4 @@
-"""leds.detect traces only candidate regions: its blobs are those of the whole thresholded frame.
+"""leds.detect traces only candidate regions: its blobs are those of the whole thresholded frame, to the bit.
 
 The reference below is the full-frame detector as it was before the regions (threshold the whole
 image, trace every outer contour, measure each blob against the whole binary image), kept here as
@@ -68,13 +68,8 @@ def reference_detect(gray, config=DetectorConfig()):
 
 
 def assert_same_blobs(found, expected):
-    assert len(found) == len(expected)
-    for a, b in zip(found, expected):
-        assert (a.pixels, a.peak, a.touches_border, a.saturated, a.merged) == (
-            b.pixels, b.peak, b.touches_border, b.saturated, b.merged)
-        assert a.u == pytest.approx(b.u, rel=0, abs=1e-9)
-        assert a.v == pytest.approx(b.v, rel=0, abs=1e-9)
-        assert a.area == pytest.approx(b.area, rel=1e-12)
+    """Equal to the bit: the same pixels, weights and moments, so the same floats."""
+    assert found == expected
 
 
 def random_frame(rng, shape, blobs, tiny, noise_sigma):
