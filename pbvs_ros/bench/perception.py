@@ -5,9 +5,10 @@ same inputs, interleaved so that machine load affects every method alike:
 - detection: `leds.detect_image` on mono8 frames of the default target, anti-aliased discs of the
   LEDs' projected radii at random poses (0.5-2 m), with sensor noise, at 640x480 (`detect_ms_median`,
   also `detect_ms_median_640x480`), 1280x960 and 1920x1080 (`detect_ms_median_WxH`). The
-  intrinsics scale with the image width (f = 800 px x W / 640, principal point at the centre), so
-  the LEDs are as large, in pixels per unit of width, as the simulator draws them at that
-  resolution; the same poses (visible in the narrowest field, 1920x1080's) at every size.
+  intrinsics scale with the image width (f = 800 px x W / 640, principal point at the centre):
+  the default camera's field across the width, so an LED spans the same fraction of the width at
+  every size (3 x its 640x480 radius at 1920x1080); the same poses (visible in the narrowest
+  field, 1920x1080's) at every size.
   `detect_ms_per_megapixel` is the slope of the least-squares line through the three
   (megapixels, median ms) points: the cost that grows with the image, without the fixed part;
 - pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
