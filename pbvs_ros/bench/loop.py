@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import struct
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"frames to run (the first {WARMUP_FRAMES} are not measured)")
     parser.add_argument("--law", choices=laws.LAWS, default="task_function")
     parser.add_argument("--stages", action="store_true",
-                        help="also time the /leds/points and /target/pose publications (their extra subscriptions add load)")
+                        help="also time each stage: image -> /leds/points -> /target/pose -> command -> next image "
+                        "(the extra subscriptions to /leds/points and /target/pose add load)")
 
 
 def proc_stat(pid: int) -> list[str]:
@@ -51,7 +53,6 @@ def cpu_seconds(pid: int) -> float:
 def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
     """Baseline: one DDS hop between two Python nodes [ms], half the ping-pong round trip of a PoseStamped."""
     import subprocess
-    import sys
 
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -100,19 +101,33 @@ def render_ms_median(frames: int = 50) -> float:
         world.close()
 
 
+STAGES = (("image", "points"), ("points", "pose"), ("pose", "command"))  # the pipeline's three stages, in order
+
+
+def frame_delays_ms(first: dict[int, int], then: dict[int, int], stamps: list[int]) -> np.ndarray:
+    """Per frame stamp, then[stamp] - first[stamp] [ms], for the stamps both saw."""
+    return np.array([(then[s] - first[s]) * 1e-6 for s in stamps if s in first and s in then])
+
+
+def percentiles(prefix: str, values_ms: np.ndarray) -> dict[str, float]:
+    """PREFIX_ms_p50 and PREFIX_ms_p99 of `values_ms` (NaN without values)."""
+    if not len(values_ms):
+        return {f"{prefix}_ms_p50": float("nan"), f"{prefix}_ms_p99": float("nan")}
+    return {f"{prefix}_ms_p50": float(np.percentile(values_ms, 50)), f"{prefix}_ms_p99": float(np.percentile(values_ms, 99))}
+
+
 def run(args: argparse.Namespace) -> dict:
     import rclpy
-    from geometry_msgs.msg import TwistStamped
+    from geometry_msgs.msg import PolygonStamped, PoseStamped, TwistStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
     from pbvs_ros.run import GraphRun
 
-    from geometry_msgs.msg import PolygonStamped, PoseStamped
-
     # stamp key -> the publisher's DDS source timestamp [ns] (its write time, this host's clock)
     published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    subscriptions = []
 
     def key(stamp) -> int:
         return stamp.sec * 1_000_000_000 + stamp.nanosec
@@ -129,31 +144,52 @@ def run(args: argparse.Namespace) -> dict:
     def subscribe(node) -> None:
         # raw: the image is not deserialised here (300 kB), only its stamp read
         node.create_subscription(Image, names.IMAGE, recorder("image", raw_key), qos, raw=True)
-        node.create_subscription(TwistStamped, names.CMD_TWIST, recorder("command", lambda m: key(m.header.stamp)), qos)
+        topics = [(TwistStamped, names.CMD_TWIST, "command")]
         if args.stages:
-            node.create_subscription(PolygonStamped, names.LED_POINTS, recorder("points", lambda m: key(m.header.stamp)), qos)
-            node.create_subscription(PoseStamped, names.TARGET_POSE, recorder("pose", lambda m: key(m.header.stamp)), qos)
+            topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
+        for msg_type, topic, name in topics:
+            subscriptions.append(node.create_subscription(msg_type, topic, recorder(name, lambda m: key(m.header.stamp)), qos))
+
+    def pipeline_matched() -> bool:
+        """Whether each subscription here to the pipeline's topics has matched its publisher.
+
+        The sim waits before frame 0 for this process's subscriptions to be in the graph, which
+        says nothing of the pipeline's publishers having discovered them: a participant discovered
+        late (the next announcement comes seconds later) lost the commands of the first hundreds of
+        frames to the bench. So the sim starts only once these readers see their writers.
+        """
+        return all(subscription.get_publisher_count() > 0 for subscription in subscriptions)
 
     # frame 0 also waits for this process's own image and command subscriptions
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     spec = graph.RunSpec(law=args.law, extra_readers=monitor)
     warmup = WARMUP_FRAMES
-    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
+    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe, before_sim=pipeline_matched) as run:
         assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
         wall_start, frames_start = time.perf_counter(), run.progress.frames
         assert run.wait_until(lambda: run.progress.frames >= args.frames, timeout=600), "the graph stalled"
-        wall, frames = time.perf_counter() - wall_start, run.progress.frames - frames_start
+        wall, frames_end = time.perf_counter() - wall_start, run.progress.frames
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
+        # the measured frames, by their stamps: those whose truth came within the measured time
+        stamps = [round(stamp * 1e9) for stamp, _ in run.progress.history[frames_start:frames_end]]
+        # the sim publishes a frame's truth before its image: it is stopped once the last measured
+        # frame is answered, not between the two
+        run.wait_until(lambda: stamps[-1] in published["command"], timeout=10)
         run.processes.stop("sim")  # the graph idles while the baseline is measured
         hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
+    frames = frames_end - frames_start
     images, commands = published["image"], published["command"]
-    stamps = sorted(set(images) & set(commands))[warmup:]
-    if not stamps:
+    answered = [s for s in stamps if s in images and s in commands]
+    if not answered:
         raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
-    latency_ms = np.array([(commands[s] - images[s]) * 1e-6 for s in stamps])
+    missed = frames - len(answered)
+    if missed:
+        print(f"pbvs bench loop: {missed} of the {frames} frames measured lack their image ({sum(s not in images for s in stamps)}) "
+              f"or command ({sum(s not in commands for s in stamps)}) here", file=sys.stderr)
+    latency_ms = frame_delays_ms(images, commands, answered)
     figures = {
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
         "latency_ms_p99": float(np.percentile(latency_ms, 99)),
@@ -162,13 +198,18 @@ def run(args: argparse.Namespace) -> dict:
         "latency_samples": int(len(latency_ms)),
         "baseline_render_ms_median": render_ms_median(),
     }
-    if args.stages:
-        for name in ("points", "pose"):
-            delays = [(published[name][s] - images[s]) * 1e-6 for s in stamps if s in published[name]]
-            figures[f"image_to_{name}_ms_p50"] = float(np.median(delays))
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
     # image -> points -> pose -> command is three hops plus the three nodes' work
     figures["latency_over_dds_hop"] = figures["latency_ms_p50"] / figures["baseline_dds_hop_ms_p50"]
     figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
+    if args.stages:
+        for first, then in STAGES:
+            figures.update(percentiles(f"stage_{first}_to_{then}", frame_delays_ms(published[first], published[then], answered)))
+        # the sim's part: frame k's command to frame k + 1's image (a hop, the step, the render, the other topics)
+        period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])
+        next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
+        figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
     figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items()})
+    figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / frames for name, value in cpu.items()})
+    figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * cpu[name] / frames for name in graph.PIPELINE_NODES if name in cpu)
     return figures

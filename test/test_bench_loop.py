@@ -1,0 +1,32 @@
+"""`pbvs bench loop` over the whole graph: every measured frame's image and command reach the bench.
+
+No speed is asserted (that is the bench's output): only that its latency covers exactly the frames
+it measured, which a command publisher discovering the bench's subscription late (the first
+frames' commands lost to it) or stamps counted beyond the measured frames would break.
+"""
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from rosproc import ROOT
+
+pytestmark = pytest.mark.dds
+
+
+def test_bench_loop_matches_the_image_and_command_of_every_measured_frame():
+    frames = 40
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "loop", "--json", "--frames", str(frames), "--stages"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(done.stdout)
+    assert figures["frames_measured"] >= frames - 10  # the first 10 are not measured
+    assert figures["latency_samples"] == figures["frames_measured"], done.stderr
+    assert all(math.isfinite(value) for value in figures.values()), figures
+    for stage in ("image_to_points", "points_to_pose", "pose_to_command", "command_to_image"):
+        assert 0.0 < figures[f"stage_{stage}_ms_p50"] <= figures[f"stage_{stage}_ms_p99"]
+    # the three stages of a frame add up to its latency, so no stage's median exceeds the latency's p99
+    assert max(figures[f"stage_{stage}_ms_p50"] for stage in ("image_to_points", "points_to_pose", "pose_to_command")) \
+        <= figures["latency_ms_p99"]
