@@ -426,10 +426,19 @@ class Controller(GuardedNode):
         super().destroy_node()
 
     def publish_status(self, c_M_o: np.ndarray, stamp) -> None:
+        """The task error and the status of a pose acted on, each built only when a reader is matched:
+        their messages cost more than the law (about half of a pose's callback), and an unmatched
+        reader would not get them anyway (volatile)."""
+        status_read, error_read = self.status_pub.get_subscription_count() > 0, self.error_pub.get_subscription_count() > 0
+        if not (status_read or error_read):
+            return
         e = laws.task_error(se3.signal_from_pose(c_M_o), self.S_desired)
+        if error_read:
+            self.error_pub.publish(Float64MultiArray(data=[float(v) for v in e]))
+        if not status_read:
+            return
         translation, rotation = se3.pose_error(c_M_o, self.cd_M_o)
         converged = translation <= self.values["converged.translation"] and rotation <= self.values["converged.rotation"]
-        self.error_pub.publish(Float64MultiArray(data=[float(v) for v in e]))
         status = DiagnosticStatus(
             level=DiagnosticStatus.OK,
             name="pbvs controller",

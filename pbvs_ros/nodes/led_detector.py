@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import sys
 
+import cv2
 import numpy as np
 from geometry_msgs.msg import Point32, PolygonStamped
 from rcl_interfaces.msg import SetParametersResult
@@ -100,6 +101,9 @@ def image_array(msg: Image, max_pixels: int) -> np.ndarray:
 class LedDetector(GuardedNode):
     def __init__(self) -> None:
         super().__init__("led_detector")
+        # OpenCV's thread pool: an image of a few LEDs is too small a job to split, and the pool's
+        # hand-offs (its worker spinning while it waits) cost the node more CPU than they save
+        cv2.setNumThreads(1)
         self.values = declare(self, PARAMS)
         self.config = detector_config(self.values)
         self.points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, POINTS_QOS)
