@@ -7,6 +7,12 @@ detection, pose estimation, the law and the two hops between them. In lockstep t
 time, so the image's publication stands for its stamp. Baselines in the same run: a DDS hop
 between two Python nodes, and the sim's render time per frame (the lockstep period cannot go
 below it).
+
+The latency covers exactly the frames measured (`latency_samples` = `frames_measured`): the sim
+starts only once this process's readers have matched the pipeline's publishers, and stops once
+the last measured frame is answered. `--stages` splits each frame's latency at the publications
+of /leds/points and /target/pose, and adds the sim's part, frame k's command to frame k + 1's
+image. CPU is per node process from /proc over the measured frames (`monitor`: this process).
 """
 from __future__ import annotations
 
@@ -27,7 +33,7 @@ from pbvs_ros.control import laws
 
 WARMUP_FRAMES = 10  # not measured: discovery and first allocations
 
-HELP = "end-to-end latency image -> command, lockstep iterations per second, CPU s per node per 100 iterations"
+HELP = "end-to-end latency image -> command (--stages: per stage), lockstep iterations per second, CPU per node per frame"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -168,10 +174,12 @@ def run(args: argparse.Namespace) -> dict:
         assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        cpu_start["monitor"] = cpu_seconds(os.getpid())
         wall_start, frames_start = time.perf_counter(), run.progress.frames
         assert run.wait_until(lambda: run.progress.frames >= args.frames, timeout=600), "the graph stalled"
         wall, frames_end = time.perf_counter() - wall_start, run.progress.frames
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
+        cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
         # the measured frames, by their stamps: those whose truth came within the measured time
         stamps = [round(stamp * 1e9) for stamp, _ in run.progress.history[frames_start:frames_end]]
         # the sim publishes a frame's truth before its image: it is stopped once the last measured
@@ -209,7 +217,7 @@ def run(args: argparse.Namespace) -> dict:
         period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])
         next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
         figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
-    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items()})
+    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items() if name in pids})
     figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / frames for name, value in cpu.items()})
     figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * cpu[name] / frames for name in graph.PIPELINE_NODES if name in cpu)
     return figures
