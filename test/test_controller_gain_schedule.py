@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -36,6 +37,7 @@ def visp_gain(e: np.ndarray, gain_at_zero: float, gain_at_infinity: float, slope
 def graph():
     with running_node("controller", params={"pose_max_age": 1.0}), listening() as listener:
         listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
+        listener.subscribe("/controller/status", DiagnosticStatus, RELIABLE)
         listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
         listener.params = AsyncParameterClient(listener.node, "/controller")
         assert listener.params.wait_for_services(timeout_sec=20.0)
@@ -107,3 +109,26 @@ def test_a_refused_schedule_keeps_the_old_values_and_says_why(graph, values, rea
     assert not result.successful and reason in result.reason, result.reason
     assert {name: get(graph, name) for name in values} == before
     np.testing.assert_allclose(command(graph), expected, atol=1e-9)
+
+
+def test_the_status_reports_the_gain_each_iteration_used(graph):
+    """A report draws the theory from the status: with the adaptive schedule its gain is lambda(|e|_inf) of that iteration."""
+    assert all(r.successful for r in set_params(graph, {"task_function.gain_schedule": "adaptive",
+                                                        "task_function.adaptive.gain_at_zero": 15.0,
+                                                        "task_function.adaptive.gain_at_infinity": 1.5,
+                                                        "task_function.adaptive.slope_at_zero": 30.0}))
+    seen = len(graph.received("/controller/status"))
+    c_T = command(graph)  # every pose sent is NEAR: any status after it is of NEAR
+    assert graph.wait_for(lambda: len(graph.received("/controller/status")) > seen, 5.0)
+    fields = {kv.key: kv.value for kv in graph.received("/controller/status")[-1].values}
+    e = np.array([float(fields[f"e{i}"]) for i in range(6)])
+    np.testing.assert_allclose(e, se3.signal_from_pose(NEAR) - se3.signal_from_pose(CD_M_O), atol=1e-12)
+    assert fields["gain_schedule"] == "adaptive"
+    assert float(fields["gain"]) == pytest.approx(visp_gain(e, 15.0, 1.5, 30.0), rel=1e-12)
+    np.testing.assert_allclose(c_T, expected_twist(float(fields["gain"])), atol=1e-9)
+    assert all(r.successful for r in set_params(graph, {"task_function.gain_schedule": "constant"}))
+    seen = len(graph.received("/controller/status"))
+    command(graph)
+    assert graph.wait_for(lambda: len(graph.received("/controller/status")) > seen, 5.0)
+    fields = {kv.key: kv.value for kv in graph.received("/controller/status")[-1].values}
+    assert (fields["gain_schedule"], float(fields["gain"])) == ("constant", 1.5)

@@ -471,7 +471,9 @@ class Controller(GuardedNode):
             "enabled": str(bool(self.values["enabled"])).lower(),
             "delay_bound": repr(self.delay_bound),
             # what a report needs to draw the law's theory and limits from a bag alone
-            "gain": repr(float(self.config.screw_lambda if self.config.law == "screw" else self.config.gain)),
+            # the gain this iteration used: with gain_schedule adaptive, lambda(|e|_inf) of this e
+            "gain": repr(self.gain_used(e)),
+            "gain_schedule": self.config.gain_schedule,
             "sample_period": repr(float(self.values["sample_period"])),
             "max_linear_speed": repr(float(self.config.limits.linear)),
             "max_angular_speed": repr(float(self.config.limits.angular)),
@@ -481,6 +483,12 @@ class Controller(GuardedNode):
         fields.update(self.filter_status())
         status.values = [KeyValue(key=k, value=v) for k, v in fields.items()]
         self.status_pub.publish(status)
+
+    def gain_used(self, e: np.ndarray) -> float:
+        """The law's gain for the task error e (6,): screw.lambda, or the task function's scheduled gain [1/s]."""
+        if self.config.law == "screw":
+            return float(self.config.screw_lambda)
+        return float(gain_schedule.scheduled_gain(self.config.gain_schedule, self.config.gain, self.config.adaptive, e))
 
     def filter_status(self) -> dict[str, str]:
         """The status fields of the pose filter: target_velocity is c_R_o v [m/s], empty without the filter."""

@@ -8,7 +8,11 @@ rate -ln(1 - lambda dt) / dt [1/s] (1.547 for lambda 1.5 at 40 ms; the paper's e
 its limit dt -> 0, 3 % slower there); the screw law gives (1 - lambda)^k (eq. 24), the rate
 -ln(1 - lambda) / dt.
 
-Fit window, where that theory applies: the iterations of the run's last law and gain, from the
+With `gain_schedule: adaptive` the status's gain is the one each iteration used, lambda(|e|_inf):
+the theory's rate is then the mean over the fit window of each iteration's -ln(1 - lambda dt) / dt
+(ln|e| is no longer a line: the gain grows as |e| shrinks; the fit gives its mean slope).
+
+Fit window, where that theory applies: the iterations of the run's last law and gain (schedule), from the
 first one whose command is below both speed limits after the last saturated one (a saturated
 command makes |e| fall linearly), up to (excluding) the first whose |e| is below `FLOOR` times
 |e| at the window's start (past two decades the perception noise, ~1e-3 of the initial |e| in
@@ -41,6 +45,7 @@ class DecayFit:
     rate_fitted: float  # [1/s]
     intercept: float  # ln|e| of the fitted line at the window's first time
     rate_theory: float | None  # [1/s]; None: no exponential (a factor outside ]0, 1[)
+    gain_schedule: str = "constant"  # adaptive: `gain` and `rate_theory` are the window's means
 
     @property
     def factor_fitted(self) -> float:
@@ -90,10 +95,11 @@ def fit_decay(status: Status, commands: Twists | None) -> DecayFit | str:
         return "no iteration in /controller/status"
     if commands is None:  # a joint_velocity run: a fit over its speed-limited start would pass for the law's rate
         return "no /cmd_twist to leave the iterations at a speed limit out of the fit window"
-    law, gain = status.law[-1], float(status.gain[-1])
+    law, schedule, gain = status.law[-1], gain_schedule_of(status, n - 1), float(status.gain[-1])
+    adaptive = law == "task_function" and schedule == "adaptive"
     start = 0
-    for i in range(n):
-        if status.law[i] != law or status.gain[i] != gain:
+    for i in range(n):  # an adaptive gain changes every iteration: its window is that of its schedule
+        if status.law[i] != law or gain_schedule_of(status, i) != schedule or (not adaptive and status.gain[i] != gain):
             start = i + 1
     hit = np.flatnonzero(saturated(status, commands)[start:])
     if hit.size:
@@ -109,4 +115,16 @@ def fit_decay(status: Status, commands: Twists | None) -> DecayFit | str:
     t = status.t[start:stop]
     slope, intercept = np.polyfit(t - t[0], np.log(norms[start:stop]), 1)
     dt = float(status.sample_period[-1])
-    return DecayFit(start, stop - 1, (int(status.iteration[start]), int(status.iteration[stop - 1])), law, gain, dt, float(-slope), float(intercept), theory_rate(law, gain, dt))
+    if adaptive:  # the theory's rate of each iteration, averaged over the window, and the mean gain
+        rates = [theory_rate(law, float(g), dt) for g in status.gain[start:stop]]
+        rate = None if None in rates else float(np.mean(rates))
+        gain = float(np.mean(status.gain[start:stop]))
+    else:
+        rate = theory_rate(law, gain, dt)
+    return DecayFit(start, stop - 1, (int(status.iteration[start]), int(status.iteration[stop - 1])), law, gain, dt, float(-slope), float(intercept), rate,
+                    schedule if law == "task_function" else "constant")
+
+
+def gain_schedule_of(status: Status, row: int) -> str:
+    """The task function's gain schedule of a status row; constant for a controller older than the field."""
+    return status.fields[row].get("gain_schedule", "constant")

@@ -332,7 +332,7 @@ def error_decay(series: Series, fit: DecayFit | str) -> Drawn:
         form = "(1 - lambda)^k" if fit.law == "screw" else "(1 - lambda dt)^k, the sampled exp(-lambda t),"
         theory_text = f"{fit.rate_theory:.4g}" if fit.rate_theory is not None else "none"
         caption += (f" Fit over iterations {fit.iterations[0]}-{fit.iterations[1]}: rate {fit.rate_fitted:.4g} 1/s "
-                    f"(factor {fit.factor_fitted:.4g} per iteration); theory {form} with lambda = {fit.gain:g}: "
+                    f"(factor {fit.factor_fitted:.4g} per iteration); theory {form} with {'the mean adaptive ' if fit.gain_schedule == 'adaptive' else ''}lambda = {fit.gain:g}: "
                     f"{theory_text} 1/s.")
     else:
         caption += f" No fit: {fit}."
