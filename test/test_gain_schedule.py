@@ -127,3 +127,32 @@ def test_the_papers_constant_gain_needs_several_times_more(theta_x):
     _, _, paper = servo(laws.LawConfig(), theta_x)
     _, _, tuned = servo(tuned_config("task_function"), theta_x)
     assert paper is not None and paper > 3 * 30 and tuned <= 30
+
+
+def test_pbvs_kinematic_and_a_kinematic_study_run_the_adaptive_gain(tmp_path):
+    """`pbvs kinematic --gain-schedule adaptive --adaptive-gain ...` and a kinematic study's controller.task_function.* keys are the controller's schedule."""
+    import json
+
+    from rosproc import pbvs_here
+
+    gains = (12.0, 1.5, 20.0)
+    case = scenario.load("paper-exp")
+    config = laws.LawConfig(gain_schedule="adaptive", adaptive=AdaptiveGain(*gains))
+    expected = run_loop(case.c_M_o, case.cd_M_o, config, case.dt, case.max_iterations).summary()
+    done = pbvs_here("kinematic", "--gain-schedule", "adaptive", "--adaptive-gain", *map(str, gains), "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["iterations"] == expected["iterations"] < 60
+    spec = tmp_path / "adaptive.yaml"
+    spec.write_text("""
+base: {law: task_function, controller.task_function.gain_schedule: adaptive,
+       controller.task_function.adaptive.gain_at_zero: 12.0, controller.task_function.adaptive.slope_at_zero: 20.0}
+grid: {theta_x: [15]}
+""")
+    done = pbvs_here("study", str(spec), "--kinematic", "-o", str(tmp_path / "study"), "--json")
+    assert done.returncode == 0, done.stderr
+    import csv
+
+    rows = list(csv.DictReader(open(json.loads(done.stdout)["csv"], newline="")))
+    assert [int(row["iterations"]) for row in rows] == [expected["iterations"]]
+    refused = pbvs_here("kinematic", "--gain-schedule", "adaptive", "--adaptive-gain", "1", "2", "3")
+    assert refused.returncode == 2 and "must be at least gain_at_infinity" in refused.stderr

@@ -59,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
     when a SIGINT / SIGTERM stopped it, else 0."""
     try:
         case = load_scenario(args)
+        for law in laws.LAWS:  # the perfect robot's options, refused before the graph runs
+            law_config(args, law).validate()
     except ValueError as error:
         raise UsageError(str(error)) from error
     print(f"scenario {case.name}: theta_x = {args.theta_x:g} deg, dt = {case.dt} s, "

@@ -9,7 +9,7 @@ from pbvs_ros import exit_status, scenario
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import finite_float, non_negative_float, non_negative_int, positive_int
 from pbvs_ros.commands._report import print_summary
-from pbvs_ros.control import laws
+from pbvs_ros.control import gain_schedule, laws
 from pbvs_ros.control.closed_loop import run_loop
 
 HELP = "run a control law in the kinematic closed-loop simulator (the paper's experiment or simulation)"
@@ -20,6 +20,11 @@ def add_law_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="paper-exp", help="scenario name in config/scenarios or a YAML path")
     parser.add_argument("--theta-x", type=finite_float, help="desired rotation about the camera x axis [deg] (paper-exp: 10, -10, 15, -15, -20)")
     parser.add_argument("--gain", type=finite_float, help="task_function.gain lambda [1/s] (default 1.5), or screw.lambda (default 0.5)")
+    parser.add_argument("--gain-schedule", choices=gain_schedule.SCHEDULES, default="constant",
+                        help="task function: constant (--gain) or adaptive (--adaptive-gain), as task_function.gain_schedule")
+    parser.add_argument("--adaptive-gain", type=finite_float, nargs=3, metavar=("LAMBDA_0", "LAMBDA_INF", "SLOPE"),
+                        help="the adaptive gain's lambda(0), lambda(inf) [1/s] and slope at 0 (default "
+                        f"{gain_schedule.DEFAULT_GAIN_AT_ZERO:g} {gain_schedule.DEFAULT_GAIN_AT_INFINITY:g} {gain_schedule.DEFAULT_SLOPE_AT_ZERO:g})")
     parser.add_argument("--interaction", choices=laws.INTERACTION_AT, default="desired", help="signal L is taken at")
     parser.add_argument("--interaction-model", choices=laws.INTERACTION_MODELS, default="paper", help="the paper's L or the exact one")
     parser.add_argument("--max-linear-speed", type=finite_float, default=laws.DEFAULT_MAX_LINEAR_SPEED, help="[m/s]")
@@ -31,6 +36,8 @@ def law_config(args: argparse.Namespace, law: str) -> laws.LawConfig:
     gain = {"task_function": "gain", "screw": "screw_lambda"}[law]
     config = laws.LawConfig(
         law=law,
+        gain_schedule=args.gain_schedule,
+        adaptive=gain_schedule.AdaptiveGain(*args.adaptive_gain) if args.adaptive_gain else gain_schedule.AdaptiveGain(),
         interaction=args.interaction,
         interaction_model=args.interaction_model,
         limits=laws.SpeedLimits(args.max_linear_speed, args.max_angular_speed),

@@ -34,6 +34,7 @@ import yaml
 from pbvs_ros import graph, scenario as scenarios
 from pbvs_ros.commands._arguments import MAX_ITERATIONS, TIMEOUT_S
 from pbvs_ros.control import laws
+from pbvs_ros.control.gain_schedule import AdaptiveGain
 from pbvs_ros.control.delay import check_delay_frames
 from pbvs_ros.control.rate_limit import AccelerationLimits
 
@@ -55,6 +56,10 @@ KINEMATIC_PARAMETERS = {
     "sim.command_delay_frames": "delay_frames",
     "controller.task_function.gain": "gain",
     "controller.screw.lambda": "screw_lambda",
+    "controller.task_function.gain_schedule": "gain_schedule",
+    "controller.task_function.adaptive.gain_at_zero": "gain_at_zero",
+    "controller.task_function.adaptive.gain_at_infinity": "gain_at_infinity",
+    "controller.task_function.adaptive.slope_at_zero": "slope_at_zero",
     "controller.task_function.interaction": "interaction",
     "controller.task_function.interaction_model": "interaction_model",
     "controller.max_linear_speed": "max_linear_speed",
@@ -389,6 +394,8 @@ def kinematic_loop_args(run: Run) -> dict[str, Any]:
         law=run.law,
         gain=mapped.get("gain", laws.LawConfig.gain),
         screw_lambda=mapped.get("screw_lambda", laws.LawConfig.screw_lambda),
+        gain_schedule=mapped.get("gain_schedule", laws.LawConfig.gain_schedule),
+        adaptive=AdaptiveGain(*(mapped.get(name, getattr(AdaptiveGain, name)) for name in ("gain_at_zero", "gain_at_infinity", "slope_at_zero"))),
         interaction=mapped.get("interaction", laws.LawConfig.interaction),
         interaction_model=mapped.get("interaction_model", laws.LawConfig.interaction_model),
         limits=laws.SpeedLimits(mapped.get("max_linear_speed", laws.DEFAULT_MAX_LINEAR_SPEED),
