@@ -13,7 +13,8 @@ same inputs, interleaved so that machine load affects every method alike:
   (megapixels, median ms) points: the cost that grows with the image, without the fixed part;
 - pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
   cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`); POSIT's time split
-  into its parts (numpy set-up per image incl. validation, the float iteration, pose + reprojection RMS), to show
+  into its parts (set-up per image: one product of the pixels with the model's W; the float iteration; pose +
+  reprojection RMS), to show
   where the time goes on four points (per-call overhead, not arithmetic);
 - pose against the model's size: POSIT (`Posit.estimate`, as the pose estimator calls it,
   validation and reprojection RMS included) and the bare SQPnP call on random non-coplanar
@@ -214,10 +215,10 @@ def run(args: argparse.Namespace) -> dict:
 
 def _posit_parts(posit, uv: np.ndarray, camera: CameraIntrinsics, repeats: int) -> dict[str, list[float]]:
     """POSIT's own steps timed apart (Posit._setup, _iterate, _finish, as in Posit.estimate)."""
-    a, C, xy_list = posit._setup(uv, camera)
-    I, J, nI, nJ, _, _ = posit._iterate(a, C)
+    terms = posit._setup(uv, camera)
+    result = posit._iterate(terms)
     return {
         "setup": time_call(lambda: posit._setup(uv, camera), repeats),
-        "iterate": time_call(lambda: posit._iterate(a, C), repeats),
-        "finish": time_call(lambda: posit._finish(I, J, nI, nJ, xy_list, camera), repeats),
+        "iterate": time_call(lambda: posit._iterate(terms), repeats),
+        "finish": time_call(lambda: posit._finish(result, terms, uv, camera), repeats),
     }

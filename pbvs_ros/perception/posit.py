@@ -11,16 +11,16 @@ implemented from the algorithm, not by calling OpenCV:
 - POSIT: eps_i = A_i . k / Z0 from the last pose, POS again, until eps stops changing.
 
 Because x'_i is affine in q = k / Z0, so are I and J: I = a_x + C_x q, J = a_y + C_y q with
-a_x = B (x - x0), C_x = B diag(x) A (and likewise for y), linear in the image coordinates: one
-matrix product with W (`pos_terms_matrix`, once per model) gives a and C per image, and the
-iteration then runs on 3-vectors in plain floats. It is the same
-fixed-point iteration as the paper's, rearranged so that its cost does not depend on the number of
-points and has no numpy per-call overhead (4 points: a few microseconds, see `pbvs bench perception`).
-What does depend on N (the normalised points, the reprojection RMS) runs on plain floats for
-small models and on numpy arrays from `Posit.VECTOR_POINTS` points on, where a Python loop over
-the points would cost more than numpy's per-call overhead.
+a_x = B (x - x0), C_x = B diag(x) A (and likewise for y), linear in the image coordinates. One
+matrix product of the pixels (u, v) with W (`pos_terms_matrix`, once per model) gives a and C,
+scaled by fx (fy), for every image: the normalisation x = (u - cx) / fx is folded in (f = 1 in
+the algorithm), and the iteration runs on 3-vectors in plain floats on I' = fx I, J' = fy J,
+whose directions are those of I and J (|I| = |I'| / fx). It is the same fixed-point iteration
+as the paper's, with the same iterates and stop, rearranged so that its cost does not depend on
+the number of points and has no numpy per-call overhead (see `pbvs bench perception`). The
+reprojection RMS, the one step that depends on N, runs on plain floats for small models and on
+numpy arrays from `Posit.VECTOR_POINTS` points on.
 
-Image points are normalised by the intrinsics first (x = (u - cx) / fx), so f = 1 below.
 `posit_lm` refines POSIT on the reprojection error (cv2.solvePnPRefineLM); `sqpnp` is OpenCV's
 cv2.solvePnP(SOLVEPNP_SQPNP), the baseline. All return a `PoseEstimate` with c_M_o (det +1).
 """
@@ -88,13 +88,21 @@ def object_matrix(A: np.ndarray) -> np.ndarray:
 
 
 def pos_terms_matrix(B: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """W (N-1, 12) such that [x; y] W gives C_x, C_y (9 each, row-major) and B x, B y (3 each).
+    """W (N, 13) such that [x; y] W gives C_x, C_y (9 each, row-major), B (x - x0), B (y - y0) (3 each) and x0, y0.
 
     x'_i - x0 = (x_i - x0) + x_i (A_i . q), so I = B (x - x0) + C_x q with C_x = B diag(x) A:
-    C_x[r, c] = sum_i x_i B[r, i] A[i, c], linear in x with coefficients B[r, i] A[i, c].
+    C_x[r, c] = sum_i x_i B[r, i] A[i, c] over the points i >= 1, linear in x; row 0 (the reference
+    point) carries -sum_i B[r, i] for B (x - x0) and a 1 that copies x0. Every column but the
+    last sums to (BA, 0) = (identity, 0), so the same product on pixels u = fx x + cx gives
+    fx C_x + cx I, fx B (x - x0) and u0: the intrinsics need no per-point step.
     """
     outer = np.einsum("ri,ic->irc", B, A).reshape(len(A), 9)
-    return np.hstack([outer, B.T])
+    W = np.zeros((len(A) + 1, 13))
+    W[1:, :9] = outer
+    W[1:, 9:12] = B.T
+    W[0, 9:12] = -B.sum(axis=1)
+    W[0, 12] = 1.0
+    return W
 
 
 def _orthonormal_rows(I: tuple, J: tuple, nI: float, nJ: float) -> list[list[float]]:
@@ -102,6 +110,7 @@ def _orthonormal_rows(I: tuple, J: tuple, nI: float, nJ: float) -> list[list[flo
 
     With unit i, j, m = i + j and n = i - j are orthogonal; rotating them back by 45 degrees gives
     an exactly orthonormal pair that moves i and j by the same amount; k = i x j, so det = +1.
+    Only the directions of I and J count: any positive scale of each (with its norm) gives the same rows.
     """
     i0, i1, i2 = I[0] / nI, I[1] / nI, I[2] / nI
     j0, j1, j2 = J[0] / nJ, J[1] / nJ, J[2] / nJ
@@ -133,39 +142,47 @@ def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points:
     return float(np.sqrt(np.mean(np.sum((uv - image_points) ** 2, axis=1))))
 
 
-def _reprojection_rms_floats(R: list, t: list, model: list, xy: list, intrinsics: CameraIntrinsics) -> float:
-    """reprojection_rms on plain lists (a few points: no numpy call overhead).
+_BEHIND = "pose puts model points behind the camera (z <= 0)"
 
-    `xy` are the normalised image points; residuals are scaled back to pixels by fx and fy.
-    """
+
+def _pixel_rows(R: list, t: list, intrinsics: CameraIntrinsics) -> tuple[list, list, list]:
+    """Rows of K [R | t] (3 x 4, as lists): a model point M projects to (row0 . M~, row1 . M~) / (row2 . M~)."""
+    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
     t0, t1, t2 = t
-    fx, fy = intrinsics.fx, intrinsics.fy
+    return ([fx * r00 + cx * r20, fx * r01 + cx * r21, fx * r02 + cx * r22, fx * t0 + cx * t2],
+            [fy * r10 + cy * r20, fy * r11 + cy * r21, fy * r12 + cy * r22, fy * t1 + cy * t2],
+            [r20, r21, r22, t2])
+
+
+def _reprojection_rms_floats(rows: tuple, model: list, uv: list) -> float:
+    """reprojection_rms on plain lists (a few points: no numpy call overhead); `rows` from _pixel_rows."""
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23) = rows
     total = 0.0
-    for (X, Y, Z), (x, y) in zip(model, xy):
-        z = r20 * X + r21 * Y + r22 * Z + t2
+    for (X, Y, Z), (u, v) in zip(model, uv):
+        z = p20 * X + p21 * Y + p22 * Z + p23
         if not z > 0.0:
-            raise PoseError("pose puts model points behind the camera (z <= 0)")
-        du = fx * ((r00 * X + r01 * Y + r02 * Z + t0) / z - x)
-        dv = fy * ((r10 * X + r11 * Y + r12 * Z + t1) / z - y)
+            raise PoseError(_BEHIND)
+        du = (p00 * X + p01 * Y + p02 * Z + p03) / z - u
+        dv = (p10 * X + p11 * Y + p12 * Z + p13) / z - v
         total += du * du + dv * dv
     return math.sqrt(total / len(model))
 
 
-def _reprojection_rms_array(c_M_o: np.ndarray, model_h: np.ndarray, xy: np.ndarray, focal: np.ndarray) -> float:
+def _reprojection_rms_array(projection: np.ndarray, model_hT: np.ndarray, uv: np.ndarray, check_depth: bool = True) -> float:
     """reprojection_rms on arrays (many points: one numpy call per step, not a Python loop per point).
 
-    `model_h` (N, 4) are the model points in homogeneous coordinates, `xy` (N, 2) the normalised
-    image points; `focal` (fx, fy) scales the residuals to pixels.
+    `projection` (4, 4) has rows z, 1, u z, v z of [K [R | t]; 0 0 0 1] (depth row first, then
+    the homogeneous one, then the pixel rows), `model_hT` (4, N) the model points in homogeneous
+    coordinates, `uv` (N, 2) the image points [px]. `check_depth` False skips the depth test where
+    the caller has shown every depth positive.
     """
-    c_points = np.dot(model_h, c_M_o[:3].T)
-    z = c_points[:, 2:]
-    if not z.min() > 0.0:
-        raise PoseError("pose puts model points behind the camera (z <= 0)")
-    residuals = c_points[:, :2] / z
-    residuals -= xy
-    residuals *= focal
-    return math.sqrt(float(np.vdot(residuals, residuals)) / len(model_h))
+    c = np.dot(projection, model_hT)
+    if check_depth and not c[0].min() > 0.0:
+        raise PoseError(_BEHIND)
+    residuals = c[2:] / c[0]
+    residuals -= uv.T
+    return math.sqrt(float(np.vdot(residuals, residuals)) / len(uv))
 
 
 def validate_image_points(image_points: np.ndarray, n_model: int) -> np.ndarray:
@@ -187,10 +204,10 @@ class Posit:
 
     `object_points` (N, 3) [m] in the target frame, N >= 4, not coplanar; point 0 is M0, the
     reference point of D&D (its image is taken as exact under scaled orthography).
-    The iteration's cost does not depend on N; the per-image steps that do (the normalised points
-    and the reprojection RMS) run on plain floats below VECTOR_POINTS points and on numpy arrays
-    from there on, where a Python loop over the points would cost more than numpy's per-call
-    overhead.
+    Per image: one product of the pixels with W gives POS's terms (`pos_terms_matrix`), the
+    iteration's cost does not depend on N, and the reprojection RMS runs on plain floats below
+    VECTOR_POINTS points and on numpy arrays from there on, where a Python loop over the points
+    would cost more than numpy's per-call overhead.
     """
 
     VECTOR_POINTS = 16
@@ -206,88 +223,64 @@ class Posit:
         self.max_iterations = max_iterations
         self.A = object_vectors(self.object_points)
         self.B = object_matrix(self.A)
+        # no entry exactly zero: an infinite pixel then makes its terms infinite rather than
+        # inf * 0 (numpy's "invalid value" warning); 1e-200 x a pixel is far below round-off
         self.W = pos_terms_matrix(self.B, self.A)
-        self._B_sums = self.B.sum(axis=1).tolist()
+        self.W[self.W == 0.0] = 1e-200
         # |delta eps_i| <= |A_i| |delta q|: the stop test on eps needs only |delta q|
         self._radius = float(np.linalg.norm(self.A, axis=1).max())
+        # every model point lies within this of the target frame's origin: a pose with t_z above
+        # it (twice, for round-off) has every depth positive
+        self._extent = 2.0 * float(np.linalg.norm(self.object_points, axis=1).max())
+        self._shape = self.object_points.shape[:1] + (2,)
         self._M0 = self.object_points[0].tolist()
         self._model = self.object_points.tolist()
         self._vectorised = len(self.object_points) >= self.VECTOR_POINTS
-        self._model_h = np.hstack([self.object_points, np.ones((len(self.object_points), 1))])
-        self._intrinsics: CameraIntrinsics | None = None
-
-    def _normalisation(self, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-        """(cx, cy) and (1/fx, 1/fy) as arrays, kept for the last intrinsics (numpy from tuples costs)."""
-        if intrinsics is not self._intrinsics:
-            self._intrinsics = intrinsics
-            self._centre = np.array([intrinsics.cx, intrinsics.cy])
-            self._inverse_focal = np.array([1.0 / intrinsics.fx, 1.0 / intrinsics.fy])
-            self._focal = np.array([intrinsics.fx, intrinsics.fy])
-        return self._centre, self._inverse_focal
+        self._model_hT = np.vstack([self.object_points.T, np.ones(len(self.object_points))])
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> PoseEstimate:
         """POSIT pose from image points (N, 2) [px], in the model's point order."""
-        a, C, xy_list = self._setup(image_points, intrinsics)
-        I, J, nI, nJ, iterations, converged = self._iterate(a, C)
-        c_M_o, rms = self._finish(I, J, nI, nJ, xy_list, intrinsics)
-        return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
-
-    def _setup(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[list, list, list | np.ndarray]:
-        """Per-image set-up: validation, normalised points (lists, or (N, 2) when vectorised), POS's a and C."""
         uv = np.asarray(image_points, dtype=float)
-        if uv.shape != (len(self._model), 2):
+        if uv.shape != self._shape:
             validate_image_points(uv, len(self._model))
-        centre, inverse_focal = self._normalisation(intrinsics)
-        xy = (uv - centre) * inverse_focal
-        if self._vectorised:
-            xy_list = xy
-            x0, y0 = xy[0].tolist()
-        else:
-            xy_list = xy.tolist()
-            x0, y0 = xy_list[0]
-        G = (xy[1:].T @ self.W).tolist()
-        a, C = self._linear_terms(G, x0, y0)
-        if not math.isfinite(sum(a) + sum(C)):
-            raise PoseError("image points must be finite")
-        return a, C, xy_list
+        terms = self._setup(uv, intrinsics)
+        result = self._iterate(terms)
+        c_M_o, rms = self._finish(result, terms, uv, intrinsics)
+        return PoseEstimate(c_M_o, result[5], result[6], rms, "posit")
 
-    def _finish(self, I: tuple, J: tuple, nI: float, nJ: float, xy_list: list | np.ndarray,
-                intrinsics: CameraIntrinsics) -> tuple[np.ndarray, float]:
-        """c_M_o (4, 4) and its reprojection RMS [px] from the last POS (I, J)."""
-        if self._vectorised:
-            x0, y0 = xy_list[0].tolist()
-            R, t = self._pose(I, J, nI, nJ, x0, y0)
-            c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
-            self._normalisation(intrinsics)
-            return c_M_o, _reprojection_rms_array(c_M_o, self._model_h, xy_list, self._focal)
-        x0, y0 = xy_list[0]
-        R, t = self._pose(I, J, nI, nJ, x0, y0)
-        rms = _reprojection_rms_floats(R, t, self._model, xy_list, intrinsics)
-        c_M_o = np.array([[*R[0], t[0]], [*R[1], t[1]], [*R[2], t[2]], [0.0, 0.0, 0.0, 1.0]])
-        return c_M_o, rms
+    def _setup(self, uv: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[list, list, float, float]:
+        """POS's terms in pixel units from (N, 2) pixels: G_u, G_v = [u; v] W with fx C_x, fx C_y on the left.
 
-    def _linear_terms(self, G: list, x0: float, y0: float) -> tuple[list, list]:
-        """a (6,) and C (18,) with (I, J) = a + C q, q = k / Z0, from G = [x; y] W (2, 12).
-
-        a = (B (x - x0), B (y - y0)) and C = (C_x, C_y) row-major (see pos_terms_matrix).
+        G_u = (fx C_x + cx I, fx a_x, u0) (see pos_terms_matrix): subtracting cx from C's diagonal
+        leaves (I', J') = fx (I, J), fy (I, J)'s J part likewise, as affine functions of q.
+        Returns (G_u, G_v, 1/fx, 1/fy). A non-finite image point makes every term non-finite.
         """
-        gx, gy = G
-        s0, s1, s2 = self._B_sums
-        a = [gx[9] - x0 * s0, gx[10] - x0 * s1, gx[11] - x0 * s2, gy[9] - y0 * s0, gy[10] - y0 * s1, gy[11] - y0 * s2]
-        return a, gx[:9] + gy[:9]
+        gu, gv = np.dot(uv.T, self.W).tolist()
+        if not math.isfinite(sum(gu) + sum(gv)):
+            raise PoseError("image points must be finite")
+        cx, cy = intrinsics.cx, intrinsics.cy
+        gu[0] -= cx
+        gu[4] -= cx
+        gu[8] -= cx
+        gv[0] -= cy
+        gv[4] -= cy
+        gv[8] -= cy
+        return gu, gv, 1.0 / intrinsics.fx, 1.0 / intrinsics.fy
 
-    def _iterate(self, a: list, C: list) -> tuple:
+    def _iterate(self, terms: tuple) -> tuple:
         """D&D steps 2-5: POS, then eps from the new k / Z0, until max |delta eps| < tolerance.
 
+        I' = fx I and J' = fy J (their directions are those of I and J; |I| = |I'| / fx).
         Plain floats on purpose: 3-vectors in numpy cost ~1 us per operation in call overhead.
+        Returns (I', J', |I'|, |J'|, Z0, iterations, converged).
         """
-        ax, ay, az, bx, by, bz = a
-        c00, c01, c02, c10, c11, c12, c20, c21, c22, d00, d01, d02, d10, d11, d12, d20, d21, d22 = C
+        (c00, c01, c02, c10, c11, c12, c20, c21, c22, ax, ay, az, _), \
+            (d00, d01, d02, d10, d11, d12, d20, d21, d22, bx, by, bz, _), sx, sy = terms
         # eps = 0 first: plain scaled orthography, I = a_x and J = a_y
         q0 = q1 = q2 = 0.0
         I0, I1, I2, J0, J1, J2 = ax, ay, az, bx, by, bz
         limit = (self.tolerance / self._radius) ** 2
-        sqrt = math.sqrt
+        hypot = math.hypot
         for iteration in range(1, self.max_iterations + 1):
             if iteration > 1:
                 # POS: I = a_x + C_x q, J = a_y + C_y q (the least-squares I, J of the corrected points)
@@ -297,34 +290,48 @@ class Posit:
                 J0 = bx + d00 * q0 + d01 * q1 + d02 * q2
                 J1 = by + d10 * q0 + d11 * q1 + d12 * q2
                 J2 = bz + d20 * q0 + d21 * q1 + d22 * q2
-            nI = sqrt(I0 * I0 + I1 * I1 + I2 * I2)
-            nJ = sqrt(J0 * J0 + J1 * J1 + J2 * J2)
+            mI = hypot(I0, I1, I2)
+            mJ = hypot(J0, J1, J2)
+            nI = mI * sx
+            nJ = mJ * sy
             if nI < 1e-12 or nJ < 1e-12:
                 raise PoseError("degenerate image points: POS found no scaled rotation (points coincide or collinear)")
             # k = i x j (unit), Z0 = f / s with s = (|I| + |J|) / 2, then q = k / Z0 = k s
             k0 = I1 * J2 - I2 * J1
             k1 = I2 * J0 - I0 * J2
             k2 = I0 * J1 - I1 * J0
-            nk = sqrt(k0 * k0 + k1 * k1 + k2 * k2)
-            if nk < 1e-9 * nI * nJ:
+            nk = hypot(k0, k1, k2)
+            if nk < 1e-9 * mI * mJ:
                 raise PoseError("degenerate image points: i and j are parallel")
             scale = 0.5 * (nI + nJ) / nk
             p0, p1, p2 = k0 * scale, k1 * scale, k2 * scale
             e0, e1, e2 = p0 - q0, p1 - q1, p2 - q2
             q0, q1, q2 = p0, p1, p2
             if e0 * e0 + e1 * e1 + e2 * e2 < limit:
-                return (I0, I1, I2), (J0, J1, J2), nI, nJ, iteration, True
-        return (I0, I1, I2), (J0, J1, J2), nI, nJ, self.max_iterations, False
+                return (I0, I1, I2), (J0, J1, J2), mI, mJ, 2.0 / (nI + nJ), iteration, True
+        return (I0, I1, I2), (J0, J1, J2), mI, mJ, 2.0 / (nI + nJ), self.max_iterations, False
 
-    def _pose(self, I: tuple, J: tuple, nI: float, nJ: float, x0: float, y0: float) -> tuple[list, list]:
-        """c_R_o (rows i, j, k) and t: M0 at Z0 (x0, y0, 1) with Z0 = f / s (D&D step 3)."""
-        R = _orthonormal_rows(I, J, nI, nJ)
-        Z0 = 2.0 / (nI + nJ)
-        X0, Y0, W0 = self._M0
+    def _finish(self, result: tuple, terms: tuple, uv: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, float]:
+        """c_M_o (4, 4) and its reprojection RMS [px] from the last POS (I', J'): D&D step 3.
+
+        c_R_o has rows i, j, k; t puts M0 at Z0 (x0, y0, 1) with Z0 = f / s.
+        """
+        I, J, mI, mJ, Z0 = result[:5]
+        R = _orthonormal_rows(I, J, mI, mJ)
         (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R
+        X0, Y0, W0 = self._M0
+        x0 = (terms[0][12] - intrinsics.cx) * terms[2]
+        y0 = (terms[1][12] - intrinsics.cy) * terms[3]
         t = [x0 * Z0 - (a0 * X0 + a1 * Y0 + a2 * W0), y0 * Z0 - (b0 * X0 + b1 * Y0 + b2 * W0),
              Z0 - (c0 * X0 + c1 * Y0 + c2 * W0)]
-        return R, t
+        rows = _pixel_rows(R, t, intrinsics)
+        if self._vectorised:
+            # one array for both: c_M_o, then the rows of K [R | t]; rows 2-5 (z, 1, u z, v z) project
+            matrix = np.array([[a0, a1, a2, t[0]], [b0, b1, b2, t[1]], rows[2], [0.0, 0.0, 0.0, 1.0], rows[0], rows[1]])
+            rms = _reprojection_rms_array(matrix[2:], self._model_hT, uv, check_depth=not t[2] > self._extent)
+            return matrix[:4], rms
+        rms = _reprojection_rms_floats(rows, self._model, uv.tolist())
+        return np.array([[a0, a1, a2, t[0]], [b0, b1, b2, t[1]], rows[2], [0.0, 0.0, 0.0, 1.0]]), rms
 
 
 # --- the two other methods ------------------------------------------------------------------------
