@@ -210,7 +210,7 @@ class Posit:
     would cost more than numpy's per-call overhead.
     """
 
-    VECTOR_POINTS = 16
+    VECTOR_POINTS = 16  # the two paths cost about the same from 16 to 20 points (CPU time)
 
     def __init__(self, object_points: np.ndarray, tolerance: float = DEFAULT_TOLERANCE,
                  max_iterations: int = DEFAULT_MAX_ITERATIONS) -> None:
@@ -327,11 +327,12 @@ class Posit:
         rows = _pixel_rows(R, t, intrinsics)
         if self._vectorised:
             # one array for both: c_M_o, then the rows of K [R | t]; rows 2-5 (z, 1, u z, v z) project
-            matrix = np.array([[a0, a1, a2, t[0]], [b0, b1, b2, t[1]], rows[2], [0.0, 0.0, 0.0, 1.0], rows[0], rows[1]])
+            matrix = np.array([a0, a1, a2, t[0], b0, b1, b2, t[1], *rows[2], 0.0, 0.0, 0.0, 1.0, *rows[0], *rows[1]]).reshape(6, 4)
             rms = _reprojection_rms_array(matrix[2:], self._model_hT, uv, check_depth=not t[2] > self._extent)
             return matrix[:4], rms
         rms = _reprojection_rms_floats(rows, self._model, uv.tolist())
-        return np.array([[a0, a1, a2, t[0]], [b0, b1, b2, t[1]], rows[2], [0.0, 0.0, 0.0, 1.0]]), rms
+        # a flat list reshaped: cheaper than numpy parsing nested lists
+        return np.array([a0, a1, a2, t[0], b0, b1, b2, t[1], *rows[2], 0.0, 0.0, 0.0, 1.0]).reshape(4, 4), rms
 
 
 # --- the two other methods ------------------------------------------------------------------------
