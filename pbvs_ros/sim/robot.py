@@ -14,6 +14,11 @@ model's FK of q, and the LEDs live in the renderer's own PyBullet client. Comman
   limits so the direction of motion is kept), integrated with a Runge-Kutta 4 step, like a robot
   controller's Cartesian velocity interface. Away from limits and singularities the camera then
   moves by w_M_c @ se3_exp(c_T * t) within 1e-9 m and 1e-9 rad over a second (test_sim_world).
+  That is a known rigid motion: where the robot has closed-form inverse kinematics (cartesian6)
+  and the motion provably meets no limit nor damping on the way (kinematics.held_twist_path),
+  `hold_twist` sets q to that of the pose the twist reaches, in one go for all the substeps of a
+  frame (issue 14: 10 RK4 steps of 4 Jacobian solves each cost ~7 ms per frame); elsewhere (the
+  panda, limits, near the wrist singularity) the substeps integrate as above, unchanged.
 
 `dynamics="dynamic"` (the sim's `robot_dynamics`) replaces the perfect robot by PyBullet's:
 the body is stepped with stepSimulation under gravity (GRAVITY), the links' masses and inertias
@@ -35,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from pbvs_ros.robot.kinematics import RobotModel
+from pbvs_ros.robot.kinematics import RobotModel, held_twist_path
 
 DYNAMICS = ("kinematic", "dynamic")
 GRAVITY = (0.0, 0.0, -9.81)  # [m/s^2] in the world frame, z up
@@ -101,6 +106,7 @@ class SimulatedRobot:
         self.qdot = np.zeros(model.dof)
         self.target = np.zeros(model.dof)  # the last commanded joint velocity, after the acceleration limit
         self._client = client
+        self.closed_form = True  # False: a held twist is always integrated substep by substep (benches, tests)
         self._time_step: float | None = None
         self._body = pybullet.loadURDF(
             model.spec.urdf_path(), useFixedBase=True, flags=pybullet.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client,
@@ -161,6 +167,24 @@ class SimulatedRobot:
             self._step_ramped(command, h)
         else:
             self._step_exact(command, h)
+
+    def hold_twist(self, c_T: np.ndarray, substeps: int, h: float) -> bool:
+        """Advance by `substeps` substeps of h [s] under twist c_T (6,) in closed form; False (nothing done)
+        where it does not apply, and the caller then steps them one by one.
+
+        Applies to the kinematic robot without acceleration limits when held_twist_path has an
+        answer: q is then that of the pose reached, and qdot that of the last substep, (q(t) - q(t - h)) / h,
+        as `step` leaves it.
+        """
+        if not self.closed_form or self.dynamics != "kinematic" or self.accelerations_limited or substeps < 1:
+            return False
+        path = held_twist_path(self.model, self.q, c_T, [(substeps - 1) * h, substeps * h])
+        if path is None:
+            return False
+        q_before, q_end = path
+        self.qdot = (q_end - q_before) / h
+        self.q = q_end
+        return True
 
     def _step_dynamic(self, command: Command | None, h: float) -> None:
         """The motors' targets from the command at the measured q, one stepSimulation, the state read back."""

@@ -213,11 +213,22 @@ class World:
         """Advance sim time by one camera period, executing the command in force at each substep."""
         h = self.period / self.config.substeps
         self._bring_due_into_force()
-        for i in range(self.config.substeps):
-            t = self.time + i * h
-            command = self.command
-            if command is not None and t - command.in_force_from >= self.command_timeout - 1e-12:
-                command = self.command = None
-            self.robot.step(command, h)
+        command, live = self.command, self._substeps_in_force(h)
+        if live < self.config.substeps:
+            self.command = None  # timed out within the frame: the rest of it holds still
+        if not (live == self.config.substeps and command is not None and command.kind == "twist"
+                and self.robot.hold_twist(command.values, live, h)):
+            for i in range(self.config.substeps):
+                self.robot.step(command if i < live else None, h)
         self.robot.mirror()  # the PyBullet body holds the state of the new frame
         self.frame += 1
+
+    def _substeps_in_force(self, h: float) -> int:
+        """How many of this frame's substeps (of h [s]) the command in force executes before its timeout."""
+        command = self.command
+        if command is None:
+            return 0
+        for i in range(self.config.substeps):
+            if self.time + i * h - command.in_force_from >= self.command_timeout - 1e-12:
+                return i
+        return self.config.substeps
