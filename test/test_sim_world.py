@@ -9,7 +9,7 @@ from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics, project
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel
-from pbvs_ros.sim.render import LedScene, expose, opengl_projection
+from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter, opengl_projection
 from pbvs_ros.sim.world import World, WorldConfig, initial_placement
 
 PAPER = scenario.load("paper-exp")
@@ -239,6 +239,42 @@ def test_two_worlds_with_same_seed_and_commands_are_identical():
         runs.append(frames)
     for (image_a, pose_a), (image_b, pose_b) in zip(*runs):
         assert np.array_equal(image_a, image_b) and np.array_equal(pose_a, pose_b)
+
+
+def reference_image(world: World, rng: np.random.Generator) -> np.ndarray:
+    """The straightforward render of the world's frame: every window composed into a full radiance
+    image, the spots drawn into it, the whole exposed (with noise from rng, drawn as the world draws it)."""
+    config, K = world.config, world.config.intrinsics
+    jitter = None
+    if config.point_noise_px > 0.0:
+        jitter = led_jitter(config.seed, world.frame, len(config.target.points), config.point_noise_px)
+    world.scene.set_target_pose(world.w_M_o)
+    radiance = world.scene.render(world.w_M_c(), jitter)
+    if config.distractors.count:
+        centres = distractor_centres(config.distractors, config.seed, world.frame, K.width, K.height)
+        draw_spots(radiance, centres, config.distractors.radius, config.supersampling)
+    return expose(radiance, config.noise_stddev, rng)
+
+
+@pytest.mark.parametrize("config", [
+    WorldConfig(),
+    WorldConfig(noise_stddev=2.0, seed=3),
+    WorldConfig(point_noise_px=0.7, seed=5),
+    WorldConfig(distractors=Distractors(8, "moving", 20.0, 4.0), seed=2),  # small spots, some over the LEDs
+    WorldConfig(distractors=Distractors(2, "random", 1.0, 70.0), seed=7),  # large spots: rims supersampled
+    WorldConfig(intrinsics=CameraIntrinsics(fx=2400.0, fy=2400.0, cx=959.5, cy=539.5, width=1920, height=1080)),
+], ids=["plain", "noise", "jitter", "small_spots", "large_spots", "1920x1080"])
+def test_world_render_is_byte_for_byte_the_full_image_composition(config):
+    world = World(config, PAPER)
+    rng = np.random.default_rng(config.seed)  # the pixel noise's generator, as the world's
+    try:
+        for k in range(6):  # the LEDs move between frames
+            image = world.render()
+            assert image.dtype == np.uint8 and np.array_equal(image, reference_image(world, rng)), k
+            world.command_twist(np.array([0.3, -0.2, 0.4, 0.3, -0.2, 0.4]))
+            world.step_frame()
+    finally:
+        world.close()
 
 
 def test_bench_sim_reports_render_and_physics_figures():

@@ -187,8 +187,14 @@ class LedScene:
 
         `image_offsets` (N, 2) [px]: each LED's image moved by about that much (`jittered_centres`).
         """
+        image = np.zeros((self.intrinsics.height, self.intrinsics.width), np.float32)
+        compose(image, self.windows(w_M_c, image_offsets))
+        return image
+
+    def windows(self, w_M_c: np.ndarray, image_offsets: np.ndarray | None = None) -> list[Window]:
+        """The LEDs' anti-aliased radiance windows seen by the camera at w_M_c (4, 4), as `render`
+        composes them: zero radiance elsewhere. `image_offsets` as in `render`."""
         K, s = self.intrinsics, self.supersampling
-        image = np.zeros((K.height, K.width), np.float32)
         c_M_o = se3.inverse(w_M_c) @ self.w_M_o
         c_points = self.model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3]
         if image_offsets is not None:
@@ -199,17 +205,52 @@ class LedScene:
                     physicsClientId=self._client,
                 )
         view = column_major(opengl_view(w_M_c))  # once per frame, not per LED window
+        windows = []
         for c_p, radius in zip(c_points, self.model.led_radii):
             box = led_window(K, c_p, float(radius))
             if box is None:
                 continue
             u0, v0, u1, v1 = box
             fine = self._render(window_intrinsics(K, u0, v0, u1 - u0, v1 - v0, s), view)
-            coarse = fine.reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))
-            np.maximum(image[v0:v1, u0:u1], coarse, out=image[v0:v1, u0:u1])
+            windows.append(Window(u0, v0, fine.reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))))
         if image_offsets is not None:
             self.set_target_pose(self.w_M_o)  # the LEDs back where the target holds them
-        return image
+        return windows
+
+
+@dataclass(frozen=True)
+class Window:
+    """Radiance (h, w) float32 in [0, 1] of the pixels [u0, u0 + w) x [v0, v0 + h) of an image."""
+
+    u0: int
+    v0: int
+    radiance: np.ndarray
+
+    def of(self, image: np.ndarray) -> np.ndarray:
+        """The view of `image` (H, W) this window covers."""
+        height, width = self.radiance.shape
+        return image[self.v0:self.v0 + height, self.u0:self.u0 + width]
+
+
+def compose(image: np.ndarray, windows: list[Window]) -> None:
+    """Compose the windows into the radiance `image` (H, W) by the maximum, in place."""
+    for window in windows:
+        view = window.of(image)
+        np.maximum(view, window.radiance, out=view)
+
+
+def expose_windows(windows: list[Window], height: int, width: int) -> np.ndarray:
+    """The noise-free mono8 image (H, W) of a radiance that is zero outside the windows:
+    expose(compose(zeros, windows)), at the cost of the windows' area (plus one zeroed image).
+
+    expose is elementwise and non-decreasing, so exposing each window and composing by the maximum
+    gives the same bytes as exposing the composition.
+    """
+    image = np.zeros((height, width), np.uint8)
+    for window in windows:
+        view = window.of(image)
+        np.maximum(view, expose(window.radiance), out=view)
+    return image
 
 
 def jittered_centres(intrinsics: CameraIntrinsics, c_points: np.ndarray, image_offsets: np.ndarray) -> np.ndarray:
@@ -278,18 +319,23 @@ def distractor_centres(distractors: Distractors, seed: int, frame: int, width: i
 
 
 def draw_spots(image: np.ndarray, centres: np.ndarray, radius: float, supersampling: int) -> None:
-    """Compose discs of full radiance, `radius` px, at `centres` (N, 2) into `image` (H, W) by the maximum.
+    """Compose discs of full radiance, `radius` px, at `centres` (N, 2) into `image` (H, W) by the maximum."""
+    compose(image, spot_windows(centres, radius, supersampling, image.shape[1], image.shape[0]))
+
+
+def spot_windows(centres: np.ndarray, radius: float, supersampling: int, width: int, height: int) -> list[Window]:
+    """The radiance windows of discs of full radiance, `radius` px, at `centres` (N, 2) in a (height, width) image.
 
     Each pixel takes the fraction of its `supersampling`^2 sub-pixel centres inside the disc
     (the box filter of the LED windows), so a spot's barycenter is its centre. Only the pixels
     the rim crosses are supersampled: one whose farthest sub-pixel centre is inside is covered
-    (1), one whose nearest bound is outside is not touched, so a frame's cost and memory grow with
+    (1), one whose nearest bound is outside is left 0, so a frame's cost and memory grow with
     the rims, not with radius^2 supersampling^2 (a 1000 px spot at 16 would take 0.6 GB).
     """
-    height, width = image.shape
     offsets = (np.arange(supersampling) + 0.5) / supersampling - 0.5
     half = offsets[-1]  # the farthest sub-pixel centre from its pixel's centre, per axis [px]
     r2 = radius * radius
+    windows = []
     for u, v in np.asarray(centres, float).reshape(-1, 2):
         u0, v0 = max(int(np.floor(u - radius)) - 1, 0), max(int(np.floor(v - radius)) - 1, 0)
         u1, v1 = min(int(np.ceil(u + radius)) + 2, width), min(int(np.ceil(v + radius)) + 2, height)
@@ -301,20 +347,22 @@ def draw_spots(image: np.ndarray, centres: np.ndarray, radius: float, supersampl
             vs = (pv[:, None] + offsets).reshape(-1) - v
             inside = vs[:, None] ** 2 + us[None, :] ** 2 <= r2
             coverage = inside.reshape(v1 - v0, supersampling, u1 - u0, supersampling).mean(axis=(1, 3), dtype=np.float32)
-            np.maximum(image[v0:v1, u0:u1], coverage, out=image[v0:v1, u0:u1])
+            windows.append(Window(u0, v0, coverage))
             continue
         du, dv = np.abs(pu - u), np.abs(pv - v)
         # margins of 1e-9 r^2 keep a pixel at the rim (rounding) among the supersampled ones
         covered = (dv[:, None] + half) ** 2 + (du[None, :] + half) ** 2 < r2 * (1.0 - 1e-9)
         reached = np.maximum(dv - half, 0.0)[:, None] ** 2 + np.maximum(du - half, 0.0)[None, :] ** 2 <= r2 * (1.0 + 1e-9)
-        window = image[v0:v1, u0:u1]
-        window[covered] = np.maximum(window[covered], np.float32(1.0))
+        coverage = np.zeros((v1 - v0, u1 - u0), np.float32)
+        coverage[covered] = np.float32(1.0)
         rows, cols = np.nonzero(reached & ~covered)
         if rows.size:
             us = (pu[cols][:, None] + offsets) - u  # (M, s): the rim pixels' sub-pixel centres
             vs = (pv[rows][:, None] + offsets) - v
             inside = vs[:, :, None] ** 2 + us[:, None, :] ** 2 <= r2
-            window[rows, cols] = np.maximum(window[rows, cols], inside.mean(axis=(1, 2), dtype=np.float32))
+            coverage[rows, cols] = inside.mean(axis=(1, 2), dtype=np.float32)
+        windows.append(Window(u0, v0, coverage))
+    return windows
 
 
 def expose(radiance: np.ndarray, noise_stddev: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:

@@ -28,7 +28,7 @@ from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
-from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter
+from pbvs_ros.sim.render import Distractors, LedScene, compose, distractor_centres, expose, expose_windows, led_jitter, spot_windows
 from pbvs_ros.sim.robot import DYNAMICS, Command, SimulatedRobot, acceleration_limits
 from pbvs_ros.sim.target_motion import TargetMotion, target_pose
 
@@ -158,10 +158,14 @@ class World:
         jitter = None
         if config.point_noise_px > 0.0:
             jitter = led_jitter(config.seed, self.frame, len(config.target.points), config.point_noise_px)
-        radiance = self.scene.render(self.robot.w_M_c(), jitter)
+        windows = self.scene.windows(self.robot.w_M_c(), jitter)
         if config.distractors.count:
             centres = distractor_centres(config.distractors, config.seed, self.frame, K.width, K.height)
-            draw_spots(radiance, centres, config.distractors.radius, config.supersampling)
+            windows += spot_windows(centres, config.distractors.radius, config.supersampling, K.width, K.height)
+        if not config.noise_stddev > 0.0:  # the cost of the windows, not of the image (expose adds no noise)
+            return expose_windows(windows, K.height, K.width)
+        radiance = np.zeros((K.height, K.width), np.float32)
+        compose(radiance, windows)
         return expose(radiance, config.noise_stddev, self._rng)
 
     def command_joint_velocities(self, qdot: np.ndarray) -> None:
