@@ -285,8 +285,11 @@ def test_bench_sim_reports_render_and_physics_figures():
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)
     figures = bench.run(parser.parse_args(["--frames", "3", "--no-node"]))
-    assert {"render_ms_median", "physics_step_twist_ms_median", "physics_step_joint_ms_median"} <= set(figures)
-    assert all(figures[key] > 0 for key in ("render_ms_median", "physics_step_twist_ms_median"))
+    sizes = ["render_ms_median_640x480", "render_ms_median_1280x960", "render_ms_median_1920x1080"]
+    steps = ["step_frame_twist_ms_median", "step_frame_twist_substeps_ms_median", "step_frame_twist_speedup"]
+    assert {"render_ms_median", "physics_step_twist_ms_median", "physics_step_joint_ms_median", *sizes, *steps} <= set(figures)
+    assert all(figures[key] > 0 for key in ("render_ms_median", "physics_step_twist_ms_median", *sizes, *steps))
+    assert figures["render_ms_median"] == figures["render_ms_median_640x480"]
 
 
 @pytest.mark.parametrize("robot", ["cartesian6", "panda"])

@@ -1,4 +1,14 @@
-"""`pbvs bench sim`: render time per frame, physics step time, images per second of the free-running node."""
+"""`pbvs bench sim`: render time per frame, physics step time, images per second of the free-running node.
+
+Render figures: the paper's scene from its start, noise-free unless named, at 640x480 (the default
+camera) and, with the same field of view (fx = fy = 800 width / 640, principal point at the
+centre), at 1280x960 and 1920x1080: the LEDs' images, and so their windows, grow with the focal
+length. Frame-step figures: World.step_frame under a twist held over the frame, in closed form
+(cartesian6; the panda has none) and, for comparison in the same run, with the closed form
+disabled (the 10 RK4 substeps it replaces), timed alternately on two worlds. `--clock cpu` times
+every figure but the free run's with this thread's CPU time instead of wall time, for figures
+that other processes' load does not inflate.
+"""
 from __future__ import annotations
 
 import argparse
@@ -13,7 +23,11 @@ from pbvs_ros import names
 from pbvs_ros.commands._arguments import positive_float, positive_int
 from pbvs_ros.robot.urdf import ROBOTS
 
-HELP = "simulator speed: render time per 640x480 frame, physics step time, free-run images/s"
+CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
+# the extra render sizes (width, height) of the scaling figures
+RENDER_SIZES = ((1280, 960), (1920, 1080))
+
+HELP = "simulator speed: render time per frame at 640x480 to 1920x1080, physics and frame step times, free-run images/s"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,16 +35,71 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", choices=sorted(ROBOTS), default="cartesian6", help="robot model (cartesian6, panda)")
     parser.add_argument("--seconds", type=positive_float, default=3.0, help="free-run measurement time per rate [s]")
     parser.add_argument("--no-node", action="store_true", help="skip the free-run node measurement")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall",
+                        help="time the render and step figures in wall time (default) or this thread's CPU time")
 
 
 def _median_ms(times: list[float]) -> float:
     return float(np.median(times) * 1e3)
 
 
+def _intrinsics(width: int, height: int):
+    """The default camera's field of view at width x height."""
+    from pbvs_ros.perception.camera import CameraIntrinsics
+
+    focal = 800.0 * width / 640.0
+    return CameraIntrinsics(fx=focal, fy=focal, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
+
+
+def _render_ms_median(robot: str, width: int, height: int, frames: int, clock) -> float:
+    from pbvs_ros import scenario
+    from pbvs_ros.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(robot=robot, intrinsics=_intrinsics(width, height)), scenario.load("paper-exp"))
+    try:
+        world.render()
+        times = []
+        for _ in range(frames):
+            start = clock()
+            world.render()
+            times.append(clock() - start)
+        return _median_ms(times)
+    finally:
+        world.close()
+
+
+def _frame_step_figures(robot: str, frames: int, clock) -> dict:
+    """step_frame under a held twist, closed form and substeps alternately, on two worlds of the same start."""
+    from pbvs_ros import scenario
+    from pbvs_ros.sim.world import World, WorldConfig
+
+    worlds = [World(WorldConfig(robot=robot), scenario.load("paper-exp")) for _ in range(2)]
+    worlds[1].robot.closed_form = False
+    twist = np.array([0.02, -0.01, 0.05, 0.01, 0.02, -0.01])
+    times: list[list[float]] = [[], []]
+    try:
+        for _ in range(frames):
+            for world, samples in zip(worlds, times):
+                world.command_twist(twist)
+                start = clock()
+                world.step_frame()
+                samples.append(clock() - start)
+        closed, substeps = _median_ms(times[0]), _median_ms(times[1])
+        return {
+            "step_frame_twist_ms_median": closed,
+            "step_frame_twist_substeps_ms_median": substeps,
+            "step_frame_twist_speedup": substeps / closed,
+        }
+    finally:
+        for world in worlds:
+            world.close()
+
+
 def _world_figures(args: argparse.Namespace) -> dict:
     from pbvs_ros import scenario
     from pbvs_ros.sim.world import World, WorldConfig
 
+    clock = CLOCKS[args.clock]
     world = World(WorldConfig(robot=args.robot), scenario.load("paper-exp"))
     noisy = World(WorldConfig(robot=args.robot, noise_stddev=2.0), scenario.load("paper-exp"))
     try:
@@ -39,36 +108,43 @@ def _world_figures(args: argparse.Namespace) -> dict:
         h = world.period / world.config.substeps
         twist = np.array([0.02, -0.01, 0.05, 0.01, 0.02, -0.01])
         for _ in range(args.frames):
-            start = time.perf_counter()
+            start = clock()
             world.render()
-            render.append(time.perf_counter() - start)
-            start = time.perf_counter()
+            render.append(clock() - start)
+            start = clock()
             noisy.render()
-            noisy_render.append(time.perf_counter() - start)
-            start = time.perf_counter()
+            noisy_render.append(clock() - start)
+            start = clock()
             world.scene.render_full(world.w_M_c())
-            full.append(time.perf_counter() - start)
+            full.append(clock() - start)
             world.command_twist(twist)
-            start = time.perf_counter()
+            start = clock()
             world.robot.step(world.command, h)
-            step_twist.append(time.perf_counter() - start)
+            step_twist.append(clock() - start)
             world.command_joint_velocities(np.zeros(world.model.dof))
-            start = time.perf_counter()
+            start = clock()
             world.robot.step(world.command, h)
-            step_joint.append(time.perf_counter() - start)
-        return {
+            step_joint.append(clock() - start)
+        width, height = world.config.intrinsics.width, world.config.intrinsics.height
+        figures = {
             "render_ms_median": _median_ms(render),
+            f"render_ms_median_{width}x{height}": _median_ms(render),
             "render_ms_p95": float(np.percentile(render, 95) * 1e3),
             "render_with_noise_ms_median": _median_ms(noisy_render),
             "render_full_frame_point_sampled_ms_median": _median_ms(full),
             "physics_step_twist_ms_median": _median_ms(step_twist),
             "physics_step_joint_ms_median": _median_ms(step_joint),
             "physics_rate_hz": world.config.rate_hz * world.config.substeps,
-            "image_size": f"{world.config.intrinsics.width}x{world.config.intrinsics.height}",
+            "image_size": f"{width}x{height}",
+            "clock": args.clock,
         }
     finally:
         world.close()
         noisy.close()
+    for size in RENDER_SIZES:
+        figures[f"render_ms_median_{size[0]}x{size[1]}"] = _render_ms_median(args.robot, *size, args.frames, clock)
+    figures.update(_frame_step_figures(args.robot, args.frames, clock))
+    return figures
 
 
 def _free_run_images_per_s(rate_hz: float, seconds: float, robot: str) -> float:

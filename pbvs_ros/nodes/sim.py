@@ -34,6 +34,7 @@ pbvs_ros.sim.schedule's; this node only wires them to DDS.
 """
 from __future__ import annotations
 
+import array
 import sys
 import time
 from typing import Any
@@ -348,7 +349,9 @@ class SimNode(GuardedNode):
         image.header.stamp, image.header.frame_id = stamp, CAMERA_FRAME
         image.height, image.width = pixels.shape
         image.encoding, image.is_bigendian, image.step = "mono8", 0, pixels.shape[1]
-        image.data = pixels.tobytes()
+        data = array.array("B")
+        data.frombytes(pixels)  # one copy out of the numpy buffer (tobytes() and the setter's array.array made two)
+        image.data = data  # an array.array is taken as it is
         self.schedule.published(stamp_ns)
         self.image_pub.publish(image)
 

@@ -296,16 +296,20 @@ def rotating_component_bounds(w_R_c0: np.ndarray, w: np.ndarray, u: np.ndarray, 
     return np.where(trough <= phi, np.maximum(bound, np.abs(A - amplitude)), bound)
 
 
-def held_twist_path(model: RobotModel, q0: np.ndarray, c_T: np.ndarray, times: list[float]) -> list[np.ndarray] | None:
+def held_twist_path(
+    model: RobotModel, q0: np.ndarray, c_T: np.ndarray, times: list[float], w_M_c0: np.ndarray | None = None,
+) -> list[np.ndarray] | None:
     """Joint positions (N,) at each of `times` [s] (the last the longest) of twist c_T (6,) held from
     q0 (N,), in closed form: those of the camera poses forward(q0) @ se3_exp(c_T t) (the path the
     integration of joint_velocities follows), or None where that integration would meet a limit or
     damping before the last time (CartesianWrist.follows_exactly) or the robot has no closed form (the panda).
+    `w_M_c0` (4, 4): forward(q0) when the caller has it.
     """
     if model.wrist is None:
         return None
     c_T = np.asarray(c_T, float)
-    w_M_c0 = model.forward(q0)
+    if w_M_c0 is None:
+        w_M_c0 = model.forward(q0)
     q1 = model.wrist.inverse(w_M_c0 @ se3.se3_exp(c_T * times[-1]), q0)
     if q1 is None or not model.wrist.follows_exactly(q0, q1, w_M_c0[:3, :3], c_T, times[-1]):
         return None

@@ -106,6 +106,7 @@ class SimulatedRobot:
         self.qdot = np.zeros(model.dof)
         self.target = np.zeros(model.dof)  # the last commanded joint velocity, after the acceleration limit
         self._client = client
+        self._pose_key, self._pose = b"", np.eye(4)  # w_M_c's cache: q's bytes, its forward kinematics
         self.closed_form = True  # False: a held twist is always integrated substep by substep (benches, tests)
         self._time_step: float | None = None
         self._body = pybullet.loadURDF(
@@ -131,8 +132,12 @@ class SimulatedRobot:
         return self.model.joint_names
 
     def w_M_c(self) -> np.ndarray:
-        """Camera pose in the world now, (4, 4)."""
-        return self.model.forward(self.q)
+        """Camera pose in the world now, (4, 4): forward kinematics once per joint state (the frame's
+        step, render and truth all ask for it)."""
+        key = self.q.tobytes()
+        if key != self._pose_key:
+            self._pose_key, self._pose = key, self.model.forward(self.q)
+        return self._pose.copy()
 
     def validate_joint_command(self, qdot: np.ndarray) -> np.ndarray:
         """qdot as an (N,) float array; ValueError (with the reason) for a wrong length or non-finite value."""
@@ -178,7 +183,7 @@ class SimulatedRobot:
         """
         if not self.closed_form or self.dynamics != "kinematic" or self.accelerations_limited or substeps < 1:
             return False
-        path = held_twist_path(self.model, self.q, c_T, [(substeps - 1) * h, substeps * h])
+        path = held_twist_path(self.model, self.q, c_T, [(substeps - 1) * h, substeps * h], self.w_M_c())
         if path is None:
             return False
         q_before, q_end = path
