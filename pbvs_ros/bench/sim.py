@@ -107,10 +107,11 @@ def _world_figures(args: argparse.Namespace) -> dict:
         render, noisy_render, full, step_twist, step_joint = [], [], [], [], []
         h = world.period / world.config.substeps
         twist = np.array([0.02, -0.01, 0.05, 0.01, 0.02, -0.01])
-        for _ in range(args.frames):
+        for _ in range(args.frames):  # alone: a full-frame render in between would cost the next window render its buffers
             start = clock()
             world.render()
             render.append(clock() - start)
+        for _ in range(args.frames):
             start = clock()
             noisy.render()
             noisy_render.append(clock() - start)
