@@ -28,7 +28,7 @@ from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel, inverse_kinematics
 from pbvs_ros.scenario import Scenario
-from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter
+from pbvs_ros.sim.render import Distractors, LedScene, compose, distractor_centres, expose, expose_windows, led_jitter, spot_windows
 from pbvs_ros.sim.robot import DYNAMICS, Command, SimulatedRobot, acceleration_limits
 from pbvs_ros.sim.target_motion import TargetMotion, target_pose
 
@@ -158,10 +158,14 @@ class World:
         jitter = None
         if config.point_noise_px > 0.0:
             jitter = led_jitter(config.seed, self.frame, len(config.target.points), config.point_noise_px)
-        radiance = self.scene.render(self.robot.w_M_c(), jitter)
+        windows = self.scene.windows(self.robot.w_M_c(), jitter)
         if config.distractors.count:
             centres = distractor_centres(config.distractors, config.seed, self.frame, K.width, K.height)
-            draw_spots(radiance, centres, config.distractors.radius, config.supersampling)
+            windows += spot_windows(centres, config.distractors.radius, config.supersampling, K.width, K.height)
+        if not config.noise_stddev > 0.0:  # the cost of the windows, not of the image (expose adds no noise)
+            return expose_windows(windows, K.height, K.width)
+        radiance = np.zeros((K.height, K.width), np.float32)
+        compose(radiance, windows)
         return expose(radiance, config.noise_stddev, self._rng)
 
     def command_joint_velocities(self, qdot: np.ndarray) -> None:
@@ -213,11 +217,22 @@ class World:
         """Advance sim time by one camera period, executing the command in force at each substep."""
         h = self.period / self.config.substeps
         self._bring_due_into_force()
-        for i in range(self.config.substeps):
-            t = self.time + i * h
-            command = self.command
-            if command is not None and t - command.in_force_from >= self.command_timeout - 1e-12:
-                command = self.command = None
-            self.robot.step(command, h)
+        command, live = self.command, self._substeps_in_force(h)
+        if live < self.config.substeps:
+            self.command = None  # timed out within the frame: the rest of it holds still
+        if not (live == self.config.substeps and command is not None and command.kind == "twist"
+                and self.robot.hold_twist(command.values, live, h)):
+            for i in range(self.config.substeps):
+                self.robot.step(command if i < live else None, h)
         self.robot.mirror()  # the PyBullet body holds the state of the new frame
         self.frame += 1
+
+    def _substeps_in_force(self, h: float) -> int:
+        """How many of this frame's substeps (of h [s]) the command in force executes before its timeout."""
+        command = self.command
+        if command is None:
+            return 0
+        for i in range(self.config.substeps):
+            if self.time + i * h - command.in_force_from >= self.command_timeout - 1e-12:
+                return i
+        return self.config.substeps
