@@ -20,20 +20,25 @@ from __future__ import annotations
 
 import argparse
 import os
+import struct
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
 from pbvs_ros import graph, names
 from pbvs_ros.bench.loop import cpu_seconds
-from pbvs_ros.commands._arguments import int_at_least, positive_int
+from pbvs_ros.commands._arguments import int_at_least, positive_float, positive_int
 from pbvs_ros.graph import stop_process
 
-HELP = "recorder throughput (640x480 mono8) vs the raw mcap writer, and playback timing error"
+HELP = "recorder throughput (640x480, and 1920x1080 at 30 Hz) vs the raw mcap writer, and playback timing error"
+HD_WIDTH, HD_HEIGHT, HD_RATE_HZ = 1920, 1080, 30.0
+HD_TOPIC = "/bench/image_hd"
+HD_PUBLISHER_DEPTH = 10  # a camera driver's reliable KEEP_LAST history
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--play-frames", type=int_at_least(2), default=75, help="images at 25 Hz in the playback bag")
     parser.add_argument("--open-messages", type=positive_int, default=200_000, help="64-byte messages in the bag whose opening is timed")
     parser.add_argument("--compression", choices=COMPRESSIONS, default="none", help="chunk compression of both writers")
+    parser.add_argument("--hd-seconds", type=positive_float, default=8.0,
+                        help=f"seconds of {HD_WIDTH}x{HD_HEIGHT} mono8 images at {HD_RATE_HZ:g} Hz published to the recorder")
 
 
 def _node_process(name: str, params: dict) -> subprocess.Popen:
@@ -60,6 +67,114 @@ def _image(k: int):
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(k * 40_000_000, 1_000_000_000)
     msg.data = np.full(640 * 480, k % 256, np.uint8).tobytes()
     return msg
+
+
+def _hd_template() -> bytearray:
+    """A serialized 1920x1080 mono8 Image; its stamp (bytes 4..12, after the CDR encapsulation) is set per frame."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    msg = Image(height=HD_HEIGHT, width=HD_WIDTH, encoding="mono8", step=HD_WIDTH)
+    msg.header.frame_id = "camera_optical_frame"
+    msg.data = (np.arange(HD_WIDTH * HD_HEIGHT, dtype=np.uint32) % 251).astype(np.uint8).tobytes()
+    return bytearray(serialize_message(msg))
+
+
+def _stamped(template: bytearray, k: int) -> bytes:
+    """The template stamped frame k of the HD stream (k / HD_RATE_HZ s)."""
+    struct.pack_into("<iI", template, 4, *divmod(int(k * 1e9 / HD_RATE_HZ), 1_000_000_000))
+    return bytes(template)
+
+
+def _raw_mcap_cpu(template: bytearray, frames: int, compression: str, directory: str) -> float:
+    """CPU seconds of the mcap library writing `frames` HD images to a file (the payloads are made outside the timed calls)."""
+    from mcap.writer import CompressionType, Writer
+
+    from pbvs_ros import rosbag
+    from pbvs_ros.rosbag import msgdefs
+
+    cpu = 0.0
+    with open(os.path.join(directory, "raw_hd.mcap"), "wb") as stream:
+        started = time.process_time()
+        writer = Writer(stream, chunk_size=rosbag.DEFAULT_CHUNK_SIZE,
+                        compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE)
+        writer.start(profile="ros2", library="bench")
+        encoding, text = msgdefs.definition("sensor_msgs/msg/Image")
+        channel = writer.register_channel(HD_TOPIC, "cdr", writer.register_schema("sensor_msgs/msg/Image", encoding, text.encode()))
+        cpu += time.process_time() - started
+        for k in range(frames):
+            data = _stamped(template, k)
+            started = time.process_time()
+            writer.add_message(channel, k * 33_333_333, data, k * 33_333_333)
+            cpu += time.process_time() - started
+        started = time.process_time()
+        writer.finish()
+        cpu += time.process_time() - started
+    return cpu
+
+
+def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str) -> dict:
+    """HD_WIDTH x HD_HEIGHT mono8 at HD_RATE_HZ for `seconds` to a recorder with its default
+    parameters; the loss is read back from the bag's .mcap files with the mcap library's reader."""
+    from mcap.reader import make_reader
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from pbvs_ros.rosbag import mcap_files
+
+    frames = max(1, round(seconds * HD_RATE_HZ))
+    template = _hd_template()
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HD_PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+    publisher = probe.node.create_publisher(Image, HD_TOPIC, qos)
+    out = os.path.join(directory, "recorded_hd")
+    recorder = _node_process("recorder", {"output": out, "topics": [HD_TOPIC], "compression": compression})
+    try:
+        if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
+            raise RuntimeError("the recorder did not subscribe to the HD stream within 20 s")
+        if not probe.connect_recorder(20.0):
+            raise RuntimeError("the recorder's ~/counts service did not appear within 20 s")
+        cpu_start, wall_start = cpu_seconds(recorder.pid), time.monotonic()
+        late = 0
+        for k in range(frames):
+            data = _stamped(template, k)
+            due = wall_start + k / HD_RATE_HZ
+            now = time.monotonic()
+            if now < due:
+                time.sleep(due - now)
+            elif now - due > 1.0 / HD_RATE_HZ:
+                late += 1
+            publisher.publish(data)
+        published = time.monotonic() - wall_start
+        # polled slowly: each poll is a service call the recorder answers within the measured window
+        deadline = time.monotonic() + 30.0
+        while probe.recorded(HD_TOPIC) < frames and time.monotonic() < deadline:
+            time.sleep(0.2)
+        cpu = cpu_seconds(recorder.pid) - cpu_start
+    finally:
+        stop_process(recorder, timeout=20.0)
+        probe.node.destroy_publisher(publisher)
+    recorded, size = 0, 0
+    for path in mcap_files(Path(out)):
+        with open(path, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages(topics=[HD_TOPIC]):
+                recorded += 1
+                size += len(message.data)
+    raw_cpu = _raw_mcap_cpu(template, max(recorded, 1), compression, directory)
+    megabytes = size / 1e6
+    raw_megabytes = max(recorded, 1) * len(template) / 1e6
+    recorder_per_mb = cpu / megabytes if megabytes else float("nan")
+    return {
+        "hd_image_bytes": len(template),
+        "hd_frames_published": frames,
+        "hd_frames_recorded": recorded,
+        "lost_1920x1080": frames - recorded,
+        "hd_publisher_fps": frames / published,
+        "hd_publisher_late_frames": late,
+        "hd_recorder_cpu_share_of_one_core": cpu / published,
+        "recorder_cpu_ms_per_MB": 1e3 * recorder_per_mb,
+        "raw_mcap_writer_cpu_ms_per_MB": 1e3 * raw_cpu / raw_megabytes,
+        "recorder_cpu_over_writer": recorder_per_mb / (raw_cpu / raw_megabytes),
+    }
 
 
 def _raw_mcap(payloads: list[bytes], compression: str, directory: str) -> tuple[float, float]:
@@ -259,6 +374,7 @@ def run(args: argparse.Namespace) -> dict:
         with tempfile.TemporaryDirectory(prefix="pbvs_bench_bag_") as directory:
             figures = {"compression": args.compression}
             figures.update(_record(probe, args.frames, args.compression, directory))
+            figures.update(_record_hd(probe, args.hd_seconds, args.compression, directory))
             figures.update(_playback(probe, args.play_frames, directory))
             figures.update(_opening(args.open_messages, directory))
     finally:
