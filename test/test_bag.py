@@ -375,3 +375,68 @@ def test_info_prints_files_times_and_per_topic_type_count_format(demo, capsys):
     assert f"Messages:          {sum(len(v) for v in written.values())}" in out
     assert "Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 20 | Serialization Format: cdr" in out
     assert "Topic: /latched | Type: std_msgs/msg/String | Count: 1 | Serialization Format: cdr" in out
+
+
+# --- the writer's per-message path (pbvs bench bag: 1920x1080 images at 30 Hz) -----------------
+
+
+def test_crc32_combine_is_zlib_of_the_concatenation():
+    import os
+    import zlib
+
+    from pbvs_ros.rosbag.writer import crc32_combine
+
+    for length in (0, 1, 2, 3, 255, 4096, 2_073_668):
+        a, b = os.urandom(49), os.urandom(length)
+        assert crc32_combine(zlib.crc32(a), zlib.crc32(b), length) == zlib.crc32(a + b)
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_data_section_crc_of_image_sized_chunks_is_zlibs_over_the_file(tmp_path, compression):
+    """An uncompressed chunk's data is not read a second time for the DataEnd CRC: the CRC must
+    still be zlib's over every byte before DataEnd, as the mcap specification defines it."""
+    import struct
+    import zlib
+
+    rng = np.random.default_rng(0)
+    with rosbag.BagWriter(tmp_path / "hd", compression=compression) as writer:
+        writer.add_topic("/camera/image_raw", "sensor_msgs/msg/Image")
+        writer.add_topic("/p", "geometry_msgs/msg/PoseStamped")
+        for k in range(6):
+            writer.write("/camera/image_raw", rng.integers(0, 256, 1_500_000 + k, dtype=np.uint8).tobytes(), T0 + k)
+            writer.write("/p", serialize_message(pose(k)), T0 + k)
+            if k % 2:
+                writer.flush()
+    data = (tmp_path / "hd" / "hd_0.mcap").read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)  # the Footer: summary start, offsets, crc
+    data_end = summary_start - 13  # DataEnd: opcode, length 4, its crc
+    assert data[data_end] == 0x0F
+    (crc,) = struct.unpack_from("<I", data, data_end + 9)
+    assert crc == zlib.crc32(data[:data_end])
+    with open(tmp_path / "hd" / "hd_0.mcap", "rb") as stream:
+        assert sum(1 for _ in make_reader(stream).iter_messages()) == 12
+
+
+def test_chunk_indexes_of_a_long_recording_are_kept_packed(tmp_path):
+    """The summary needs one ChunkIndex per chunk: kept as the mcap library's objects, a chunk per
+    second and one per ~3 images of 640x480 made the recorder grow ~1 kB per chunk without bound."""
+    import tracemalloc
+
+    payload = serialize_message(pose(0))
+    with rosbag.BagWriter(tmp_path / "long") as writer:
+        writer.add_topic("/p", "geometry_msgs/msg/PoseStamped")
+        tracemalloc.start()
+        for k in range(3000):
+            writer.write("/p", payload, T0 + k)
+            writer.flush()  # a chunk per message
+            if k == 499:
+                before = tracemalloc.get_traced_memory()[0]
+        after = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+    assert (after - before) / 2500 < 250  # bytes per chunk: ~120 packed; the ChunkIndex objects took ~490 (one channel)
+    with open(tmp_path / "long" / "long_0.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        indexes = reader.get_summary().chunk_indexes
+        assert len(indexes) == 3000 and sum(1 for _ in reader.iter_messages()) == 3000
+    check = rosbag.check_file(tmp_path / "long" / "long_0.mcap")
+    assert [(c.chunk_start_offset, c.chunk_length) for c in indexes] == [(c.offset, c.length) for c in check.chunks]

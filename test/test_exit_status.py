@@ -112,6 +112,7 @@ ROWS: list[Row] = [
     row("bench-unknown-robot", "bench sim --robot nope", USAGE, "--robot"),
     row("bench-unknown-law", "bench loop --law nope", USAGE, "--law"),
     row("bench-loop-warmup-only", "bench loop --frames 5", USAGE, "--frames"),
+    row("bench-soak-baseline-beyond-the-run", "bench soak --frames 500", USAGE, "--baseline-frames"),
     # pbvs param: what is refused before any node is asked
     row("param-no-name", "param set /controller", USAGE, "parameter name"),
     row("param-no-value", "param set /controller law", USAGE, "value"),

@@ -7,12 +7,17 @@ record holding the bag's metadata.
 """
 from __future__ import annotations
 
+import functools
 import os
 import shutil
+import struct
 import threading
+import zlib
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 from pbvs_ros.rosbag import integrity, msgdefs
@@ -32,14 +37,71 @@ RESERVE_FILE = ".pbvs_reserve"
 RESERVE_SIZE = 256 * 1024
 
 
+_CRC_POLY = 0xEDB88320  # CRC-32 (zlib), reflected
+
+
+def _crc_multiply(a: int, b: int) -> int:
+    """a * b modulo the CRC-32 polynomial (reflected bit order), as zlib's multmodp."""
+    m, product = 1 << 31, 0
+    while True:
+        if a & m:
+            product ^= b
+            if a & (m - 1) == 0:
+                return product
+        m >>= 1
+        b = (b >> 1) ^ _CRC_POLY if b & 1 else b >> 1
+
+
+_X_POW_2N = [1 << 30]  # x^(2^n) modulo the polynomial, n = 0..31
+for _ in range(31):
+    _X_POW_2N.append(_crc_multiply(_X_POW_2N[-1], _X_POW_2N[-1]))
+
+
+@functools.lru_cache(maxsize=256)  # a stream's images are one size: its chunks' data lengths repeat
+def _x_power(length: int) -> int:
+    """x^(8 * length) modulo the polynomial: `length` zero bytes appended to a CRC."""
+    power, n, k = 1 << 31, length, 3
+    while n:
+        if n & 1:
+            power = _crc_multiply(_X_POW_2N[k & 31], power)
+        n >>= 1
+        k += 1
+    return power
+
+
+def crc32_combine(crc1: int, crc2: int, length2: int) -> int:
+    """zlib.crc32(A + B) from crc1 = zlib.crc32(A), crc2 = zlib.crc32(B) and len(B), without B (zlib's crc32_combine)."""
+    return _crc_multiply(_x_power(length2), crc1) ^ crc2
+
+
+# a Chunk record up to its data: opcode, length, start, end, uncompressed size, CRC, an empty
+# compression string, the data length
+_PLAIN_CHUNK_HEAD = struct.Struct("<BQQQQII Q")
+_CHUNK_OPCODE = 0x06
+
+
+def _data_crc(crc: int, record: bytes | memoryview) -> int:
+    """The data-section CRC after `record` (whole records, as the mcap Writer writes them): an
+    uncompressed chunk's CRC field is the CRC of its data, which is then not read a second time
+    (an image-sized chunk, bytes 49.. of the record, is most of the bytes a recorder writes)."""
+    head = _PLAIN_CHUNK_HEAD.size
+    if len(record) > head and record[0] == _CHUNK_OPCODE:
+        opcode, length, _, _, size, chunk_crc, name_length, data_length = _PLAIN_CHUNK_HEAD.unpack_from(record)
+        if name_length == 0 and chunk_crc != 0 and length == len(record) - 9 and data_length == size == len(record) - head:
+            return crc32_combine(zlib.crc32(memoryview(record)[:head], crc), chunk_crc, data_length)
+    return zlib.crc32(record, crc)
+
+
 class _DiskFile:
     """The bytes of an MCAP file being written, unbuffered: the mcap Writer writes whole records
     (a chunk and its message indexes at a time), and a write that fails (disk full) is cut back,
-    so the file on disk always ends after a whole record and can be finished in place."""
+    so the file on disk always ends after a whole record and can be finished in place. `crc` is
+    the CRC of every byte written (the data section's, until the close writes DataEnd)."""
 
     def __init__(self, path: Path) -> None:
         self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self.position = 0
+        self.crc = 0
 
     def write(self, data: bytes) -> int:
         view = memoryview(data)
@@ -50,6 +112,7 @@ class _DiskFile:
             os.ftruncate(self._fd, self.position)
             raise
         self.position += len(data)
+        self.crc = _data_crc(self.crc, data)
         return len(data)
 
     def tell(self) -> int:
@@ -64,6 +127,48 @@ class _DiskFile:
             self._fd = None
 
 
+class _RawRecord:
+    """A record already serialized, written as it is (the `write` of the mcap library's records)."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.data)
+
+
+class _PackedChunkIndexes:
+    """The mcap Writer's list of ChunkIndex records, kept serialized (~200 B each instead of ~1 kB
+    of Python objects): the summary needs one per chunk, so a long recording keeps thousands."""
+
+    def __init__(self) -> None:
+        self._records = bytearray()
+        self._ends: list[int] = []
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._records += builder.end()
+        self._ends.append(len(self._records))
+
+    def __len__(self) -> int:
+        return len(self._ends)
+
+    def __iter__(self) -> Iterator[_RawRecord]:
+        start = 0
+        for end in self._ends:
+            yield _RawRecord(bytes(self._records[start:end]))
+            start = end
+
+
+# the mcap 1.6 Writer's private state this module reaches (requirements.txt pins mcap): its chunk
+# indexes, and the data-section CRC it writes into DataEnd
+_WRITER_CHUNK_INDEXES = "_Writer__chunk_indices"
+_WRITER_DATA_CRC = "_Writer__data_section_crc"
+
+
 class McapFile:
     """One MCAP file of a bag being written: schemas, channels, messages, statistics."""
 
@@ -74,8 +179,11 @@ class McapFile:
             self._stream,
             chunk_size=chunk_size,
             compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE,
-            enable_data_crcs=True,
+            enable_data_crcs=False,  # computed by _DiskFile, once per byte but an image's
         )
+        if not isinstance(getattr(self._writer, _WRITER_CHUNK_INDEXES, None), list) or not hasattr(self._writer, _WRITER_DATA_CRC):
+            raise RuntimeError("the installed mcap library is not the one requirements.txt pins (mcap==1.6.0)")
+        setattr(self._writer, _WRITER_CHUNK_INDEXES, _PackedChunkIndexes())
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -119,6 +227,7 @@ class McapFile:
         try:
             self._writer.flush()  # the last chunk before the rosbag2 record, which counts it
             self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(metadata)})
+            setattr(self._writer, _WRITER_DATA_CRC, self._stream.crc)  # for DataEnd: every byte before it
             self._writer.finish()
         finally:
             self._stream.close()

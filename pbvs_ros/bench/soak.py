@@ -1,0 +1,138 @@
+"""`pbvs bench soak`: memory of every node over a long lockstep run, and frames lost on the way.
+
+The whole graph runs in lockstep as in `pbvs bench loop` (sim, led_detector, pose_estimator,
+controller) and, as `pbvs launch --record` runs it, a recorder of every topic (to a temporary bag,
+zstd by default: 20,000 frames of 640x480 images are 6 GB uncompressed). Every node process's
+resident set (VmRSS of /proc/PID/status) is read after the first `baseline_frames` frames and
+again after `frames`; its growth is the node's `rss_growth_mb_<node>`, the largest of them
+`rss_growth_mb_max` [MB = 1e6 bytes].
+
+A frame k < `frames` is lost unless a command stamped as its image was published before the image
+of frame k+1 (DDS source timestamps, one host clock, read by a passive subscriber): a lockstep
+sim steps only after frame k's answer or its `lockstep_timeout`, so a lost frame is a timeout, an
+answer that came too late, or an image or command the monitor never saw.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import struct
+import tempfile
+import time
+from pathlib import Path
+from typing import Mapping
+
+from pbvs_ros import graph, names
+from pbvs_ros.commands import UsageError
+from pbvs_ros.commands._arguments import int_at_least
+from pbvs_ros.control import laws
+
+HELP = "RSS growth of every node over a long lockstep run (20,000 frames), and frames lost"
+BASELINE_FRAMES = 1000
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int_at_least(2), default=20_000, help="lockstep frames to run")
+    parser.add_argument("--baseline-frames", type=int_at_least(1), default=BASELINE_FRAMES,
+                        help="frames run before the first RSS reading (below --frames)")
+    parser.add_argument("--law", choices=laws.LAWS, default="task_function")
+    parser.add_argument("--record-compression", choices=("none", "zstd"), default="zstd", help="chunk compression of the recorder's bag")
+    parser.add_argument("--no-record", action="store_true", help="run the graph without a recorder")
+
+
+def vm_rss_bytes(pid: int) -> int:
+    """The resident set of a process [bytes]: VmRSS of /proc/PID/status."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            value, unit = line.split()[1:3]
+            assert unit == "kB", f"VmRSS in {unit!r}"
+            return int(value) * 1024
+    raise ValueError(f"/proc/{pid}/status has no VmRSS (a kernel thread, or a zombie)")
+
+
+def rss_growth_mb(baseline: Mapping[str, int], end: Mapping[str, int]) -> dict[str, float]:
+    """Per node, RSS at the end minus RSS at the baseline [MB]; nodes read both times only."""
+    return {name: (end[name] - baseline[name]) / 1e6 for name in baseline if name in end}
+
+
+def frames_lost(images: Mapping[int, int], commands: Mapping[int, int], frames: int) -> int:
+    """Frames among the first `frames` image stamps whose command (same stamp) was not published
+    before the next frame's image; `images` and `commands` map stamp -> publication time.
+
+    A frame is in the count by its stamp: the images of frames 0..frames (one beyond) must have been
+    seen; a missing one counts as lost, as does each frame beyond the images seen."""
+    stamps = sorted(images)[: frames + 1]
+    answered = sum(1 for stamp, following in zip(stamps, stamps[1:])
+                   if stamp in commands and commands[stamp] < images[following])
+    return frames - answered
+
+
+def _stamp_of_serialized(serialized: bytes) -> int:
+    """The header stamp [ns] of a serialized message: its first field, after the CDR encapsulation."""
+    byte_order = "<" if serialized[1] & 1 else ">"
+    sec, nanosec = struct.unpack_from(byte_order + "iI", serialized, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _rss_of(pids: Mapping[str, int]) -> dict[str, int]:
+    return {name: vm_rss_bytes(pid) for name, pid in pids.items()}
+
+
+def run(args: argparse.Namespace) -> dict:
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from pbvs_ros.run import GraphRun
+
+    if args.baseline_frames >= args.frames:
+        raise UsageError(f"--baseline-frames {args.baseline_frames} must be below --frames {args.frames}")
+    os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    images: dict[int, int] = {}  # stamp [ns] -> DDS source timestamp [ns]
+    commands: dict[int, int] = {}
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+    def subscribe(node) -> None:
+        # raw: only the image's stamp is read
+        node.create_subscription(Image, names.IMAGE, lambda data, info: images.setdefault(_stamp_of_serialized(data), info["source_timestamp"]),
+                                 qos, raw=True)
+        node.create_subscription(TwistStamped, names.CMD_TWIST,
+                                 lambda m, info: commands.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
+                                                                     info["source_timestamp"]), qos)
+
+    monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
+    with tempfile.TemporaryDirectory(prefix="pbvs-bench-soak-") as directory:
+        record = None if args.no_record else str(Path(directory) / "bag")
+        spec = graph.RunSpec(law=args.law, extra_readers=monitor, record=record, record_compression=args.record_compression)
+        timeout = 120.0 + args.frames / 10.0  # a stalled graph ends the soak; 10 Hz is well below any lockstep rate seen
+        with GraphRun(spec, Path(directory) / "logs", on_node=subscribe) as graph_run:
+            started = time.monotonic()
+            pids = {name: p.pid for name, p in graph_run.processes.running.items()}
+            if not graph_run.wait_until(lambda: graph_run.progress.frames >= args.baseline_frames, timeout=timeout):
+                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {directory}")
+            baseline, baseline_at = _rss_of(pids), time.monotonic()
+            # one frame beyond: frame `frames - 1` is answered when frame `frames` is published
+            if not graph_run.wait_until(lambda: len(images) > args.frames, timeout=timeout):
+                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}")
+            end, end_at = _rss_of(pids), time.monotonic()
+            measured_frames = graph_run.progress.frames
+            lost = frames_lost(images, commands, args.frames)
+            seen = len(images)
+        rclpy.try_shutdown()
+    growth = rss_growth_mb(baseline, end)
+    figures = {
+        "frames": args.frames,
+        "frames_lost": lost,
+        "wall_time_s": end_at - started,
+        "lockstep_hz_after_baseline": (measured_frames - args.baseline_frames) / (end_at - baseline_at),
+        "baseline_frames": args.baseline_frames,
+        "nodes": sorted(pids),
+        "recorder_compression": None if args.no_record else args.record_compression,
+        "monitor_images_seen": seen,
+        "rss_growth_mb_max": max(growth.values()),
+    }
+    figures.update({f"rss_growth_mb_{name}": value for name, value in sorted(growth.items())})
+    figures.update({f"rss_mb_end_{name}": end[name] / 1e6 for name in sorted(end)})
+    return figures
