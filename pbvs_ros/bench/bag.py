@@ -9,6 +9,13 @@ message recorded (1.0 = one core); CPU per message includes DDS reception. The b
 same serialized bytes with the mcap library in this process (`recorder_to_raw_mcap_ratio`: MB/s
 over MB/s). Wall-time figures on a shared machine vary from run to run; CPU per message less.
 
+High rate: 1920x1080 mono8 images at 30 Hz (62 MB/s), paced on wall time, for `hd_seconds`, from a
+reliable KEEP_LAST 10 publisher to a recorder with its default parameters. `lost_1920x1080` is
+the images published minus those in the bag, read back with the mcap library's reader;
+`recorder_cpu_over_writer` the recorder process's CPU seconds (from /proc, DDS reception
+included) per MB recorded over the mcap library writer's CPU seconds per MB writing as many
+images of the same size (process time of its calls only, its chunk size and compression).
+
 Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
 |received interval - recorded interval| per consecutive pair, received in this process.
 

@@ -57,14 +57,18 @@ def rss_growth_mb(baseline: Mapping[str, int], end: Mapping[str, int]) -> dict[s
 
 
 def frames_lost(images: Mapping[int, int], commands: Mapping[int, int], frames: int) -> int:
-    """Frames among the first `frames` image stamps whose command (same stamp) was not published
-    before the next frame's image; `images` and `commands` map stamp -> publication time.
-
-    A frame is in the count by its stamp: the images of frames 0..frames (one beyond) must have been
-    seen; a missing one counts as lost, as does each frame beyond the images seen."""
-    stamps = sorted(images)[: frames + 1]
-    answered = sum(1 for stamp, following in zip(stamps, stamps[1:])
-                   if stamp in commands and commands[stamp] < images[following])
+    """Frames 0..frames-1 whose command (same stamp) was not published before the next frame's
+    image; `images` and `commands` map stamp [ns] -> publication time. Frame k is the image
+    stamped first + k * period, the period the smallest step between the stamps seen (the sim's
+    fixed step), so an image the monitor missed loses its frame and the one before."""
+    stamps = sorted(images)
+    if len(stamps) < 2:
+        return frames
+    first, period = stamps[0], min(b - a for a, b in zip(stamps, stamps[1:]))
+    by_frame = {round((stamp - first) / period): stamp for stamp in stamps}
+    answered = sum(1 for k in range(frames)
+                   if k in by_frame and k + 1 in by_frame and by_frame[k] in commands
+                   and commands[by_frame[k]] < images[by_frame[k + 1]])
     return frames - answered
 
 

@@ -1,0 +1,62 @@
+"""`pbvs bench soak`: its RSS reading against the kernel's page count, its growth and lost-frame
+accounting on hand-made stamps, and a short soak of the whole graph with its recorder."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from pbvs_ros.bench import soak
+
+from rosproc import ROOT
+
+
+def statm_resident_bytes() -> int:
+    """This process's resident set from /proc/self/statm (pages), a second account of VmRSS."""
+    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def test_vm_rss_is_the_resident_set_and_follows_touched_memory():
+    before = soak.vm_rss_bytes(os.getpid())
+    assert abs(before - statm_resident_bytes()) < 2**20
+    block = np.ones(64 * 2**20, np.uint8)  # 64 MiB, every page touched
+    grown = soak.vm_rss_bytes(os.getpid()) - before
+    assert 63 * 2**20 < grown < 70 * 2**20
+    del block
+
+
+def test_rss_growth_is_end_minus_baseline_per_node_in_mb():
+    growth = soak.rss_growth_mb({"sim": 100_000_000, "controller": 50_000_000, "gone": 1},
+                                {"sim": 103_500_000, "controller": 49_000_000})
+    assert growth == {"sim": 3.5, "controller": -1.0}
+
+
+def test_a_frame_is_lost_unless_its_command_came_before_the_next_image():
+    period = 40_000_000
+    images = {k * period: 1_000 + 10 * k for k in range(6)}  # published at 1000, 1010, ...
+    commands = {0: 1_005, period: 1_015, 3 * period: 1_035}
+    commands[2 * period] = 1_031  # after image 3 (1030): the sim stepped without it
+    # frame 4 has no command at all; frames 0..4 are counted, image 5 bounds frame 4
+    assert soak.frames_lost(images, commands, 5) == 2
+    commands[4 * period] = 1_045
+    commands[2 * period] = 1_025
+    assert soak.frames_lost(images, commands, 5) == 0
+    # the image bounding the last frame was not seen: that frame cannot be shown answered
+    assert soak.frames_lost(images, commands, 6) == 1
+    del images[2 * period]  # a frame the monitor never saw is lost, and so is the one before it
+    assert soak.frames_lost(images, commands, 4) == 2
+
+
+def test_a_short_soak_runs_every_node_with_a_recorder_and_loses_no_frame():
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix)
+    result = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "soak", "--json", "--frames", "60",
+                             "--baseline-frames", "30"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, result.stderr
+    figures = json.loads(result.stdout)
+    assert figures["nodes"] == ["controller", "led_detector", "pose_estimator", "recorder", "sim"]
+    assert figures["frames"] == 60 and figures["frames_lost"] == 0 and figures["monitor_images_seen"] > 60
+    growth = {key[len("rss_growth_mb_"):]: value for key, value in figures.items()
+              if key.startswith("rss_growth_mb_") and key != "rss_growth_mb_max"}
+    assert set(growth) == set(figures["nodes"]) and figures["rss_growth_mb_max"] == max(growth.values())
+    assert all(40 < figures[f"rss_mb_end_{node}"] < 2000 for node in figures["nodes"])  # a Python rclpy process
