@@ -7,6 +7,7 @@ record holding the bag's metadata.
 """
 from __future__ import annotations
 
+import array
 import functools
 import os
 import shutil
@@ -140,12 +141,13 @@ class _RawRecord:
 
 
 class _PackedChunkIndexes:
-    """The mcap Writer's list of ChunkIndex records, kept serialized (~200 B each instead of ~1 kB
-    of Python objects): the summary needs one per chunk, so a long recording keeps thousands."""
+    """The mcap Writer's list of ChunkIndex records, kept serialized (~70 B + 10 B per channel
+    instead of ~0.5-1 kB of Python objects): the summary needs one per chunk, so a long recording
+    keeps thousands (a 20,000-frame run of the graph: ~7000)."""
 
     def __init__(self) -> None:
         self._records = bytearray()
-        self._ends: list[int] = []
+        self._ends = array.array("Q")  # where each record ends in _records: 8 B, not an int object
 
     def append(self, index: ChunkIndex) -> None:
         builder = RecordBuilder()
