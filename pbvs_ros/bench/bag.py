@@ -15,6 +15,8 @@ the images published minus those in the bag, read back with the mcap library's r
 `recorder_cpu_over_writer` the recorder process's CPU seconds (from /proc, DDS reception
 included) per MB recorded over the mcap library writer's CPU seconds per MB writing as many
 images of the same size (process time of its calls only, its chunk size and compression).
+`hd_sink_cpu_ms_per_MB`: the same stream taken by a node that only counts (pbvs_ros.bench._sink,
+the recorder's executor and loop): the DDS reception in the recorder's figure.
 
 Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
 |received interval - recorded interval| per consecutive pair, received in this process.
@@ -120,6 +122,46 @@ def _raw_mcap_cpu(template: bytearray, frames: int, compression: str, directory:
     return cpu
 
 
+def _publish_hd(publisher, template: bytearray, frames: int) -> tuple[float, int]:
+    """Publish `frames` HD images paced at HD_RATE_HZ on wall time; (seconds taken, frames sent late)."""
+    start, late = time.monotonic(), 0
+    for k in range(frames):
+        data = _stamped(template, k)
+        due = start + k / HD_RATE_HZ
+        now = time.monotonic()
+        if now < due:
+            time.sleep(due - now)
+        elif now - due > 1.0 / HD_RATE_HZ:
+            late += 1
+        publisher.publish(data)
+    return time.monotonic() - start, late
+
+
+def _sink_hd(probe: "_Probe", frames: int, template: bytearray) -> float:
+    """CPU seconds per MB of a node that only takes the HD stream raw (pbvs_ros.bench._sink): what
+    DDS reception and the executor cost a recorder before it writes anything."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HD_PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+    publisher = probe.node.create_publisher(Image, HD_TOPIC, qos)
+    sink = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._sink", HD_TOPIC, "sensor_msgs/msg/Image"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
+            raise RuntimeError("the sink did not subscribe to the HD stream within 20 s")
+        time.sleep(0.5)  # its discovery settles outside the measured window
+        cpu_start = cpu_seconds(sink.pid)
+        _publish_hd(publisher, template, frames)
+        time.sleep(0.5)
+        cpu = cpu_seconds(sink.pid) - cpu_start
+    finally:
+        stop_process(sink, timeout=20.0)
+        probe.node.destroy_publisher(publisher)
+    taken = int((sink.stdout.read().split() or ["0"])[-1])
+    return cpu / (max(taken, 1) * len(template) / 1e6)
+
+
 def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str) -> dict:
     """HD_WIDTH x HD_HEIGHT mono8 at HD_RATE_HZ for `seconds` to a recorder with its default
     parameters; the loss is read back from the bag's .mcap files with the mcap library's reader."""
@@ -140,18 +182,8 @@ def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str
             raise RuntimeError("the recorder did not subscribe to the HD stream within 20 s")
         if not probe.connect_recorder(20.0):
             raise RuntimeError("the recorder's ~/counts service did not appear within 20 s")
-        cpu_start, wall_start = cpu_seconds(recorder.pid), time.monotonic()
-        late = 0
-        for k in range(frames):
-            data = _stamped(template, k)
-            due = wall_start + k / HD_RATE_HZ
-            now = time.monotonic()
-            if now < due:
-                time.sleep(due - now)
-            elif now - due > 1.0 / HD_RATE_HZ:
-                late += 1
-            publisher.publish(data)
-        published = time.monotonic() - wall_start
+        cpu_start = cpu_seconds(recorder.pid)
+        published, late = _publish_hd(publisher, template, frames)
         # polled slowly: each poll is a service call the recorder answers within the measured window
         deadline = time.monotonic() + 30.0
         while probe.recorded(HD_TOPIC) < frames and time.monotonic() < deadline:
@@ -167,6 +199,7 @@ def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str
                 recorded += 1
                 size += len(message.data)
     raw_cpu = _raw_mcap_cpu(template, max(recorded, 1), compression, directory)
+    sink_per_mb = _sink_hd(probe, frames, template)
     megabytes = size / 1e6
     raw_megabytes = max(recorded, 1) * len(template) / 1e6
     recorder_per_mb = cpu / megabytes if megabytes else float("nan")
@@ -181,6 +214,7 @@ def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str
         "recorder_cpu_ms_per_MB": 1e3 * recorder_per_mb,
         "raw_mcap_writer_cpu_ms_per_MB": 1e3 * raw_cpu / raw_megabytes,
         "recorder_cpu_over_writer": recorder_per_mb / (raw_cpu / raw_megabytes),
+        "hd_sink_cpu_ms_per_MB": 1e3 * sink_per_mb,
     }
 
 
