@@ -111,15 +111,16 @@ def run(args: argparse.Namespace) -> dict:
         record = None if args.no_record else str(Path(directory) / "bag")
         spec = graph.RunSpec(law=args.law, extra_readers=monitor, record=record, record_compression=args.record_compression)
         timeout = 120.0 + args.frames / 10.0  # a stalled graph ends the soak; 10 Hz is well below any lockstep rate seen
-        with GraphRun(spec, Path(directory) / "logs", on_node=subscribe) as graph_run:
+        logs = Path(tempfile.mkdtemp(prefix="pbvs-bench-soak-logs-"))  # kept: the nodes' logs say why a frame was lost
+        with GraphRun(spec, logs, on_node=subscribe) as graph_run:
             started = time.monotonic()
             pids = {name: p.pid for name, p in graph_run.processes.running.items()}
             if not graph_run.wait_until(lambda: graph_run.progress.frames >= args.baseline_frames, timeout=timeout):
-                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {directory}")
+                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {logs}")
             baseline, baseline_at = _rss_of(pids), time.monotonic()
             # one frame beyond: frame `frames - 1` is answered when frame `frames` is published
             if not graph_run.wait_until(lambda: len(images) > args.frames, timeout=timeout):
-                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}")
+                raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {logs}")
             end, end_at = _rss_of(pids), time.monotonic()
             measured_frames = graph_run.progress.frames
             lost = frames_lost(images, commands, args.frames)
@@ -135,6 +136,9 @@ def run(args: argparse.Namespace) -> dict:
         "nodes": sorted(pids),
         "recorder_compression": None if args.no_record else args.record_compression,
         "monitor_images_seen": seen,
+        # a lockstep timeout is logged by the sim (at most once per 5 s): a lower bound of the timeouts
+        "lockstep_timeouts_logged": (logs / "sim.log").read_text(errors="replace").count("lockstep: no command answered"),
+        "log_dir": str(logs),
         "rss_growth_mb_max": max(growth.values()),
     }
     figures.update({f"rss_growth_mb_{name}": value for name, value in sorted(growth.items())})
