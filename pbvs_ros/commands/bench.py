@@ -8,7 +8,7 @@ import pkgutil
 
 from pbvs_ros import bench as benchmarks
 
-HELP = "measure speed figures (laws, perception, sim, loop, bag)"
+HELP = "measure speed figures (laws, perception, sim, loop, bag, convergence, soak, following)"
 
 
 
