@@ -165,6 +165,42 @@ def test_salt_noise_falls_back_to_tracing_a_whole_box_with_the_same_blobs():
     assert_same_blobs(detect(frame, config), reference_detect(frame, config))
 
 
+class CountedReads(np.ndarray):
+    """A uint8 image that counts the pixels its (and its views') max() reads: the cuts' cost, without a clock."""
+
+    read = 0
+
+    def max(self, *args, **kwargs):
+        CountedReads.read += self.size
+        return np.asarray(self).max(*args, **kwargs)
+
+
+def staircase_frame(height, width):
+    """Isolated bright pixels (2k + 1, 2k) and (2k, 2k + 3): every cut of a box [2k, W) x [2k, H) peels
+    off one row or column and leaves the rest one run, so each cut reads nearly the whole frame again."""
+    frame = np.zeros((height, width), np.uint8)
+    for k in range(max(height, width)):
+        for x, y in ((2 * k + 1, 2 * k), (2 * k, 2 * k + 3)):
+            if x < width and y < height:
+                frame[y, x] = 255
+    for u, v in [(300, 800), (900, 200), (1500, 900), (1700, 300)]:  # four LEDs among them
+        cv2.circle(frame, (u, v), 6, 255, -1)
+    return frame
+
+
+def test_cuts_of_a_frame_built_to_defeat_them_read_it_at_most_once_more():
+    frame = staircase_frame(1080, 1920)
+    CountedReads.read = 0
+    regions = candidate_regions(frame.view(CountedReads), 127, DetectorConfig(), frame.max(axis=1))
+    assert CountedReads.read <= frame.size  # without a budget: several hundred frames' worth
+    covered = np.zeros(frame.shape, bool)
+    for x0, y0, x1, y1 in regions:
+        covered[y0:y1, x0:x1] = True
+    assert covered[frame > 127].all()
+    assert_same_blobs(detect(frame), reference_detect(frame))
+    assert len(detect(frame)) == 4
+
+
 def test_a_blob_inside_a_ring_is_part_of_the_ring_as_in_the_full_frame_trace():
     frame = np.zeros((100, 100), np.uint8)
     cv2.circle(frame, (50, 50), 20, 220, 3)

@@ -147,11 +147,14 @@ def candidate_regions(gray: np.ndarray, level: int, config: DetectorConfig,
     so each blob (an 8-connected set of such pixels, as findContours traces them) lies whole in
     one box. Boxes smaller than `min_area` pixels are dropped (no blob in them can be kept);
     boxes of at most PIXELS_PER_RUN pixels are not cut further, and a cut into more runs than
-    the box's pixels / PIXELS_PER_RUN keeps the box whole. `row_peaks`: gray.max(axis=1)
-    if the caller has it.
+    the box's pixels / PIXELS_PER_RUN keeps the box whole. The cuts read at most the frame's
+    pixels once more: a box whose maxima would exceed that budget is kept whole (a frame built to
+    peel off a thin strip per cut would otherwise be read hundreds of times over). `row_peaks`:
+    gray.max(axis=1) if the caller has it.
     """
     boxes: list[Box] = []
     height, width = gray.shape
+    budget = height * width  # pixels the cuts' maxima may still read
     if row_peaks is None:
         row_peaks = gray.max(axis=1)
     # (box, axis of its next cut (0: rows, 1: columns), the box's maxima along that axis or None,
@@ -161,6 +164,10 @@ def candidate_regions(gray: np.ndarray, level: int, config: DetectorConfig,
         box, axis, peaks, settled = stack.pop()
         x0, y0, x1, y1 = box
         if peaks is None:
+            budget -= (x1 - x0) * (y1 - y0)
+            if budget < 0:
+                boxes.append(box)  # its rim is below the threshold all the same: its blobs are whole in it
+                continue
             peaks = gray[y0:y1, x0:x1].max(axis=1 - axis)
         runs = _runs(peaks > level)
         extent = len(peaks)
