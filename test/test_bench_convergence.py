@@ -1,10 +1,19 @@
-"""`pbvs bench convergence`'s figures of a run: the speed limits' bound and the overshoot, on paths known in closed form."""
+"""`pbvs bench convergence`: its figures of a run (the speed limits' bound and the overshoot, on paths known in closed
+form), and its clean stop on a Ctrl-C."""
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rosproc import ROOT
+
+from pbvs_ros import exit_status
 from pbvs_ros.bench.convergence import overshoot_m, speed_limit_bound
 from pbvs_ros.control import laws
 
@@ -35,3 +44,57 @@ def test_the_overshoot_is_how_far_the_optical_centre_passes_the_goal_along_its_a
     depths = [1.5, 1.2, 0.9, 0.75 - past, 0.75]
     path = [pose([0.0, 0.0, 0.0], [0.005 if i == 2 else 0.0, 0.0, z]) for i, z in enumerate(depths)]
     assert overshoot_m(path, goal) == pytest.approx(past, abs=1e-15)
+
+
+def descendants(pid: int) -> dict[int, str]:
+    """pid -> command line of every process below `pid`, from /proc."""
+    parents, commands = {}, {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as stat:
+                    parents[int(entry)] = int(stat.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline", "rb") as cmdline:
+                    commands[int(entry)] = cmdline.read().replace(b"\0", b" ").decode()
+            except (OSError, IndexError, ValueError):
+                continue
+    found, frontier = {}, [pid]
+    while frontier:
+        parent = frontier.pop()
+        for child, its_parent in parents.items():
+            if its_parent == parent and child not in found:
+                found[child] = commands.get(child, "")
+                frontier.append(child)
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.dds
+def test_a_ctrl_c_stops_every_run_and_its_nodes_without_a_traceback():
+    # as a terminal's Ctrl-C: SIGINT to the bench's whole process group, once its runs' graphs are up
+    bench = subprocess.Popen([sys.executable, "-m", "pbvs_ros.cli", "bench", "convergence", "--json", "--theta-x", "10",
+                              "--jobs", "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline, below = time.monotonic() + 120.0, {}
+        while time.monotonic() < deadline and bench.poll() is None:
+            below = descendants(bench.pid)
+            if sum("pbvs_ros.nodes.sim" in command for command in below.values()) == 2:
+                break
+            time.sleep(0.2)
+        assert sum("pbvs_ros.nodes.sim" in command for command in below.values()) == 2, "the runs did not start"
+        os.killpg(bench.pid, signal.SIGINT)
+        _, stderr = bench.communicate(timeout=120)
+    finally:
+        if bench.poll() is None:
+            os.killpg(bench.pid, signal.SIGKILL)
+            bench.wait()
+    assert bench.returncode == exit_status.SIGINT
+    assert b"Traceback" not in stderr, stderr.decode()
+    assert not [command for pid, command in below.items() if alive(pid)]

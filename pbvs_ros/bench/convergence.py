@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import graph, scenario
+from pbvs_ros import exit_status, graph, scenario
 
 from pbvs_ros.commands._arguments import finite_float, positive_float, positive_int
 from pbvs_ros.control import laws, se3
@@ -130,9 +130,12 @@ def run_all(cases: list[tuple[str, str, float]], args: argparse.Namespace) -> li
                 domain, lock = chosen
                 index, (law, setting, theta_x) = pending.popleft()
                 argv = [sys.executable, "-m", __name__, law, setting, repr(theta_x), str(args.max_iterations), repr(args.timeout)]
-                try:  # the process holds the domain's lock for as long as it lives
+                # the process holds the domain's lock for as long as it lives; a session of its own, as
+                # pbvs study's runs: a Ctrl-C reaches it once, from the finally below, not also from the
+                # terminal (a second KeyboardInterrupt would cut short GraphRun's stopping of the nodes)
+                try:
                     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, pass_fds=(lock,),
-                                               env={**os.environ, "ROS_DOMAIN_ID": str(domain)})
+                                               env={**os.environ, "ROS_DOMAIN_ID": str(domain)}, start_new_session=True)
                 finally:
                     os.close(lock)
                 going[index] = (process, domain)
@@ -191,6 +194,8 @@ if __name__ == "__main__":  # one graph run of run_all, in the ROS_DOMAIN_ID it 
     law, setting, theta_x, max_iterations, timeout = sys.argv[1:]
     try:
         result = graph_run(law, setting, float(theta_x), int(max_iterations), float(timeout))
+    except KeyboardInterrupt:  # the bench's SIGINT: GraphRun has stopped the run's nodes
+        sys.exit(exit_status.SIGINT)
     finally:
         import rclpy
 
