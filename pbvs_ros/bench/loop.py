@@ -116,9 +116,9 @@ def frame_delays_ms(first: dict[int, int], then: dict[int, int], stamps: list[in
 
 
 def percentiles(prefix: str, values_ms: np.ndarray) -> dict[str, float]:
-    """PREFIX_ms_p50 and PREFIX_ms_p99 of `values_ms` (NaN without values)."""
+    """PREFIX_ms_p50 and PREFIX_ms_p99 of `values_ms` (None, JSON's null, without values)."""
     if not len(values_ms):
-        return {f"{prefix}_ms_p50": float("nan"), f"{prefix}_ms_p99": float("nan")}
+        return {f"{prefix}_ms_p50": None, f"{prefix}_ms_p99": None}
     return {f"{prefix}_ms_p50": float(np.percentile(values_ms, 50)), f"{prefix}_ms_p99": float(np.percentile(values_ms, 99))}
 
 
@@ -176,7 +176,9 @@ def run(args: argparse.Namespace) -> dict:
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
         cpu_start["monitor"] = cpu_seconds(os.getpid())
         wall_start, frames_start = time.perf_counter(), run.progress.frames
-        assert run.wait_until(lambda: run.progress.frames >= args.frames, timeout=600), "the graph stalled"
+        # at least one frame past frames_start: progress runs in another thread and may be past --frames already
+        target = max(args.frames, frames_start + 1)
+        assert run.wait_until(lambda: run.progress.frames >= target, timeout=600), "the graph stalled"
         wall, frames_end = time.perf_counter() - wall_start, run.progress.frames
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
