@@ -76,11 +76,18 @@ def alive(pid: int) -> bool:
         return False
 
 
+def default_sigint() -> None:
+    """In the child before exec: SIGINT's default action, so that Python turns it into KeyboardInterrupt
+    even when this test runs with SIGINT ignored (a job started with & by a non-interactive shell)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.dds
 def test_a_ctrl_c_stops_every_run_and_its_nodes_without_a_traceback():
     # as a terminal's Ctrl-C: SIGINT to the bench's whole process group, once its runs' graphs are up
     bench = subprocess.Popen([sys.executable, "-m", "pbvs_ros.cli", "bench", "convergence", "--json", "--theta-x", "10",
-                              "--jobs", "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+                              "--jobs", "2"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+                             preexec_fn=default_sigint)
     try:
         deadline, below = time.monotonic() + 120.0, {}
         while time.monotonic() < deadline and bench.poll() is None:
