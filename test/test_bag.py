@@ -440,3 +440,26 @@ def test_chunk_indexes_of_a_long_recording_are_kept_packed(tmp_path):
         assert len(indexes) == 3000 and sum(1 for _ in reader.iter_messages()) == 3000
     check = rosbag.check_file(tmp_path / "long" / "long_0.mcap")
     assert [(c.chunk_start_offset, c.chunk_length) for c in indexes] == [(c.offset, c.length) for c in check.chunks]
+
+
+def test_an_mcap_library_without_the_pinned_private_state_still_writes_a_valid_bag(tmp_path, monkeypatch):
+    """Another mcap version than the pinned one (its Writer without the attributes the packed indexes
+    and the CRC reach): the bag is written with the library's own CRC and indexes, the same valid file."""
+    import struct
+    import zlib
+
+    from pbvs_ros.rosbag import writer as bag_writer
+
+    monkeypatch.setattr(bag_writer, "_WRITER_CHUNK_INDEXES", "_Writer__not_in_this_version")
+    with rosbag.BagWriter(tmp_path / "other", compression="none") as writer:
+        writer.add_topic("/p", "geometry_msgs/msg/PoseStamped")
+        for k in range(5):
+            writer.write("/p", serialize_message(pose(k)), T0 + k)
+            writer.flush()
+    data = (tmp_path / "other" / "other_0.mcap").read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)
+    (crc,) = struct.unpack_from("<I", data, summary_start - 13 + 9)
+    assert crc == zlib.crc32(data[:summary_start - 13])
+    with open(tmp_path / "other" / "other_0.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        assert len(reader.get_summary().chunk_indexes) == 5 and sum(1 for _ in reader.iter_messages()) == 5

@@ -177,15 +177,15 @@ class McapFile:
     def __init__(self, path: Path, compression: str, chunk_size: int, library: str) -> None:
         self.path = path
         self._stream = _DiskFile(path)
-        self._writer = Writer(
-            self._stream,
-            chunk_size=chunk_size,
-            compression=CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE,
-            enable_data_crcs=False,  # computed by _DiskFile, once per byte but an image's
-        )
-        if not isinstance(getattr(self._writer, _WRITER_CHUNK_INDEXES, None), list) or not hasattr(self._writer, _WRITER_DATA_CRC):
-            raise RuntimeError("the installed mcap library is not the one requirements.txt pins (mcap==1.6.0)")
-        setattr(self._writer, _WRITER_CHUNK_INDEXES, _PackedChunkIndexes())
+        kind = CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE
+        # the data-section CRC computed by _DiskFile, once per byte but an image's
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kind, enable_data_crcs=False)
+        self._packed = (isinstance(getattr(self._writer, _WRITER_CHUNK_INDEXES, None), list)
+                        and hasattr(self._writer, _WRITER_DATA_CRC))
+        if self._packed:
+            setattr(self._writer, _WRITER_CHUNK_INDEXES, _PackedChunkIndexes())
+        else:  # an mcap other than the pinned one: its own CRC and chunk indexes (slower, more memory), the same file
+            self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kind, enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -229,7 +229,8 @@ class McapFile:
         try:
             self._writer.flush()  # the last chunk before the rosbag2 record, which counts it
             self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(metadata)})
-            setattr(self._writer, _WRITER_DATA_CRC, self._stream.crc)  # for DataEnd: every byte before it
+            if self._packed:
+                setattr(self._writer, _WRITER_DATA_CRC, self._stream.crc)  # for DataEnd: every byte before it
             self._writer.finish()
         finally:
             self._stream.close()

@@ -17,7 +17,7 @@ model's FK of q, and the LEDs live in the renderer's own PyBullet client. Comman
   That is a known rigid motion: where the robot has closed-form inverse kinematics (cartesian6)
   and the motion provably meets no limit nor damping on the way (kinematics.held_twist_path),
   `hold_twist` sets q to that of the pose the twist reaches, in one go for all the substeps of a
-  frame (issue 14: 10 RK4 steps of 4 Jacobian solves each cost ~7 ms per frame); elsewhere (the
+  frame (10 RK4 steps of 4 Jacobian solves each cost ~7 ms per frame); elsewhere (the
   panda, limits, near the wrist singularity) the substeps integrate as above, unchanged.
 
 `dynamics="dynamic"` (the sim's `robot_dynamics`) replaces the perfect robot by PyBullet's:
