@@ -164,6 +164,27 @@ def listening(topics: Sequence[tuple[str, type]] = (), name: str = "test_listene
         listener.close()
 
 
+@contextlib.contextmanager
+def controller_harness(params: dict) -> Iterator[Listener]:
+    """A controller node with `params` and a listener driving it: `.poses` publishes /target/pose,
+    /cmd_twist and /controller/status are recorded (reliable, depth 50), `.params` is its parameter
+    client; yielded once the controller's services answer and it subscribes to the poses."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from geometry_msgs.msg import PoseStamped, TwistStamped
+    from rclpy.parameter_client import AsyncParameterClient
+    from rclpy.qos import ReliabilityPolicy
+
+    reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
+    with running_node("controller", params=params), listening() as listener:
+        listener.subscribe("/cmd_twist", TwistStamped, reliable)
+        listener.subscribe("/controller/status", DiagnosticStatus, reliable)
+        listener.poses = listener.publisher("/target/pose", PoseStamped, reliable)
+        listener.params = AsyncParameterClient(listener.node, "/controller")
+        assert listener.params.wait_for_services(timeout_sec=20.0)
+        assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+        yield listener
+
+
 def parameter_values(listener: "Listener") -> dict:
     """Every parameter of the node behind `listener.params` (an AsyncParameterClient), name -> ParameterValue."""
     listed = listener.params.list_parameters()

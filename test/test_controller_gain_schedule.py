@@ -2,19 +2,15 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from pbvs_ros.control import se3
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 
-from rosproc import listening, running_node
+from rosproc import controller_harness
 
 pytestmark = pytest.mark.dds
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 CD_M_O = se3.transform(se3.so3_exp([np.deg2rad(15), 0.0, 0.0]), [0.0, 0.0, 0.75])  # the node's default goal
 # 2 cm and 1 deg from the goal: every gain here commands less than the speed limits, so the gain shows
 NEAR = se3.transform(se3.so3_exp([np.deg2rad(16), 0.0, 0.0]), [0.012, -0.02, 0.765])
@@ -35,13 +31,7 @@ def visp_gain(e: np.ndarray, gain_at_zero: float, gain_at_infinity: float, slope
 
 @pytest.fixture(scope="module")
 def graph():
-    with running_node("controller", params={"pose_max_age": 1.0}), listening() as listener:
-        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        listener.subscribe("/controller/status", DiagnosticStatus, RELIABLE)
-        listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
-        listener.params = AsyncParameterClient(listener.node, "/controller")
-        assert listener.params.wait_for_services(timeout_sec=20.0)
-        assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+    with controller_harness({"pose_max_age": 1.0}) as listener:
         yield listener
 
 

@@ -8,20 +8,17 @@ lockstep). Each pose is published, stamped on a 40 ms grid, and the next one wai
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from pbvs_ros.control import laws, se3
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
 
-from rosproc import listening, parameter_values, running_node
+from rosproc import controller_harness, parameter_values
 
 pytestmark = pytest.mark.dds
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 PERIOD_NS = 40_000_000
 CD_M_O = se3.transform(se3.so3_exp([np.deg2rad(15), 0.0, 0.0]), [0.0, 0.0, 0.75])
 # the target's velocity in the world [m/s], the world frame being the camera's first one
@@ -34,13 +31,7 @@ O_XI = np.concatenate([C_M_O_START[:3, :3].T @ W_SPEED, np.zeros(3)])  # constan
 def graph():
     # pose_max_age one hour: the poses are stamped on a 25 Hz grid that runs ahead of the wall
     # clock (the test answers faster than 25 Hz); freshness is not what these tests are about
-    with running_node("controller", params={"pose_timeout": 0.3, "pose_max_age": 3600.0}), listening() as listener:
-        listener.subscribe("/cmd_twist", TwistStamped, RELIABLE)
-        listener.subscribe("/controller/status", DiagnosticStatus, RELIABLE)
-        listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
-        listener.params = AsyncParameterClient(listener.node, "/controller")
-        assert listener.params.wait_for_services(timeout_sec=20.0)
-        assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+    with controller_harness({"pose_timeout": 0.3, "pose_max_age": 3600.0}) as listener:
         listener.initial = parameter_values(listener)
         listener.next_stamp_ns = listener.node.get_clock().now().nanoseconds
         yield listener
