@@ -4,9 +4,11 @@ Publishes, per frame k (stamp t_k = k / rate_hz of sim time, starting at 0), in 
 /clock, /joint_states, /camera/camera_info, /sim/target_pose_true (the true c_M_o,
 camera_optical_frame), then the rendered /camera/image_raw (mono8, camera_optical_frame) last:
 the other topics' readers are done with them, during the render, by the time the pipeline works on
-the image. All publishers are RELIABLE,
-KEEP_LAST 10, VOLATILE: a recorder loses nothing in lockstep, and best-effort subscribers
-(sensor-data QoS) still match. The command subscriptions are RELIABLE, depth 10: publish commands
+the image. All publishers are RELIABLE and VOLATILE, so best-effort subscribers (sensor-data QoS)
+still match; the image KEEP_LAST 10, the other topics KEEP_LAST 100 (SMALL_TOPIC_DEPTH): a reliable
+writer drops its oldest sample once that many newer ones are out, so a recorder that falls behind
+in lockstep loses nothing until it is 10 frames behind on images, 100 on the rest (the truth a
+report is drawn from). The command subscriptions are RELIABLE, depth 10: publish commands
 with the default (reliable) QoS.
 
 Calibration errors (docs/design.md, "What the simulated camera sees"): /camera/camera_info
@@ -80,6 +82,7 @@ from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_pla
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
+SMALL_TOPIC_DEPTH = 100  # clock, joint states, camera info, truth: ~100 B to 1 kB each
 
 PARAMS = [
     Param("robot", "cartesian6", "robot model", choices=tuple(sorted(ROBOTS)), read_only=True, per_run=True),
@@ -239,11 +242,17 @@ class SimNode(GuardedNode):
             history=HistoryPolicy.KEEP_LAST, depth=10,
             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
         )
-        self.clock_pub = self.create_publisher(Clock, names.CLOCK, qos)
-        self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, qos)
-        self.info_pub = self.create_publisher(CameraInfo, names.CAMERA_INFO, qos)
+        # the small topics keep SMALL_TOPIC_DEPTH frames for a reader that lags (a recorder under load):
+        # a reliable writer drops its oldest sample, acknowledged or not, once `depth` newer ones are out
+        small = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=SMALL_TOPIC_DEPTH,
+            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+        )
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, small)
+        self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, small)
+        self.info_pub = self.create_publisher(CameraInfo, names.CAMERA_INFO, small)
         self.image_pub = self.create_publisher(Image, names.IMAGE, qos)
-        self.truth_pub = self.create_publisher(PoseStamped, names.TRUE_POSE, qos)
+        self.truth_pub = self.create_publisher(PoseStamped, names.TRUE_POSE, small)
         # attributed: each command's publisher is known, to follow one source per topic
         self.command_subs = [
             self.create_attributed_subscription(TwistStamped, names.CMD_TWIST, self.on_twist, qos),
