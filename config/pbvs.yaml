@@ -112,6 +112,7 @@
     max_linear_speed: 1.0         # camera linear speed limit [m/s]; range [1e-06, 100]
     max_angular_speed: 1.99       # camera angular speed limit [rad/s] (1.99 = 114 deg/s); range [1e-06, 100]
     pose_timeout: 0.2             # no pose for this long [s] -> zero command; the followed pose publisher silent this long -> the next one heard is followed; range [0.001, 60]
+    clock_timeout: 0.0            # the node clock (sim time) still for this long of wall time [s] while a nonzero command is in force -> zero command: the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); 0: off, as lockstep needs (the clock waits for each command there) (within 0 or [0.001, 60])
     pose_max_age: 0.1             # a pose stamped more than this [s] before or after the node clock (sim time with use_sim_time) is refused: zero command; range [1e-06, 3600]
     converged.translation: 0.001  # converged when |X - X*| is below this [m]; range [0, 10]
     converged.rotation: 0.003490658503988659 # converged when the rotation error is below this [rad] (0.2 deg); range [0, 3.2]

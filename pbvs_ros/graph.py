@@ -8,6 +8,7 @@ command line say. Topic names are pbvs_ros.names' relative ones: a run in a name
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -18,7 +19,7 @@ from typing import Any
 
 import yaml
 
-from pbvs_ros import names, scenario as scenarios
+from pbvs_ros import names, netns as netns_module, scenario as scenarios
 from pbvs_ros.stopping import child_environment
 
 NODES = ("sim", "led_detector", "pose_estimator", "controller")
@@ -45,6 +46,7 @@ GRAPH_READERS: dict[str, tuple[str, ...]] = {
     names.CONTROLLER_STATUS: (),
     names.TASK_ERROR: (),
 }
+REALTIME_CLOCK_TIMEOUT = 0.2  # [s, wall] the controller's clock_timeout free-running: its default pose_timeout
 MONITOR_NODE = "pbvs_launch_monitor"  # `pbvs launch`'s ground-truth monitor
 RECORDER_NODE = "recorder"
 
@@ -65,6 +67,8 @@ class RunSpec:
     extra_readers: tuple[str, ...] = ()  # TOPIC@NODE subscriptions frame 0 also waits for (a test's, a bench's)
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
     namespace: str = names.ROOT  # every node in it, its clock NS/clock (pbvs_ros.names.node_ros_args)
+    # NODE -> the Linux network namespace its process runs in (pbvs_ros.netns); the others run in the launcher's
+    netns: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "namespace", names.namespace(self.namespace))  # ValueError saying what is wrong
@@ -138,6 +142,9 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
             recorder = f"; {RECORDER_NODE} only with a recording (--record)" if node == RECORDER_NODE else ""
             raise ValueError(f"unknown node {node!r} in an override: the run has {', '.join(params)}{recorder}")
         params[node].update(values)
+    # free-running, sim time keeps pace with wall time: a clock standing still is a fault (a cut link)
+    if not spec.lockstep:
+        params["controller"].setdefault("clock_timeout", params["controller"].get("pose_timeout", REALTIME_CLOCK_TIMEOUT))
     # the controller is told the plant's delay that the run gives the sim, unless told otherwise
     if "command_delay_frames" in params["sim"]:
         params["controller"].setdefault("command_delay_frames", params["sim"]["command_delay_frames"])
@@ -168,14 +175,38 @@ def parameter_args(params: dict[str, Any]) -> list[str]:
 
 
 def node_argv(node: str, run_params: Path | None = None, extra_args: list[str] | None = None,
-              namespace: str = names.ROOT) -> list[str]:
+              namespace: str = names.ROOT, netns: str | None = None) -> list[str]:
     """argv of one node process: its module with --ros-args, in `namespace` with its clock there,
-    config/pbvs.yaml, then the run's file."""
+    config/pbvs.yaml, then the run's file; with `netns`, run in that Linux network namespace."""
     argv = [sys.executable, "-m", f"pbvs_ros.nodes.{node}", "--ros-args", *names.node_ros_args(namespace),
             "--params-file", str(params_file())]
     if run_params is not None:
         argv += ["--params-file", str(run_params)]
-    return argv + list(extra_args or [])
+    argv += list(extra_args or [])
+    return netns_module.in_netns(netns, argv) if netns else argv
+
+
+def parse_netns(texts: list[str]) -> dict[str, str]:
+    """`NODE=NETNS` entries (`--netns`) -> {node: network namespace}; ValueError naming a malformed one."""
+    placement: dict[str, str] = {}
+    for text in texts:
+        node, sep, ns = text.partition("=")
+        if not sep or not node or not ns:
+            raise ValueError(f"--netns: expected NODE=NETNS, got {text!r}")
+        placement[node] = ns
+    return placement
+
+
+def check_netns(placement: dict[str, str], nodes: tuple[str, ...]) -> None:
+    """ValueError unless every NODE of `placement` is a node of the run and its namespace exists."""
+    for node, ns in placement.items():
+        if node not in nodes:
+            raise ValueError(f"--netns {node}={ns}: no node {node!r} in the run (it has {', '.join(nodes)})")
+    missing = sorted(set(placement.values()) - set(netns_module.listed()))
+    if missing:
+        reason = netns_module.unavailable() if os.geteuid() != 0 else None
+        raise ValueError(f"--netns: no network namespace {', '.join(missing)}" + (f" ({reason})" if reason else
+                         " (`ip netns list` shows the namespaces; `ip netns add NAME` makes one)"))
 
 
 def stop_process(process: subprocess.Popen, timeout: float = 10.0) -> int:

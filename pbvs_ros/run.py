@@ -125,6 +125,7 @@ class GraphRun:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.record = spec.record
         self.namespace = spec.namespace
+        self.netns = dict(spec.netns)
         self.processes = graph.Processes()
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
@@ -225,7 +226,8 @@ class GraphRun:
     def start_node(self, name: str, run_params: Path | None = None) -> None:
         """(Re)start one node of the graph with the run's parameters."""
         run_params = run_params or self.log_dir / "run_params.yaml"
-        self.processes.start(name, graph.node_argv(name, run_params, namespace=self.namespace), self.log_dir / f"{name}.log")
+        argv = graph.node_argv(name, run_params, namespace=self.namespace, netns=self.netns.get(name))
+        self.processes.start(name, argv, self.log_dir / f"{name}.log")
 
     def _spin(self) -> None:
         import rclpy

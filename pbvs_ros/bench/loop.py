@@ -28,6 +28,7 @@ import numpy as np
 
 from pbvs_ros import graph, names
 
+from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import int_at_least
 from pbvs_ros.control import laws
 
@@ -43,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stages", action="store_true",
                         help="also time each stage: image -> /leds/points -> /target/pose -> command -> next image "
                         "(the extra subscriptions to /leds/points and /target/pose add load)")
+    parser.add_argument("--netns", action="append", default=[], metavar="NODE=NETNS",
+                        help="run NODE in Linux network namespace NETNS (as pbvs launch --netns; pbvs bench hosts uses it)")
 
 
 def proc_stat(pid: int) -> list[str]:
@@ -168,7 +171,12 @@ def run(args: argparse.Namespace) -> dict:
 
     # frame 0 also waits for this process's own image and command subscriptions
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
-    spec = graph.RunSpec(law=args.law, extra_readers=monitor)
+    try:
+        placement = graph.parse_netns(args.netns)
+        spec = graph.RunSpec(law=args.law, extra_readers=monitor, netns=placement)
+        graph.check_netns(placement, graph.run_nodes(spec))
+    except ValueError as error:
+        raise UsageError(str(error)) from None
     warmup = WARMUP_FRAMES
     with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe, before_sim=pipeline_matched) as run:
         assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"

@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait-for", dest="wait_for", action="append", default=[], metavar="TOPIC@NODE",
                         help="frame 0 also waits for this subscription (a viewer's, a test's); TOPIC or TOPIC=N for any "
                              "subscribers; relative names in the namespace")
+    parser.add_argument("--netns", action="append", default=[], metavar="NODE=NETNS",
+                        help="run NODE's process in Linux network namespace NETNS (`ip netns exec`, root): "
+                             "a graph split over hosts on one machine; the others run here")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--report", metavar="DIR",
@@ -84,6 +87,10 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
     except ValueError as error:
         raise UsageError(f"--wait-for: {error}") from error
     try:
+        placement = graph.parse_netns(args.netns)
+    except ValueError as error:
+        raise UsageError(str(error)) from error
+    try:
         for text in args.overrides:
             node, name, value = graph.parse_override(text)
             overrides.setdefault(node, {})[name] = value
@@ -92,7 +99,8 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
             record, compression = str(Path(args.report) / "bag"), "zstd"
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
                              record=record, record_compression=compression, overrides=overrides,
-                             namespace=namespace, extra_readers=tuple(args.wait_for))
+                             namespace=namespace, extra_readers=tuple(args.wait_for), netns=placement)
+        graph.check_netns(placement, graph.run_nodes(spec))
         checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()), spec.namespace)
     except ValueError as error:
         raise UsageError(str(error)) from error

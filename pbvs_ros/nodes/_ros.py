@@ -27,6 +27,7 @@ from rclpy.exceptions import (
 )
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import exit_status
 
@@ -381,8 +382,14 @@ def rcl_reason(error: RCLError) -> str:
     return str(error).split(", at /", 1)[0]
 
 
-def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin) -> Callable[[Sequence[str] | None], int]:
+def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin,
+             stops_itself: bool = False) -> Callable[[Sequence[str] | None], int]:
     """A console-script main(): init, `run(node)` (default: spin), clean shutdown on SIGINT or SIGTERM.
+
+    `stops_itself`: rclpy installs no signal handlers; the node gets `stop_signals` (the
+    StopSignals that record a SIGINT / SIGTERM), its `run` ends when they have, and rclpy stays up
+    while the node is destroyed: it can still wait for its readers' acknowledgements (the sim's last
+    frames, to a recorder across a network).
 
     Exit status (pbvs_ros.exit_status): 0 when `run` ends by itself; 130 / 143 when stopped by
     SIGINT / SIGTERM (also when the supervisor that started the node is gone: pbvs_ros.stopping);
@@ -397,13 +404,14 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin)
         # before rclpy.init: rclpy's handlers shut rclpy down, then call the handlers they replaced
         with StopSignals() as stopped:
             try:
-                rclpy.init(args=args)
+                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if stops_itself else SignalHandlerOptions.ALL)
             except RCLError as error:  # a --ros-args rcl cannot parse, a params file it cannot read
                 print(f"{node_class.__name__}: {rcl_reason(error)}", file=sys.stderr)
                 return exit_status.USAGE
             try:
                 executor_choice()
                 node = node_class()
+                node.stop_signals = stopped
                 refuse_undeclared_parameters(node)
                 watch_parent()
                 if stopped.received is None:

@@ -6,7 +6,9 @@ source (the first publisher of /target/pose heard; another only once it has sent
 for `pose_timeout`, pbvs_ros.control.source_follower); a pose that is not fresh (pbvs_ros.control.freshness), is
 non-finite, has a quaternion far from unit norm or is behind the camera -> zero command and a
 warning; no pose for `pose_timeout` -> zero command; a /joint_states with too few or non-finite
-positions -> zero joint command and a warning; nothing non-finite is ever published.
+positions -> zero joint command and a warning; nothing non-finite is ever published. With sim time
+the watchdog's timer stops with the clock: `clock_timeout` of wall time without the clock advancing
+(a cut link to the sim's host) also commands zero.
 Command shaping: acceleration limits ramp the law's twist (pbvs_ros.control.rate_limit), a stop is
 not ramped; `enabled: false` answers every pose with zero; `command_delay_frames` gives the bound of
 the delayed loop (pbvs_ros.control.delay), warned about and reported in the status.
@@ -17,12 +19,14 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -54,6 +58,8 @@ OUTPUTS = ("twist", "joint_velocity")
 ACCELERATION_RANGE = (1e-3, 1000.0)
 # the camera twists recorded for the filter's prediction, at most (a run of equal ones is one)
 COMMAND_HISTORY = 1000
+CLOCK_CHECK_PERIOD = 0.02  # [s, wall] of the clock_timeout check
+CLOCK_TIMEOUT_RANGE = (1e-3, 60.0)  # [s, wall] of clock_timeout, or 0
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
@@ -82,6 +88,9 @@ PARAMS = [
     Param("max_linear_speed", laws.DEFAULT_MAX_LINEAR_SPEED, "camera linear speed limit [m/s]", 1e-6, 100.0),
     Param("max_angular_speed", laws.DEFAULT_MAX_ANGULAR_SPEED, "camera angular speed limit [rad/s] (1.99 = 114 deg/s)", 1e-6, 100.0),
     Param("pose_timeout", 0.2, "no pose for this long [s] -> zero command; the followed pose publisher silent this long -> the next one heard is followed", 1e-3, 60.0),
+    Param("clock_timeout", 0.0, "the node clock (sim time) still for this long of wall time [s] while a nonzero command is "
+          "in force -> zero command: the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); "
+          "0: off, as lockstep needs (the clock waits for each command there)", *CLOCK_TIMEOUT_RANGE, off=0.0),
     Param("pose_max_age", 0.1, "a pose stamped more than this [s] before or after the node clock (sim time with use_sim_time) is refused: zero command", 1e-6, 3600.0),
     Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
@@ -148,6 +157,9 @@ class Controller(GuardedNode):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
+        # on wall time: a timer of the node clock stops with sim time
+        self.clock_seen = (self.get_clock().now().nanoseconds, time.monotonic())  # (clock [ns], when it was last seen to change [s, wall])
+        self.create_timer(CLOCK_CHECK_PERIOD, self.on_clock_check, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.last_c_M_o: np.ndarray | None = None
         self.last_c_T = np.zeros(6)  # the last camera twist commanded; a stop resets it to zero
         self._delay_warned: tuple | None = None
@@ -188,6 +200,10 @@ class Controller(GuardedNode):
         if values["output"] == "joint_velocity":
             robot = RobotModel(values["robot"], hand_eye(values))
         acceleration_limits(values)
+        clock_timeout = float(values["clock_timeout"])
+        if clock_timeout != 0.0 and not CLOCK_TIMEOUT_RANGE[0] <= clock_timeout <= CLOCK_TIMEOUT_RANGE[1]:
+            raise ValueError(f"clock_timeout must be 0 (off) or within [{CLOCK_TIMEOUT_RANGE[0]:g}, {CLOCK_TIMEOUT_RANGE[1]:g}], "
+                             f"got {clock_timeout}")
         return config, cd_M_o, robot
 
     @staticmethod
@@ -390,6 +406,20 @@ class Controller(GuardedNode):
             self.stale = True
             self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
             self.commands.clear()  # the camera was told to stop: no command is in force any more
+
+    def on_clock_check(self) -> None:
+        """Zero once the node clock has stood still for `clock_timeout` of wall time with a command in force."""
+        now, steady = self.get_clock().now().nanoseconds, time.monotonic()
+        if now != self.clock_seen[0]:
+            self.clock_seen = (now, steady)
+            return
+        timeout, still = self.values["clock_timeout"], steady - self.clock_seen[1]
+        if timeout > 0.0 and still >= timeout and not self.stale and np.any(self.last_c_T):
+            self.get_logger().warn(f"the clock has not advanced for {still:.2f} s of wall time (no sim time from the sim's "
+                                   "host: a link down?): commanding zero")
+            self.stale = True
+            self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
+            self.commands.clear()
 
     def publish_command(self, c_T: np.ndarray, stamp, stop: bool = False) -> None:
         """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.

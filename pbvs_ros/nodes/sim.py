@@ -45,6 +45,8 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.duration import Duration
 from rclpy.executors import Executor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -82,6 +84,7 @@ from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_pla
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
+ACK_TIMEOUT = 2.0  # [s, wall] longest wait, when stopping, for the readers to acknowledge the last frames
 SMALL_TOPIC_DEPTH = 100  # clock, joint states, camera info, truth: ~100 B to 1 kB each
 
 PARAMS = [
@@ -381,7 +384,7 @@ class SimNode(GuardedNode):
                                    f"after {self.values['startup_timeout']:g} s (startup_timeout); their readers may miss frame 0")
             return
         settling = schedule.Settling(self.matched(), time.monotonic())
-        while rclpy.ok() and time.monotonic() < min(deadline, settling.deadline):
+        while self.running() and time.monotonic() < min(deadline, settling.deadline):
             executor.spin_once(timeout_sec=0.02)
             settling.observe(self.matched(), time.monotonic())
 
@@ -407,7 +410,7 @@ class SimNode(GuardedNode):
     def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
         executor.spin_once(timeout_sec=0.0)  # at least once: commands are taken even when running late
-        while rclpy.ok() and not done() and time.monotonic() < deadline:
+        while self.running() and not done() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
 
     def run(self, executor: Executor) -> None:
@@ -416,7 +419,7 @@ class SimNode(GuardedNode):
         # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
         self.wait_for_readers(executor, time.monotonic() + float(self.values["startup_timeout"]))
         start = time.monotonic()
-        while rclpy.ok() and (max_frames == 0 or self.world.frame < max_frames):
+        while self.running() and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
             if self.lockstep:
                 timeout = float(self.get_parameter("lockstep_timeout").value)
@@ -433,7 +436,29 @@ class SimNode(GuardedNode):
             self.world.step_frame()
         self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
 
+    def running(self) -> bool:
+        """rclpy is up and no SIGINT / SIGTERM came (main_for's stop_signals)."""
+        signals = getattr(self, "stop_signals", None)
+        return rclpy.ok() and (signals is None or signals.received is None)
+
+    def wait_for_acknowledgements(self, timeout: float = ACK_TIMEOUT) -> None:
+        """Until every reliable reader has acknowledged the frames published, at most `timeout` [s, wall].
+
+        A writer's unacknowledged samples die with its process: a recorder on another host, a few
+        frames behind, would lose the last ones.
+        """
+        deadline = time.monotonic() + timeout
+        for publisher in (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub):
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not rclpy.ok():
+                return
+            try:
+                publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+            except RCLError:  # the context went down meanwhile: nothing to wait for
+                return
+
     def destroy_node(self) -> None:
+        self.wait_for_acknowledgements()
         for subscription in self.command_subs:
             subscription.destroy()
         self.world.close()
@@ -441,13 +466,13 @@ class SimNode(GuardedNode):
 
 
 def run_frames(node: SimNode) -> None:
-    """The frame loop on an executor of its own (rclpy's handlers turn SIGINT/SIGTERM into a shutdown)."""
+    """The frame loop on an executor of its own, until SIGINT / SIGTERM (main_for's stop_signals) or max_frames."""
     executor = make_executor()
     executor.add_node(node)
     node.run(executor)
 
 
-main = main_for(SimNode, run=run_frames)
+main = main_for(SimNode, run=run_frames, stops_itself=True)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,236 @@
+"""The graph split over three hosts: network namespaces on a bridge (pbvs_ros.netns), DDS between them.
+
+Host a runs sim and led_detector, host b pose_estimator and controller, host c the launcher (its
+ground-truth monitor) and the recorder, every process with ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET.
+What each publisher sent is recorded on its own host by a reference recorder (loopback, no
+network between them): the bag on c must hold the same messages, and the references' DDS
+sequence numbers (the publisher's own count, read by the mcap library) say none is missing.
+Needs root and iproute2: skipped with the reason otherwise.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.rosbag2 import Reader as RosbagsReader
+
+from rosproc import ROOT, node_command
+from pbvs_ros import exit_status, names, netns
+from pbvs_ros.graph import stop_process
+
+REASON = netns.unavailable()
+pytestmark = [pytest.mark.skipif(REASON is not None, reason=f"test hosts: {REASON}"), pytest.mark.dds]
+
+SPLIT = {"sim": "a", "led_detector": "a", "pose_estimator": "b", "controller": "b"}
+# each host's publications, full names
+PUBLISHED = {
+    "a": [names.CLOCK, *(names.resolve(t) for t in (names.IMAGE, names.CAMERA_INFO, names.JOINT_STATES, names.TRUE_POSE,
+                                                    names.LED_POINTS))],
+    "b": [names.resolve(t) for t in (names.TARGET_POSE, names.CMD_TWIST, names.CONTROLLER_STATUS, names.TASK_ERROR)],
+}
+RESULT_KEYS = ("iterations", "final_translation_error_m", "final_rotation_error_rad")
+
+
+@pytest.fixture
+def hosts() -> Iterator[netns.HostNetwork]:
+    with netns.HostNetwork(("a", "b", "c")) as network:
+        yield network
+
+
+def subnet_env(**extra: str) -> dict[str, str]:
+    extra = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(ROOT) / "config" / "fastdds_across_hosts.xml"), **extra}
+    """The test's environment (its ROS_DOMAIN_ID) with discovery over the hosts' subnet."""
+    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", **extra}
+
+
+def launch_argv(network: netns.HostNetwork, *args: str) -> list[str]:
+    """`pbvs launch --json` on host c with the graph split over a and b."""
+    placement = [f"--netns={node}={network.netns(host)}" for node, host in SPLIT.items()]
+    return network.argv("c", [sys.executable, "-m", "pbvs_ros.cli", "launch", "--json", *placement, *args])
+
+
+def summary_of(done: subprocess.CompletedProcess) -> dict:
+    assert done.stdout.strip(), f"no summary; stderr:\n{done.stderr[-3000:]}"
+    return json.loads(done.stdout)
+
+
+@contextlib.contextmanager
+def reference_recorders(network: netns.HostNetwork, tmp: Path, env: dict[str, str]) -> Iterator[list[str]]:
+    """A recorder on hosts a and b of what each publishes there; yields the --wait-for of their subscriptions."""
+    processes = []
+    try:
+        for host, topics in PUBLISHED.items():
+            argv = node_command("recorder", params={"topics": topics, "output": str(tmp / f"bag_{host}")},
+                                remaps={"__node": f"recorder_{host}"})
+            log = open(tmp / f"recorder_{host}.log", "w")
+            processes.append(subprocess.Popen(network.argv(host, argv), cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+        yield [f"--wait-for={topic}@recorder_{host}" for host, topics in PUBLISHED.items() for topic in topics]
+    finally:
+        for process in processes:
+            assert stop_process(process) in (exit_status.OK, exit_status.SIGINT), "a reference recorder failed"
+
+
+def bag_sequences(bag: Path) -> dict[str, list[int]]:
+    """{topic: DDS publication sequence numbers}, from the MCAP messages' sequence field (mcap's reader)."""
+    out: dict[str, list[int]] = {}
+    for path in sorted(bag.glob("*.mcap")):
+        with open(path, "rb") as stream:
+            for _, channel, message in make_reader(stream).iter_messages():
+                out.setdefault(channel.topic, []).append(message.sequence)
+    return out
+
+
+def bag_counts(bag: Path) -> dict[str, int]:
+    """{topic: messages}, read by rosbags (metadata.yaml and the MCAP files)."""
+    with RosbagsReader(bag) as reader:
+        counts = {connection.topic: 0 for connection in reader.connections}
+        for connection, _, _ in reader.messages():
+            counts[connection.topic] += 1
+    return counts
+
+
+@pytest.mark.parametrize("law", ["screw", "task_function"])
+def test_a_graph_split_over_three_hosts_converges_as_on_one_and_the_bag_holds_every_message(hosts, tmp_path, law):
+    env = subnet_env()
+    bag = tmp_path / "bag_c"
+    with reference_recorders(hosts, tmp_path, env) as wait_for:
+        split = subprocess.run(launch_argv(hosts, "--law", law, "--record", str(bag), "--log-dir", str(tmp_path / "logs"),
+                                           *wait_for), cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    one_host = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "launch", "--json", "--law", law], cwd=ROOT,
+                              capture_output=True, text=True, timeout=300)
+    split_summary, one_summary = summary_of(split), summary_of(one_host)
+    assert split.returncode == one_host.returncode == 0, split.stderr[-3000:]
+    assert split_summary["converged"] and one_summary["converged"]
+    assert abs(split_summary["iterations"] - one_summary["iterations"]) <= 1
+    for key in RESULT_KEYS[1:]:
+        assert split_summary[key] == pytest.approx(one_summary[key], abs=1e-6)
+    assert split_summary["recording"]["ok"] and split_summary["recording"]["lost"] == 0
+
+    received = bag_sequences(bag)
+    counts = bag_counts(bag)
+    for host, topics in PUBLISHED.items():
+        sent = bag_sequences(tmp_path / f"bag_{host}")
+        for topic in topics:
+            # the reference recorder, on the publisher's host, has the publisher's messages 1..N
+            assert sent[topic] == list(range(1, len(sent[topic]) + 1)), f"{topic} on host {host}"
+            assert len(sent[topic]) >= split_summary["iterations"], topic
+            assert received[topic] == sent[topic], f"{topic}: host c's bag differs from what host {host} sent"
+            assert counts[topic] == len(sent[topic]), topic
+
+
+class Probe:
+    """topic_probe.py on a host: its lines collected in a thread as they come."""
+
+    def __init__(self, network: netns.HostNetwork, host: str, topics: list[str], env: dict[str, str]) -> None:
+        argv = network.argv(host, [sys.executable, str(Path(ROOT) / "test" / "topic_probe.py"), *topics])
+        self.process = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.lines: list[dict] = []
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self.lines.append(json.loads(line))
+
+    def of(self, topic: str) -> list[dict]:
+        return [line for line in list(self.lines) if line["topic"] == topic]
+
+    def stop(self) -> None:
+        stop_process(self.process)
+        self.thread.join(5)
+
+
+def wait_for(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_a_cut_link_stops_the_camera_the_loop_resumes_and_the_recorder_reports_its_losses(hosts, tmp_path):
+    env = subnet_env()
+    twist, pose, truth = (names.resolve(t) for t in (names.CMD_TWIST, names.TARGET_POSE, names.TRUE_POSE))
+    period, pose_timeout = 0.04, 0.2
+    controller_side = Probe(hosts, "b", [twist, pose], env)
+    robot_side = Probe(hosts, "a", [truth], env)
+    # free-running; the robot's own watchdog (the sim's command_timeout) at one period
+    argv = launch_argv(hosts, "--realtime", "--record", str(tmp_path / "bag_c"), "--log-dir", str(tmp_path / "logs"),
+                       "--max-iterations", "2000", "--timeout", "200", f"-p=sim.command_timeout:={period}",
+                       f"-p=controller.pose_timeout:={pose_timeout}")
+    launch = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # servoing: the camera moves under nonzero commands
+        assert wait_for(lambda: sum(np.any(line["values"]) for line in controller_side.of(twist)) >= 10, 120), "no servoing seen"
+        cut = time.time_ns()
+        hosts.link("b", up=False)
+        time.sleep(1.0)  # the cut's length: the issue's 1 s
+        hosts.link("b", up=True)
+        restored = time.time_ns()
+        out, err = launch.communicate(timeout=240)
+    finally:
+        if launch.poll() is None:
+            stop_process(launch)
+        controller_side.stop()
+        robot_side.stop()
+    assert launch.returncode == 0, err[-3000:]
+    summary = json.loads(out)
+    assert summary["converged"]
+
+    # the controller, cut off from the clock and the poses, commands zero within pose_timeout
+    last_pose = max(line["wall_ns"] for line in controller_side.of(pose) if line["wall_ns"] < cut)
+    zero = [line for line in controller_side.of(twist) if cut < line["wall_ns"] < restored and not np.any(line["values"])]
+    assert zero, "no zero command during the cut"
+    assert (zero[0]["wall_ns"] - last_pose) * 1e-9 <= pose_timeout + 0.1, "the zero came late"
+    assert not any(np.any(line["values"]) for line in controller_side.of(twist) if zero[0]["wall_ns"] <= line["wall_ns"] < restored)
+
+    # the camera moves at most one period's motion after the cut: the sim stops one period after the last command
+    positions = [(line["wall_ns"], np.array(line["values"])) for line in robot_side.of(truth)]
+    before = [p for t, p in positions if t < cut]
+    steps = [np.linalg.norm(b - a) for a, b in zip(before[:-1], before[1:])]
+    one_period = max(steps[-10:])
+    after = [p for t, p in positions if cut <= t < restored]
+    moved = sum(np.linalg.norm(b - a) for a, b in zip([before[-1], *after[:-1]], after))
+    assert one_period > 1e-4, "the camera was not moving before the cut"
+    assert moved <= one_period * 1.01, (moved, one_period)
+    assert len(after) > 10, "the sim stopped publishing during the cut"
+
+    # the recorder on host c, cut off from host b, says what it lost
+    recording = summary["recording"]
+    assert recording["ok"]
+    dropped = recording["dropped"]
+    assert dropped.get(twist, 0) > 0 or dropped.get(names.resolve(names.CONTROLLER_STATUS), 0) > 0, recording
+    assert "dropped" in err or "lost" in err, err[-3000:]
+
+
+def test_without_multicast_the_split_graph_discovers_through_a_discovery_server(hosts, tmp_path):
+    hosts.block_multicast()  # no host can join a multicast group: DDS's default discovery finds nothing
+    short = ["--max-iterations", "200", "-p=sim.startup_timeout:=3"]
+    alone = subprocess.run(launch_argv(hosts, *short, "--timeout", "12", "--log-dir", str(tmp_path / "alone")), cwd=ROOT,
+                           env=subnet_env(), capture_output=True, text=True, timeout=120)
+    assert alone.returncode == exit_status.NOT_CONVERGED, alone.stderr[-2000:]
+    assert summary_of(alone)["iterations"] == 0, "the graph discovered itself without multicast"
+
+    server_address = f"{hosts.address('b')}:11811"
+    server = subprocess.Popen(hosts.argv("b", [sys.executable, "-m", "pbvs_ros.cli", "discovery", "--address", hosts.address("b")]),
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "Server is running" in server.stdout.readline() + server.stdout.readline(), "no discovery server"
+        env = subnet_env(ROS_DISCOVERY_SERVER=server_address)
+        done = subprocess.run(launch_argv(hosts, *short, "--log-dir", str(tmp_path / "served")), cwd=ROOT, env=env,
+                              capture_output=True, text=True, timeout=300)
+    finally:
+        stop_process(server)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert summary_of(done)["converged"]
