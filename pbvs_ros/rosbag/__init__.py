@@ -10,13 +10,15 @@ metadata.yaml version 9. A bare `.mcap` file is read as a bag of one file.
 Times are integer nanoseconds: `log_time` is the receive time, `publish_time` the source time.
 
 One job a module: qos.py (QoS profiles), metadata.py (topics, files, metadata.yaml), writer.py
-(BagWriter), reader.py (Bag), recovery.py (salvage, reindex), errors.py; msgdefs.py (message
-definitions and type hashes) and integrity.py (the record-by-record check of an MCAP file).
+(BagWriter), reader.py (Bag), recovery.py (salvage, reindex), errors.py, delivery.py (Delivery:
+what never reached the recorder, from the DDS sequence numbers); msgdefs.py (message definitions
+and type hashes) and integrity.py (the record-by-record check of an MCAP file).
 Callers use the names below from the package (`from pbvs_ros import rosbag; rosbag.Bag(...)`);
 msgdefs and integrity are imported as modules.
 
 Pure: mcap and yaml only, no rclpy.
 """
+from pbvs_ros.rosbag.delivery import Delivery, Gap
 from pbvs_ros.rosbag.errors import BagError, BagExistsError, BagWriteError, DamagedBagError, TruncatedBagError
 from pbvs_ros.rosbag.metadata import (
     METADATA_FILE, METADATA_VERSION, ROS_DISTRO, STORAGE_ID, FileInfo, TopicInfo, bag_metadata, dump_metadata,
@@ -33,6 +35,7 @@ from pbvs_ros.rosbag.writer import (
 )
 
 __all__ = [
+    "Delivery", "Gap",
     "BagError", "BagExistsError", "BagWriteError", "DamagedBagError", "TruncatedBagError",
     "METADATA_FILE", "METADATA_VERSION", "ROS_DISTRO", "STORAGE_ID", "FileInfo", "TopicInfo", "bag_metadata",
     "dump_metadata", "read_metadata_file", "write_metadata_file",
