@@ -131,9 +131,70 @@ def test_messages_published_before_the_subscription_are_reported_missed(tmp_path
                 time.sleep(0.01)
             assert wait_recorded(listener, {"/late/chatter": 5}) == {"/late/chatter": 5}
             status = json.loads(trigger(listener, "/recorder/status").message)
-    assert status == {"ok": True, "lost": {}, "error": "", "missed": {"/late/chatter": 5}}
+    assert status == {"ok": True, "lost": {}, "error": "", "missed": {"/late/chatter": 5}, "dropped": {}, "untracked": []}
     with RosbagsReader(out) as reader:
         assert [deserialize_message(raw, String).data for _, _, raw in reader.messages()] == [f"late {k}" for k in range(5)]
+
+
+def recorder_status(listener: rosproc.Listener) -> dict:
+    return json.loads(trigger(listener, "/recorder/status").message)
+
+
+def test_a_burst_overrunning_the_recorders_history_is_reported_dropped_exactly(tmp_path):
+    """KEEP_LAST 1 (qos_depth:=1): a sample the recorder has not taken yet is overwritten by the
+    next, so a burst faster than the recorder writes leaves gaps in the sequence numbers it takes.
+    The truth: what was sent, minus what the bag holds (read by rosbags)."""
+    out, log = tmp_path / "burst", tmp_path / "recorder.log"
+    topic = "/burst/chatter"
+    sent = [String(data=f"{k:05d} " + "x" * 2000) for k in range(3000)]
+    with rosproc.listening(name="burst_source") as listener:
+        chatter = listener.publisher(topic, String, RELIABLE)
+        params = {"output": str(out), "topics": [topic], "qos_depth": 1}
+        with rosproc.running_node("recorder", params=params, log_path=str(log)) as process:
+            wait_subscribed(listener, [topic])
+            # the first message taken alone: a gap before it would count as missed, not dropped
+            chatter.publish(sent[0])
+            assert wait_recorded(listener, {topic: 1}) == {topic: 1}
+            for msg in sent[1:]:
+                chatter.publish(msg)
+            # the last message always arrives (KEEP_LAST keeps the newest): then every gap is counted
+            assert listener.wait_for(lambda: wait_recorded(listener, {})[topic] + recorder_status(listener)["dropped"].get(topic, 0)
+                                     >= len(sent), 30.0)
+            status = recorder_status(listener)
+            assert rosproc.stop(process) == exit_status.SIGINT
+    with RosbagsReader(out) as reader:
+        recorded = [deserialize_message(raw, String).data for _, _, raw in reader.messages()]
+    assert recorded[-1] == sent[-1].data and recorded == sorted(recorded)  # in order, a subsequence of what was sent
+    assert status["dropped"] == {topic: len(sent) - len(recorded)} and status["dropped"][topic] > 0
+    assert status["missed"] == {} and status["untracked"] == [] and status["ok"]
+    # the warnings: each line's count adds up to its running total; the last line has the total
+    lines = re.findall(rf"{topic}: (\d+) messages dropped in transport \((\d+) so far\); they are not in the bag", log.read_text())
+    assert lines and all(int(total) == sum(int(n) for n, _ in lines[: k + 1]) for k, (_, total) in enumerate(lines))
+    assert f"{len(sent) - len(recorded)} messages dropped in transport, not in the bag ({topic}: {len(sent) - len(recorded)})" in log.read_text()
+
+
+def test_a_paced_publisher_loses_nothing_and_a_topic_of_two_publishers_is_untracked(tmp_path):
+    """Nothing dropped at a pace the recorder keeps up with (qos_depth 1000); two publishers on
+    one topic number their messages each on its own (interleaved, a false gap per switch): the topic
+    is reported untracked, not as dropped messages."""
+    out = tmp_path / "paced"
+    params = {"output": str(out), "topics": ["/paced/chatter", "/paced/two"], "qos_depth": 1000}
+    with rosproc.listening(name="paced_source") as listener:
+        chatter = listener.publisher("/paced/chatter", String, RELIABLE)
+        first, second = (listener.publisher("/paced/two", String, RELIABLE) for _ in range(2))
+        with rosproc.running_node("recorder", params=params):
+            wait_subscribed(listener, ["/paced/chatter", "/paced/two"])
+            assert listener.wait_for(lambda: recorder_status(listener)["untracked"] == ["/paced/two"], 10.0)
+            for k in range(100):
+                chatter.publish(String(data=f"paced {k}"))
+                (second if k % 4 == 3 else first).publish(String(data=f"two {k}"))
+                time.sleep(0.004)  # a pace, not a synchronisation: the counts are waited for below
+            counts = wait_recorded(listener, {"/paced/chatter": 100, "/paced/two": 100})
+            status = recorder_status(listener)
+    assert counts == {"/paced/chatter": 100, "/paced/two": 100}
+    assert status == {"ok": True, "lost": {}, "error": "", "missed": {}, "dropped": {}, "untracked": ["/paced/two"]}
+    with RosbagsReader(out) as reader:
+        assert reader.message_count == 200
 
 
 def test_play_refuses_a_damaged_zstd_bag_and_skip_damaged_plays_its_intact_chunks(tmp_path):

@@ -8,6 +8,12 @@ every publisher is, else volatile. The channel stores the publishers' offered pr
 type hash. DDS discovery can show a publisher seconds after it was created: a first message
 numbered above 1 by its (sole, volatile) publisher is reported as that many messages missed.
 
+Messages lost in transport (a cut link, a writer's or the recorder's history overrun) show as gaps
+in the DDS publication sequence numbers of a topic's sole publisher (rosbag/delivery.py): each gap
+is logged as a warning naming the topic, the messages dropped and the topic's total (at most one
+line per topic per second, the counts exact), and the totals are logged when the node stops. A
+topic the discovery poll shows with several publishers is not checked from then on (`untracked`).
+
 log_time = receive time on the node clock (sim time with use_sim_time), publish_time = the DDS
 source timestamp. SIGINT / SIGTERM finish the bag (summary, metadata.yaml); after a SIGKILL,
 `pbvs bag reindex BAG` keeps every complete chunk, and the chunk being built is closed at least
@@ -22,8 +28,10 @@ Every parameter is read-only (applied when the node starts): a set is refused wi
 
 Services (std_srvs/Trigger): `~/counts` answers JSON {topic: messages recorded} of the subscribed
 topics (a launcher polls it to know every topic is subscribed), `~/split` starts the next file,
-`~/status` answers JSON {"ok": bool, "lost": {topic: messages}, "error": text, "missed": {topic:
-messages published before the subscription}} (success = ok).
+`~/status` answers JSON {"ok": bool, "lost": {topic: messages the bag writer failed to write},
+"error": text, "missed": {topic: messages published before the subscription}, "dropped": {topic:
+messages dropped in transport}, "untracked": [topics not checked for drops: several publishers]}
+(success = ok; a topic without losses is absent from lost, missed and dropped).
 """
 from __future__ import annotations
 
@@ -46,6 +54,7 @@ from std_srvs.srv import Trigger
 from pbvs_ros import exit_status, names, rosbag
 from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
+from pbvs_ros.nodes._throttle import ThrottledWarnings
 
 _PARAMS = [
     Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>", per_run=True),
@@ -124,8 +133,9 @@ class Recorder(GuardedNode):
         self.subscribed: dict[str, Any] = {}
         self._skipped: set[str] = set()
         self._reported: set[str] = set()  # topics whose loss has been logged
-        self._sole_volatile: set[str] = set()  # topics subscribed with one volatile publisher
-        self.missed: dict[str, int] = {}  # messages published before the subscription, per topic
+        self.delivery = rosbag.Delivery()  # missed and dropped messages, from the sequence numbers
+        self._unwarned: dict[str, int] = {}  # messages dropped since the topic's last warning
+        self._drop_warnings = ThrottledWarnings(self.get_logger(), period=1.0)
         self.exit_code = exit_status.OK
         self._progress = sys.stderr.isatty()
         self._started = time.monotonic()
@@ -163,6 +173,10 @@ class Recorder(GuardedNode):
         return self.p["all_topics"] or (self.regex is not None and self.regex.fullmatch(topic) is not None)
 
     def _discover(self) -> None:
+        for topic in self.subscribed:
+            self._count_publishers(topic)
+        for topic in list(self._unwarned):
+            self._warn_dropped(topic)
         for topic, types in self.get_topic_names_and_types():
             if topic in self.subscribed or topic in self._skipped or not self.selected(topic):
                 continue
@@ -193,34 +207,44 @@ class Recorder(GuardedNode):
         callback = functools.partial(self._on_message, topic)
         qos = request_for_offers(offers, self.p["qos_depth"])
         self.subscribed[topic] = self.create_subscription(msg_type, topic, callback, qos, raw=True)
-        if len(publishers) == 1 and qos.durability == DurabilityPolicy.VOLATILE:
-            self._sole_volatile.add(topic)
+        self.delivery.subscribed(topic, len(publishers), qos.durability == DurabilityPolicy.VOLATILE)
         self.get_logger().info(f"subscribed to {topic} [{type_name}]")
+
+    def _count_publishers(self, topic: str) -> None:
+        """Tell the delivery check the topic's publisher count; say so when it stops checking the topic."""
+        was_untracked = topic in self.delivery.untracked
+        self.delivery.publishers(topic, self.count_publishers(topic))
+        if not was_untracked and topic in self.delivery.untracked:
+            self.get_logger().info(f"{topic} has several publishers: its messages dropped in transport are not counted any more")
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         now = self.get_clock().now().nanoseconds
-        if topic in self._sole_volatile:
-            self._sole_volatile.discard(topic)
-            self._check_first(topic, int(info.get("publication_sequence_number") or 0))
-        try:
-            self.writer.write(
-                topic, data, now, info.get("source_timestamp") or now, info.get("publication_sequence_number") or 0
+        sequence = int(info.get("publication_sequence_number") or 0)
+        gap = self.delivery.received(topic, sequence)
+        if gap.missed:
+            self.get_logger().warning(
+                f"{topic}: its first {gap.missed} messages were published before the recorder subscribed "
+                "(DDS discovery found the publisher late); they are not in the bag"
             )
+        if gap.dropped:
+            self._unwarned[topic] = self._unwarned.get(topic, 0) + gap.dropped
+            self._warn_dropped(topic)
+        try:
+            self.writer.write(topic, data, now, info.get("source_timestamp") or now, sequence)
         except rosbag.BagWriteError:
             self._report_loss()
         except rosbag.BagError as error:
             self.get_logger().error(f"lost a message on {topic}: {error}")
 
-    def _check_first(self, topic: str, sequence: int) -> None:
-        """A first message whose DDS sequence number is above 1 says how many came before the
-        subscription: DDS discovery can find a publisher seconds after it was created (about
-        1.5 s for processes started together on a loaded host), and nothing recovers those."""
-        if sequence > 1:
-            self.missed[topic] = sequence - 1
-            self.get_logger().warning(
-                f"{topic}: its first {sequence - 1} messages were published before the recorder subscribed "
-                "(DDS discovery found the publisher late); they are not in the bag"
-            )
+    def _warn_dropped(self, topic: str) -> None:
+        """One line for the messages of `topic` dropped since its last line, unless that line is
+        less than a second old (the discovery poll logs them then): the counts stay exact."""
+        def line() -> str:  # built only when logged: those dropped are then told
+            dropped = self._unwarned.pop(topic)
+            return (f"{topic}: {dropped} messages dropped in transport ({self.delivery.dropped[topic]} so far); "
+                    "they are not in the bag")
+
+        self._drop_warnings.warn(topic, line)
 
     def _close_chunk(self) -> None:
         try:
@@ -244,7 +268,9 @@ class Recorder(GuardedNode):
     def _on_status(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         response.success = not self.writer.failure
         response.message = json.dumps(
-            {"ok": not self.writer.failure, "lost": dict(self.writer.lost), "error": self.writer.failure, "missed": self.missed}
+            {"ok": not self.writer.failure, "lost": dict(self.writer.lost), "error": self.writer.failure,
+             "missed": dict(self.delivery.missed), "dropped": dict(self.delivery.dropped),
+             "untracked": sorted(self.delivery.untracked)}
         )
         return response
 
@@ -287,6 +313,11 @@ class Recorder(GuardedNode):
             if metadata is not None:
                 counts = ", ".join(f"{t['topic_metadata']['name']}: {t['message_count']}" for t in metadata["topics_with_message_count"])
                 self.get_logger().info(f"wrote {metadata['message_count']} messages to {self.writer.path} ({counts})")
+            if self.delivery.dropped:
+                dropped = ", ".join(f"{t}: {n}" for t, n in sorted(self.delivery.dropped.items()))
+                self.get_logger().warning(
+                    f"{sum(self.delivery.dropped.values())} messages dropped in transport, not in the bag ({dropped})"
+                )
             self.writer = None
         super().destroy_node()
 
