@@ -31,6 +31,11 @@ def warn_on_stderr(text: str) -> None:
     print(f"\npbvs launch: {text}", file=sys.stderr)
 
 
+def per_topic(counts: dict[str, int]) -> str:
+    """{topic: n} as "topic: n, topic: n", sorted by topic."""
+    return ", ".join(f"{topic}: {n}" for topic, n in sorted(counts.items()))
+
+
 class Progress:
     """Ground-truth bookkeeping of one run: the true poses, errors, camera speeds between frames.
 
@@ -131,7 +136,7 @@ class GraphRun:
         # waited for (at most RECORDER_TIMEOUT) before the sim starts: a caller's own reader matched, say
         self.before_sim = before_sim
         self.stop_signals = stop_signals
-        self.recording: dict | None = None  # {"ok", "lost", "bag"} once the recorder has stopped
+        self.recording: dict | None = None  # {"ok", "lost", "dropped", "missed", "bag"} once the recorder has stopped
         self.warn = warn
 
     def interrupted(self) -> bool:
@@ -312,7 +317,8 @@ class GraphRun:
         return counts
 
     def recorder_status(self, timeout: float = 5.0) -> dict | None:
-        """The recorder's recorder/status: {"ok", "lost": {topic: n}, "error"}; None without an answer."""
+        """The recorder's recorder/status: {"ok", "lost": {topic: n}, "error", "missed": {topic: n},
+        "dropped": {topic: n}, "untracked": [topic]}; None without an answer."""
         import rclpy
         from std_srvs.srv import Trigger
 
@@ -331,17 +337,29 @@ class GraphRun:
             self.node.destroy_client(client)
 
     def stop_recorder(self) -> None:
-        """Drain and stop the recorder; `recording` says whether the bag holds every message."""
+        """Drain and stop the recorder; `recording` says whether the bag holds every message written
+        ("ok", "lost": the writer's failures) and which messages never reached it ("dropped" in
+        transport, "missed" before its subscription, {topic: n}: the bag is sound, and that is warned)."""
         self.drain_recorder()
         status = self.recorder_status() if self.processes.running["recorder"].poll() is None else None
         code = self.processes.stop("recorder")
         lost = sum(status["lost"].values()) if status else None
         # stopped by our SIGINT, the recorder exits 130 (pbvs_ros.exit_status); its own failure gives 1
         stopped_cleanly = code in (exit_status.OK, exit_status.SIGINT)
-        self.recording = {"ok": bool(status and status["ok"]) and stopped_cleanly, "lost": lost, "bag": self.record}
+        self.recording = {"ok": bool(status and status["ok"]) and stopped_cleanly, "lost": lost,
+                          "dropped": dict(sorted(status["dropped"].items())) if status else None,
+                          "missed": dict(sorted(status["missed"].items())) if status else None, "bag": self.record}
         if not self.recording["ok"]:
             reason = status["error"] if status and status["error"] else f"the recorder exited with {code}"
             self.warn(f"recording failed: {reason}; see {self.log_dir / 'recorder.log'}")
+        unrecorded = []
+        if self.recording["dropped"]:
+            unrecorded.append(f"dropped in transport {per_topic(self.recording['dropped'])}")
+        if self.recording["missed"]:
+            unrecorded.append(f"published before the recorder subscribed {per_topic(self.recording['missed'])}")
+        if unrecorded:
+            self.warn(f"the bag lacks messages that never reached the recorder: {'; '.join(unrecorded)}; "
+                      f"see {self.log_dir / 'recorder.log'}")
 
     def __exit__(self, *exc: object) -> None:
         try:

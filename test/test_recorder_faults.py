@@ -69,6 +69,8 @@ def test_a_full_disk_fails_the_launch_and_closes_the_bag_with_what_was_written(s
     assert "Traceback" not in done.stderr and "recording failed" in done.stderr
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     assert summary["recording"]["ok"] is False and summary["recording"]["lost"] > 0
+    # what never reached the recorder is told apart from what it failed to write
+    assert isinstance(summary["recording"]["dropped"], dict) and isinstance(summary["recording"]["missed"], dict)
     # the bag is closed: metadata.yaml matches the MCAP, which both outside readers read in full
     metadata = rosbag.read_metadata_file(out)
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in metadata["topics_with_message_count"]}
