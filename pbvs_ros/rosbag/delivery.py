@@ -4,8 +4,9 @@ A DDS writer numbers its samples 1, 2, 3, ... A reader that takes s and then s +
 between them in transport: a best-effort sample lost on the wire, or a reliable one that left the
 writer's KEEP_LAST history (or the reader's) before it was read. A first message numbered s above
 1 from a sole, volatile publisher says the s - 1 before it were published before the subscription
-(`missed`, not dropped). A number at or below the last one is a new publisher epoch (it restarted,
-or another one took its place): counting restarts from it.
+(`missed`, not dropped: the numbers cannot tell those from the first ones dropped after it). A
+number at or below the last one is a new publisher epoch (it restarted, or another one took its
+place): counting restarts from it.
 
 The numbers say nothing about which publisher sent a message (rclpy gives no publisher GID), so a
 topic is tracked only while the graph shows it one publisher: with several, their numbers would
