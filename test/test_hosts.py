@@ -29,7 +29,8 @@ from pbvs_ros import exit_status, names, netns
 from pbvs_ros.graph import stop_process
 
 REASON = netns.unavailable()
-pytestmark = [pytest.mark.skipif(REASON is not None, reason=f"test hosts: {REASON}"), pytest.mark.dds]
+needs_hosts = pytest.mark.skipif(REASON is not None, reason=f"test hosts: {REASON}")
+pytestmark = pytest.mark.dds
 
 SPLIT = {"sim": "a", "led_detector": "a", "pose_estimator": "b", "controller": "b"}
 # each host's publications, full names
@@ -99,6 +100,7 @@ def bag_counts(bag: Path) -> dict[str, int]:
     return counts
 
 
+@needs_hosts
 @pytest.mark.parametrize("law", ["screw", "task_function"])
 def test_a_graph_split_over_three_hosts_converges_as_on_one_and_the_bag_holds_every_message(hosts, tmp_path, law):
     env = subnet_env()
@@ -131,9 +133,10 @@ def test_a_graph_split_over_three_hosts_converges_as_on_one_and_the_bag_holds_ev
 class Probe:
     """topic_probe.py on a host: its lines collected in a thread as they come."""
 
-    def __init__(self, network: netns.HostNetwork, host: str, topics: list[str], env: dict[str, str]) -> None:
-        argv = network.argv(host, [sys.executable, str(Path(ROOT) / "test" / "topic_probe.py"), *topics])
-        self.process = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    def __init__(self, network: netns.HostNetwork, host: str, topics: list[str], env: dict[str, str], log: Path) -> None:
+        self.name, self.topics = f"probe_{host}", topics
+        argv = network.argv(host, [sys.executable, str(Path(ROOT) / "test" / "topic_probe.py"), self.name, *topics])
+        self.process = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=open(log, "w"), text=True)
         self.lines: list[dict] = []
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
@@ -141,6 +144,10 @@ class Probe:
     def _read(self) -> None:
         for line in self.process.stdout:
             self.lines.append(json.loads(line))
+
+    def readers(self) -> list[str]:
+        """--wait-for of its subscriptions: frame 0 waits for them."""
+        return [f"--wait-for={topic}@{self.name}" for topic in self.topics]
 
     def of(self, topic: str) -> list[dict]:
         return [line for line in list(self.lines) if line["topic"] == topic]
@@ -159,16 +166,17 @@ def wait_for(condition, timeout: float) -> bool:
     return False
 
 
+@needs_hosts
 def test_a_cut_link_stops_the_camera_the_loop_resumes_and_the_recorder_reports_its_losses(hosts, tmp_path):
     env = subnet_env()
     twist, pose, truth = (names.resolve(t) for t in (names.CMD_TWIST, names.TARGET_POSE, names.TRUE_POSE))
     period, pose_timeout = 0.04, 0.2
-    controller_side = Probe(hosts, "b", [twist, pose], env)
-    robot_side = Probe(hosts, "a", [truth], env)
+    controller_side = Probe(hosts, "b", [twist, pose], env, tmp_path / "probe_b.log")
+    robot_side = Probe(hosts, "a", [truth], env, tmp_path / "probe_a.log")
     # free-running; the robot's own watchdog (the sim's command_timeout) at one period
     argv = launch_argv(hosts, "--realtime", "--record", str(tmp_path / "bag_c"), "--log-dir", str(tmp_path / "logs"),
                        "--max-iterations", "2000", "--timeout", "200", f"-p=sim.command_timeout:={period}",
-                       f"-p=controller.pose_timeout:={pose_timeout}")
+                       f"-p=controller.pose_timeout:={pose_timeout}", *controller_side.readers(), *robot_side.readers())
     launch = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # servoing: the camera moves under nonzero commands
@@ -209,12 +217,17 @@ def test_a_cut_link_stops_the_camera_the_loop_resumes_and_the_recorder_reports_i
     # the recorder on host c, cut off from host b, says what it lost
     recording = summary["recording"]
     assert recording["ok"]
-    dropped = recording["dropped"]
-    assert dropped.get(twist, 0) > 0 or dropped.get(names.resolve(names.CONTROLLER_STATUS), 0) > 0, recording
-    assert "dropped" in err or "lost" in err, err[-3000:]
+    # the controller streamed zeros during the cut, more than its writer's history holds: the
+    # recorder counts exactly those host b sent (its probe, on loopback) that are not in the bag
+    sent = len(controller_side.of(twist))
+    in_bag = bag_counts(tmp_path / "bag_c")[twist]
+    assert sent > in_bag
+    assert recording["dropped"] == {twist: sent - in_bag}, recording
+    assert f"{twist}: {sent - in_bag}" in err, err[-3000:]
 
 
-def test_without_multicast_the_split_graph_discovers_through_a_discovery_server(hosts, tmp_path):
+@needs_hosts
+def test_without_multicast_nodes_started_by_hand_on_each_host_converge_through_a_discovery_server(hosts, tmp_path):
     hosts.block_multicast()  # no host can join a multicast group: DDS's default discovery finds nothing
     short = ["--max-iterations", "200", "-p=sim.startup_timeout:=3"]
     alone = subprocess.run(launch_argv(hosts, *short, "--timeout", "12", "--log-dir", str(tmp_path / "alone")), cwd=ROOT,
@@ -222,15 +235,80 @@ def test_without_multicast_the_split_graph_discovers_through_a_discovery_server(
     assert alone.returncode == exit_status.NOT_CONVERGED, alone.stderr[-2000:]
     assert summary_of(alone)["iterations"] == 0, "the graph discovered itself without multicast"
 
-    server_address = f"{hosts.address('b')}:11811"
-    server = subprocess.Popen(hosts.argv("b", [sys.executable, "-m", "pbvs_ros.cli", "discovery", "--address", hosts.address("b")]),
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # the README's way across machines: the run's parameters file, then each machine's nodes by hand
+    bag, run_file, frames = tmp_path / "bag_c", tmp_path / "run.yaml", 150
+    pbvs = [sys.executable, "-m", "pbvs_ros.cli"]
+    written = subprocess.run([*pbvs, "launch", "--record", str(bag), "--write-params", str(run_file), f"-p=sim.max_frames:={frames}"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert written.returncode == 0, written.stderr
+    server = subprocess.Popen(hosts.argv("b", [*pbvs, "discovery", "--address", hosts.address("b")]), cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # super clients: the sim waits for subscriptions to topics it does not publish, the recorder
+    # records every topic; a plain client learns only of the endpoints matching its own
+    env = subnet_env(ROS_DISCOVERY_SERVER=f"{hosts.address('b')}:11811", ROS_SUPER_CLIENT="TRUE")
+    nodes: dict[str, subprocess.Popen] = {}
     try:
         assert "Server is running" in server.stdout.readline() + server.stdout.readline(), "no discovery server"
-        env = subnet_env(ROS_DISCOVERY_SERVER=server_address)
-        done = subprocess.run(launch_argv(hosts, *short, "--log-dir", str(tmp_path / "served")), cwd=ROOT, env=env,
-                              capture_output=True, text=True, timeout=300)
+        for node, host in (("recorder", "c"), ("controller", "b"), ("pose_estimator", "b"), ("led_detector", "a"), ("sim", "a")):
+            argv = [*pbvs, "run", node, "--ros-args", "--params-file", str(Path(ROOT) / "config" / "pbvs.yaml"), "--params-file", str(run_file)]
+            with open(tmp_path / f"{node}.log", "w") as log:
+                nodes[node] = subprocess.Popen(hosts.argv(host, argv), cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        assert nodes["sim"].wait(timeout=240) == 0, (tmp_path / "sim.log").read_text()[-2000:]  # ends by itself at max_frames
     finally:
+        for node in ("led_detector", "pose_estimator", "controller", "recorder"):
+            if node in nodes:
+                assert stop_process(nodes[node]) in (exit_status.OK, exit_status.SIGINT), (tmp_path / f"{node}.log").read_text()[-2000:]
         stop_process(server)
+    assert "startup: starting without" not in (tmp_path / "sim.log").read_text(), "frame 0 did not wait for every reader"
+    report = subprocess.run([*pbvs, "report", str(bag), "--json", "-o", str(tmp_path / "report")], cwd=ROOT,
+                            capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr[-2000:]
+    summary = json.loads(Path(json.loads(report.stdout)["summary"]).read_text())
+    assert summary["converged"], summary
+    assert bag_counts(bag)[names.resolve(names.TRUE_POSE)] == frames
+
+
+@needs_hosts
+def test_the_hosts_reach_each_other_and_leave_nothing_behind_even_after_a_failure():
+    with pytest.raises(RuntimeError, match="inside"):
+        with netns.HostNetwork(("x", "y")) as network:
+            made = [network.netns("x"), network.netns("y"), network.switch]
+            assert set(made) <= set(netns.listed())
+            listen = "import socket; s = socket.create_server(('', 5555)); print(s.accept()[0].recv(5).decode(), flush=True)"
+            server = subprocess.Popen(network.argv("y", [sys.executable, "-c", listen]), stdout=subprocess.PIPE, text=True)
+            send = (f"import socket, time\nfor _ in range(100):\n    try: socket.create_connection(('{network.address('y')}', 5555)).send(b'hello'); break\n"
+                    "    except OSError: time.sleep(0.05)")
+            subprocess.run(network.argv("x", [sys.executable, "-c", send]), check=True, timeout=30)
+            assert server.communicate(timeout=30)[0].strip() == "hello"  # from x to y's address, over the bridge
+            lonely = subprocess.run(network.argv("x", [sys.executable, "-c", f"import socket; socket.create_connection(('{network.address('y')}', 5555), 2)"]),
+                                    capture_output=True, text=True)
+            assert lonely.returncode != 0  # nobody listens any more: the bytes above did cross
+            with pytest.raises(netns.HostNetworkError, match="exists already"):
+                netns.HostNetwork(("x",), prefix=network.prefix).__enter__()
+            raise RuntimeError("a failure inside the block")
+    assert not set(made) & set(netns.listed())
+
+
+@needs_hosts
+def test_bench_hosts_compares_the_split_graph_with_one_host_in_the_same_run():
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "hosts", "--json", "--frames", "40"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert summary_of(done)["converged"]
+    figures = json.loads(done.stdout)
+    assert figures["converged"] and figures["iterations"] == figures["iterations_one_host"]
+    assert figures["messages_lost"] == 0
+    assert figures["latency_samples"] == figures["frames_measured"] == 30
+    assert figures["latency_over_one_host"] == pytest.approx(figures["latency_ms_p50"] / figures["latency_ms_p50_one_host"])
+    assert figures["lockstep_hz"] > 0 and figures["lockstep_hz_one_host"] > 0
+
+
+def test_bench_hosts_without_the_means_to_make_hosts_says_why_and_exits_1(tmp_path):
+    python_only = tmp_path / "bin"
+    python_only.mkdir()
+    (python_only / "python3").symlink_to(sys.executable)
+    env = {**os.environ, "PATH": str(python_only)}  # no `ip`
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "hosts", "--json"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "cannot make the test hosts" in done.stderr and ("ip" in done.stderr or "root" in done.stderr), done.stderr
+    assert "Traceback" not in done.stderr and not done.stdout

@@ -1,12 +1,11 @@
 """A passive reader for tests across hosts: one JSON line on stdout per message received.
 
-Usage: python test/topic_probe.py TOPIC...  (the graph's /cmd_twist, /target/pose, /sim/target_pose_true)
+Usage: python test/topic_probe.py NODE TOPIC...  (of the graph's /cmd_twist, /target/pose, /sim/target_pose_true)
 Each line: {"topic", "wall_ns" (time.time_ns() at reception: one clock for every network
 namespace of the machine), "stamp_ns", "values" (the twist's 6, or the pose's position)}.
 Best effort, depth 100: it matches reliable and best-effort publishers alike.
 """
 import json
-import os
 import sys
 import time
 
@@ -31,8 +30,8 @@ def values(msg) -> list[float]:
 
 
 class Probe(Node):
-    def __init__(self, topics: list[str]) -> None:
-        super().__init__(f"pbvs_test_probe_{os.getpid()}")
+    def __init__(self, name: str, topics: list[str]) -> None:
+        super().__init__(name)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         for topic in topics:
             self.create_subscription(TYPES[topic], topic, lambda msg, topic=topic: self.print(topic, msg), qos)
@@ -43,6 +42,6 @@ class Probe(Node):
 
 
 if __name__ == "__main__":
-    topics = sys.argv[1:]
+    name, topics = sys.argv[1], sys.argv[2:]
     sys.argv[1:] = []
-    sys.exit(main_for(lambda: Probe(topics))())
+    sys.exit(main_for(lambda: Probe(name, topics))())

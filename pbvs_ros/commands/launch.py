@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--netns", action="append", default=[], metavar="NODE=NETNS",
                         help="run NODE's process in Linux network namespace NETNS (`ip netns exec`, root): "
                              "a graph split over hosts on one machine; the others run here")
+    parser.add_argument("--write-params", metavar="FILE",
+                        help="write the run's parameters file (every node's section, as the launch file gives them) "
+                             "and exit: for starting the nodes by hand, on several machines (README, Across machines)")
     parser.add_argument("--record", metavar="BAG_DIR", help="also record every topic to this bag directory")
     parser.add_argument("--record-compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression of the --record bag")
     parser.add_argument("--report", metavar="DIR",
@@ -131,12 +134,26 @@ def report_run(args: argparse.Namespace, bag: str, summary: dict) -> bool:
     return True
 
 
+def write_params(spec: graph.RunSpec, path: Path) -> int:
+    """The run's parameters file without the launcher's monitor (nothing of this command runs), as the launch file writes it."""
+    if spec.netns:
+        raise UsageError("--write-params: --netns places processes this command starts; it starts none")
+    try:
+        graph.write_run_params(graph.node_parameters(replace(spec, monitor=False)), path)
+    except OSError as error:
+        raise UsageError(f"--write-params {path}: {error.strerror}") from None
+    print(path)
+    return exit_status.OK
+
+
 def run(args: argparse.Namespace) -> int:
     with held_signals():  # a Ctrl-C during rclpy's C extension's import would be its ImportError
         import rclpy
         from rclpy.signals import SignalHandlerOptions
 
     spec = spec_from_args(args)
+    if args.write_params:
+        return write_params(spec, Path(args.write_params))
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-launch-"))
     try:
         log_dir.mkdir(parents=True, exist_ok=True)

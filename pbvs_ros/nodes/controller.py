@@ -58,7 +58,6 @@ OUTPUTS = ("twist", "joint_velocity")
 ACCELERATION_RANGE = (1e-3, 1000.0)
 # the camera twists recorded for the filter's prediction, at most (a run of equal ones is one)
 COMMAND_HISTORY = 1000
-CLOCK_CHECK_PERIOD = 0.02  # [s, wall] of the clock_timeout check
 CLOCK_TIMEOUT_RANGE = (1e-3, 60.0)  # [s, wall] of clock_timeout, or 0
 
 PARAMS = [
@@ -90,11 +89,11 @@ PARAMS = [
     Param("pose_timeout", 0.2, "no pose for this long [s] -> zero command; the followed pose publisher silent this long -> the next one heard is followed", 1e-3, 60.0),
     Param("clock_timeout", 0.0, "the node clock (sim time) still for this long of wall time [s] while a nonzero command is "
           "in force -> zero command: the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); "
-          "0: off, as lockstep needs (the clock waits for each command there)", *CLOCK_TIMEOUT_RANGE, off=0.0),
+          "0: off, as lockstep needs (the clock waits for each command there)", *CLOCK_TIMEOUT_RANGE, off=0.0, per_run=True),
     Param("pose_max_age", 0.1, "a pose stamped more than this [s] before or after the node clock (sim time with use_sim_time) is refused: zero command", 1e-6, 3600.0),
     Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
-    Param("watchdog_rate", 25.0, "rate of the pose-timeout check [Hz]; a change restarts the check's timer", 0.1, 1000.0),
+    Param("watchdog_rate", 25.0, "rate of the pose-timeout and clock_timeout checks [Hz]; a change restarts their timers", 0.1, 1000.0),
     # command shaping (docs/design.md, Delay and Command shaping)
     Param("command_delay_frames", 0, "the plant's delay the controller is told of, as the sim's parameter of that name: the "
           "command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or "
@@ -157,9 +156,10 @@ class Controller(GuardedNode):
         self.add_on_set_parameters_callback(self.on_set_parameters)
         self.add_post_set_parameters_callback(self.after_set_parameters)
         self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
-        # on wall time: a timer of the node clock stops with sim time
         self.clock_seen = (self.get_clock().now().nanoseconds, time.monotonic())  # (clock [ns], when it was last seen to change [s, wall])
-        self.create_timer(CLOCK_CHECK_PERIOD, self.on_clock_check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.clock_stopped = False  # zero is commanded because the clock stands still
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)  # the clock_timeout check's: a timer of sim time stops with it
+        self.clock_check = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_clock_check, clock=self.steady)
         self.last_c_M_o: np.ndarray | None = None
         self.last_c_T = np.zeros(6)  # the last camera twist commanded; a stop resets it to zero
         self._delay_warned: tuple | None = None
@@ -254,6 +254,8 @@ class Controller(GuardedNode):
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
+            self.destroy_timer(self.clock_check)
+            self.clock_check = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_clock_check, clock=self.steady)
         self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
 
@@ -408,18 +410,23 @@ class Controller(GuardedNode):
             self.commands.clear()  # the camera was told to stop: no command is in force any more
 
     def on_clock_check(self) -> None:
-        """Zero once the node clock has stood still for `clock_timeout` of wall time with a command in force."""
+        """The node clock stood still for `clock_timeout` of wall time with a command in force: zero,
+        and zero again each tick while it stands still, as the pose watchdog does while no pose comes."""
         now, steady = self.get_clock().now().nanoseconds, time.monotonic()
         if now != self.clock_seen[0]:
-            self.clock_seen = (now, steady)
+            if self.clock_stopped:
+                self.get_logger().info("the clock moves again: commanding from the next fresh pose")
+            self.clock_seen, self.clock_stopped = (now, steady), False
             return
         timeout, still = self.values["clock_timeout"], steady - self.clock_seen[1]
-        if timeout > 0.0 and still >= timeout and not self.stale and np.any(self.last_c_T):
+        if timeout <= 0.0 or still < timeout or not (self.clock_stopped or np.any(self.last_c_T)):
+            return
+        if not self.clock_stopped:
             self.get_logger().warn(f"the clock has not advanced for {still:.2f} s of wall time (no sim time from the sim's "
                                    "host: a link down?): commanding zero")
-            self.stale = True
-            self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
-            self.commands.clear()
+        self.clock_stopped = self.stale = True
+        self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
+        self.commands.clear()
 
     def publish_command(self, c_T: np.ndarray, stamp, stop: bool = False) -> None:
         """Publish the law's twist c_T, rate limited from the last command; `stop`: zero at once.

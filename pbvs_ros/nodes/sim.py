@@ -433,7 +433,11 @@ class SimNode(GuardedNode):
                 start, due = schedule.free_run_deadline(start, self.world.frame, rate_hz, time.monotonic())
                 self.spin_until(executor, due)
             self.schedule.stepped()
+            commanded = self.world.command is not None
             self.world.step_frame()
+            if commanded and self.world.command is None and not self.world.queued:
+                self.get_logger().warn(f"no command for command_timeout ({self.world.command_timeout:g} s of sim time): "
+                                       "the robot holds still until the next one", throttle_duration_sec=5.0)
         self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
 
     def running(self) -> bool:
