@@ -202,11 +202,12 @@ def check_netns(placement: dict[str, str], nodes: tuple[str, ...]) -> None:
     for node, ns in placement.items():
         if node not in nodes:
             raise ValueError(f"--netns {node}={ns}: no node {node!r} in the run (it has {', '.join(nodes)})")
+    if placement and os.geteuid() != 0:
+        raise ValueError("--netns: running a process in a network namespace (`ip netns exec`) needs root")
     missing = sorted(set(placement.values()) - set(netns_module.listed()))
     if missing:
-        reason = netns_module.unavailable() if os.geteuid() != 0 else None
-        raise ValueError(f"--netns: no network namespace {', '.join(missing)}" + (f" ({reason})" if reason else
-                         " (`ip netns list` shows the namespaces; `ip netns add NAME` makes one)"))
+        raise ValueError(f"--netns: no network namespace {', '.join(missing)} "
+                         "(`ip netns list` shows the namespaces; `ip netns add NAME` makes one)")
 
 
 def stop_process(process: subprocess.Popen, timeout: float = 10.0) -> int:

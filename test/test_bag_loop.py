@@ -244,3 +244,36 @@ def test_bag_info_of_the_sample_prints_what_ros2_bag_info_does():
     assert {k: fields[k] for k in expected} == expected
     assert sorted(fields["Topic information"]) == sorted(expected_topics)
     assert fields["Service"] == ["0"]
+
+
+def test_a_recorder_frozen_as_the_run_ends_still_gets_the_sims_last_frames(tmp_path):
+    """The recorder stops taking messages (SIGSTOP) for 1.5 s over the last frames and the sim's
+    stop: the samples it missed are sent again only at the writers' next heartbeat, which the sim,
+    waiting for its readers' acknowledgements before it exits, still makes."""
+    import os
+    import signal
+    import threading
+
+    out = tmp_path / "run"
+    spec = graph.RunSpec(law="screw", theta_x_deg=15.0, record=str(out))
+    with GraphRun(spec, tmp_path / "logs") as run:
+        assert run.wait_until(lambda: run.progress.frames >= 12, timeout=120), "the run did not start"
+        recorder = run.processes.running["recorder"].pid
+        os.kill(recorder, signal.SIGSTOP)  # the screw law converges at frame 27, the run ends at frame 31
+        threading.Timer(1.5, os.kill, (recorder, signal.SIGCONT)).start()
+        assert run.wait(max_iterations=200, timeout=120) == exit_status.OK
+    frames = [round(t * 1e9) for t, _ in run.progress.history]
+    assert run.recording["ok"]
+    by_rosbags = rosbags_messages(out)
+    image = resolve(graph.SIM_TOPICS[0])
+    for topic in SIM_TOPICS:
+        recorded = [message_stamp(topic, m) for m in by_rosbags[topic]]
+        if topic != image:  # a history of 100: every frame the monitor saw, the last ones included
+            assert recorded[:len(frames)] == frames, topic
+            continue
+        # the image's history is 10 frames: those overwritten while the recorder was frozen are
+        # lost, and counted; the last frames are not
+        assert frames[-1] in recorded
+        published = [k * PERIOD_NS for k in range(recorded[-1] // PERIOD_NS + 1)]
+        assert set(recorded) <= set(published)
+        assert run.recording["dropped"].get(image, 0) == len(published) - len(recorded), run.recording

@@ -312,3 +312,29 @@ def test_bench_hosts_without_the_means_to_make_hosts_says_why_and_exits_1(tmp_pa
     assert done.returncode == 1
     assert "cannot make the test hosts" in done.stderr and ("ip" in done.stderr or "root" in done.stderr), done.stderr
     assert "Traceback" not in done.stderr and not done.stdout
+
+
+@pytest.mark.parametrize("args,says", [
+    (["--netns", "sim"], "expected NODE=NETNS"),
+    (["--netns", "camera=pbvs-none"], "no node 'camera' in the run"),
+    (["--netns", "sim=pbvs-no-such-namespace"], "no network namespace pbvs-no-such-namespace" if os.geteuid() == 0 else "needs root"),
+    (["--netns", "sim=x", "--write-params", "run.yaml"], "starts none"),
+])
+def test_a_bad_placement_is_a_usage_error_before_anything_starts(args, says, tmp_path):
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "launch", *args], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == exit_status.USAGE and says in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and not list(tmp_path.iterdir())
+
+
+def test_write_params_gives_the_launch_files_sections_and_free_running_the_clock_timeout(tmp_path):
+    import yaml
+
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "launch", "--realtime", "--law", "screw", "--write-params",
+                           str(tmp_path / "run.yaml")], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    sections = yaml.safe_load((tmp_path / "run.yaml").read_text())
+    controller = sections["/**/controller"]["ros__parameters"]
+    assert controller["law"] == "screw" and controller["clock_timeout"] == controller.get("pose_timeout", 0.2)
+    readers = sections["/**/sim"]["ros__parameters"]["startup_readers"]
+    assert "camera/image_raw@led_detector" in readers and not any("pbvs_launch_monitor" in r for r in readers)

@@ -93,6 +93,8 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
         placement = graph.parse_netns(args.netns)
     except ValueError as error:
         raise UsageError(str(error)) from error
+    if placement and getattr(args, "write_params", None):
+        raise UsageError("--write-params: --netns places the processes this command starts, and it starts none")
     try:
         for text in args.overrides:
             node, name, value = graph.parse_override(text)
@@ -136,8 +138,6 @@ def report_run(args: argparse.Namespace, bag: str, summary: dict) -> bool:
 
 def write_params(spec: graph.RunSpec, path: Path) -> int:
     """The run's parameters file without the launcher's monitor (nothing of this command runs), as the launch file writes it."""
-    if spec.netns:
-        raise UsageError("--write-params: --netns places processes this command starts; it starts none")
     try:
         graph.write_run_params(graph.node_parameters(replace(spec, monitor=False)), path)
     except OSError as error:

@@ -84,7 +84,8 @@ from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_pla
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
-ACK_TIMEOUT = 2.0  # [s, wall] longest wait, when stopping, for the readers to acknowledge the last frames
+ACK_TIMEOUT = 5.0  # [s, wall] longest wait, when stopping, for the readers to acknowledge the last frames
+ACK_SLICE = 0.05  # [s, wall] one wait for one publisher's acknowledgements
 SMALL_TOPIC_DEPTH = 100  # clock, joint states, camera info, truth: ~100 B to 1 kB each
 
 PARAMS = [
@@ -448,18 +449,22 @@ class SimNode(GuardedNode):
     def wait_for_acknowledgements(self, timeout: float = ACK_TIMEOUT) -> None:
         """Until every reliable reader has acknowledged the frames published, at most `timeout` [s, wall].
 
-        A writer's unacknowledged samples die with its process: a recorder on another host, a few
-        frames behind, would lose the last ones.
+        A writer's unacknowledged samples die with its process: a recorder a few frames behind
+        (loaded, or on another host) would lose the last frames. A sample its reader missed is sent
+        again only after the writer's next heartbeat (Fast DDS: every 3 s), hence the timeout. A
+        publisher whose readers are leaving (the whole graph stopping) is not waited for.
         """
         deadline = time.monotonic() + timeout
-        for publisher in (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub):
-            left = deadline - time.monotonic()
-            if left <= 0.0 or not rclpy.ok():
-                return
-            try:
-                publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
-            except RCLError:  # the context went down meanwhile: nothing to wait for
-                return
+        publishers = (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub)
+        waiting = {publisher: publisher.get_subscription_count() for publisher in publishers}
+        while waiting and time.monotonic() < deadline and rclpy.ok():
+            for publisher, readers in list(waiting.items()):
+                try:
+                    acknowledged = publisher.wait_for_all_acked(Duration(nanoseconds=int(ACK_SLICE * 1e9)))
+                except RCLError:  # the context went down meanwhile: nothing to wait for
+                    return
+                if acknowledged or publisher.get_subscription_count() < readers:
+                    del waiting[publisher]
 
     def destroy_node(self) -> None:
         self.wait_for_acknowledgements()
