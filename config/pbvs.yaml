@@ -115,7 +115,7 @@
     pose_max_age: 0.1             # a pose stamped more than this [s] before or after the node clock (sim time with use_sim_time) is refused: zero command; range [1e-06, 3600]
     converged.translation: 0.001  # converged when |X - X*| is below this [m]; range [0, 10]
     converged.rotation: 0.003490658503988659 # converged when the rotation error is below this [rad] (0.2 deg); range [0, 3.2]
-    watchdog_rate: 25.0           # rate of the pose-timeout and clock_timeout checks [Hz]; a change restarts their timers; range [0.1, 1000]
+    watchdog_rate: 25.0           # rate of the pose-timeout check and of the zero commands of both timeouts [Hz]; a change restarts the check's timer; range [0.1, 1000]
     command_delay_frames: 0       # the plant's delay the controller is told of, as the sim's parameter of that name: the command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or task_function.gain * sample_period) at or beyond 2 sin(pi / (2 (2d + 1))) is taken with a warning; range [0, 100]
     max_linear_acceleration: 0.0  # limit of the change of V between commands [m/s^2], along the line to the law's twist; 0: none (within 0 or [0.001, 1000])
     max_angular_acceleration: 0.0 # limit of the change of Omega between commands [rad/s^2], with the same common factor as the linear one; 0: none (within 0 or [0.001, 1000])
@@ -136,7 +136,7 @@
     # robot: cartesian6           # robot kinematic model for the camera Jacobian (joint_velocity output)
     # desired.translation: [0.0, 0.0, 0.75] # desired target position in the camera frame, c*_t_o [m]
     # desired.rotation: [0.2617993877991494, 0.0, 0.0] # desired target orientation in the camera frame, rotation vector [rad]
-    # clock_timeout: 0.0          # the node clock (sim time) still for this long of wall time [s] while a nonzero command is in force -> zero command: the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); 0: off, as lockstep needs (the clock waits for each command there) (within 0 or [0.001, 60])
+    # clock_timeout: 0.0          # the node clock (sim time) still for this long of wall time [s] while a nonzero command is in force -> zero commands (within it, at most 20 ms early): the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); 0: off, as lockstep needs (the clock waits for each command there) (within 0 or [0.05, 60])
 
 /**/recorder:
   ros__parameters:

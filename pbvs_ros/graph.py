@@ -46,7 +46,7 @@ GRAPH_READERS: dict[str, tuple[str, ...]] = {
     names.CONTROLLER_STATUS: (),
     names.TASK_ERROR: (),
 }
-REALTIME_CLOCK_TIMEOUT = 0.2  # [s, wall] the controller's clock_timeout free-running: its default pose_timeout
+DEFAULT_POSE_TIMEOUT = 0.2  # [s] the controller's, when config/pbvs.yaml does not set it
 MONITOR_NODE = "pbvs_launch_monitor"  # `pbvs launch`'s ground-truth monitor
 RECORDER_NODE = "recorder"
 
@@ -76,6 +76,12 @@ class RunSpec:
 
 def params_file() -> Path:
     return scenarios.config_dir() / "pbvs.yaml"
+
+
+def configured(node: str, name: str, default: Any) -> Any:
+    """A node's value of `name` in config/pbvs.yaml (its `/**/NODE` section), else `default`."""
+    sections = yaml.safe_load(params_file().read_text()) or {}
+    return ((sections.get(f"/**/{node}") or {}).get("ros__parameters") or {}).get(name, default)
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -142,9 +148,15 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
             recorder = f"; {RECORDER_NODE} only with a recording (--record)" if node == RECORDER_NODE else ""
             raise ValueError(f"unknown node {node!r} in an override: the run has {', '.join(params)}{recorder}")
         params[node].update(values)
-    # free-running, sim time keeps pace with wall time: a clock standing still is a fault (a cut link)
-    if not spec.lockstep:
-        params["controller"].setdefault("clock_timeout", params["controller"].get("pose_timeout", REALTIME_CLOCK_TIMEOUT))
+    # free-running, sim time keeps pace with wall time: a clock standing still is a fault (a cut
+    # link); in lockstep it stands still until each command, so the check would answer frames
+    controller = params["controller"]
+    if params["sim"]["lockstep"]:
+        if controller.get("clock_timeout", 0.0):
+            raise ValueError("controller.clock_timeout must be 0 in lockstep: the clock waits there for every command")
+    else:
+        controller.setdefault("clock_timeout", controller.get("pose_timeout", configured("controller", "pose_timeout",
+                                                                                         DEFAULT_POSE_TIMEOUT)))
     # the controller is told the plant's delay that the run gives the sim, unless told otherwise
     if "command_delay_frames" in params["sim"]:
         params["controller"].setdefault("command_delay_frames", params["sim"]["command_delay_frames"])
@@ -193,6 +205,8 @@ def parse_netns(texts: list[str]) -> dict[str, str]:
         node, sep, ns = text.partition("=")
         if not sep or not node or not ns:
             raise ValueError(f"--netns: expected NODE=NETNS, got {text!r}")
+        if node in placement:
+            raise ValueError(f"--netns: {node} is placed twice ({placement[node]} and {ns})")
         placement[node] = ns
     return placement
 

@@ -10,19 +10,23 @@ discovery without it. Everything is deleted when the block ends, a test's failur
 processes still in a namespace are killed first.
 
 Needs root and iproute2's `ip`: `unavailable()` says which is missing, for a skip or an error.
-Namespaces are named `pbvs<PID>-<host>`, so that runs in parallel (pytest-xdist) never meet.
+Namespaces are named `pbvs<PID>-<host>`, so that runs in parallel (pytest-xdist) never meet; those of
+a run killed before its teardown are deleted by the next run.
 """
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
+import time
 from typing import Sequence
 
 SUBNET = "198.18.0"  # /24 of the benchmarking range 198.18.0.0/15 (RFC 2544)
 INTERFACE = "eth0"  # a host's interface, inside its namespace
 BRIDGE = "br0"
+STALE = re.compile(r"pbvs(\d+)-.+")  # a namespace of this module's, by the PID of the run that made it
 
 
 class HostNetworkError(RuntimeError):
@@ -30,16 +34,22 @@ class HostNetworkError(RuntimeError):
 
 
 def unavailable() -> str | None:
-    """Why test hosts cannot be made here (no root, no `ip`, no network namespaces); None if they can."""
+    """Why test hosts cannot be made here (no root, no `ip`, no network namespaces, bridges or veth
+    pairs); None if they can. It makes and deletes one namespace with a bridge and a veth pair."""
     if os.geteuid() != 0:
         return "network namespaces need root (run as root, or in CI)"
     if shutil.which("ip") is None:
         return "network namespaces need iproute2's `ip`, which is not on PATH"
     probe = f"pbvs{os.getpid()}-probe"
-    made = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
-    if made.returncode != 0:
-        return f"`ip netns add` failed: {made.stderr.strip() or made.returncode}"
-    subprocess.run(["ip", "netns", "delete", probe], capture_output=True)
+    try:
+        ip("netns", "add", probe)
+        try:
+            ip("-n", probe, "link", "add", BRIDGE, "type", "bridge")
+            ip("-n", probe, "link", "add", INTERFACE, "type", "veth", "peer", "name", "port-0")
+        finally:
+            subprocess.run(["ip", "netns", "delete", probe], capture_output=True)
+    except HostNetworkError as error:
+        return str(error)
     return None
 
 
@@ -102,6 +112,7 @@ class HostNetwork:
         return self
 
     def _make(self) -> None:
+        remove_stale()
         self._add(self.switch)
         ip("-n", self.switch, "link", "add", BRIDGE, "type", "bridge")
         ip("-n", self.switch, "link", "set", BRIDGE, "up")
@@ -135,16 +146,34 @@ class HostNetwork:
             if done.returncode != 0:
                 raise HostNetworkError(f"sysctl net.ipv4.igmp_max_memberships=0 on {host}: {done.stderr.strip()}")
 
-    def pids(self, ns: str) -> list[int]:
-        done = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
-        return [int(pid) for pid in done.stdout.split()] if done.returncode == 0 else []
-
     def __exit__(self, *exc: object) -> None:
         for ns in reversed(self.made):
-            for pid in self.pids(ns):  # a process left running would keep the namespace alive
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-            subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+            delete(ns)
         self.made.clear()
+
+
+def pids(ns: str) -> list[int]:
+    """The processes running in network namespace `ns`."""
+    done = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+    return [int(pid) for pid in done.stdout.split()] if done.returncode == 0 else []
+
+
+def delete(ns: str, timeout: float = 5.0) -> None:
+    """Kill what runs in `ns` (a process left running would keep it alive), wait for it, delete `ns`."""
+    deadline = time.monotonic() + timeout
+    while (left := pids(ns)) and time.monotonic() < deadline:
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.02)
+    subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
+
+
+def remove_stale() -> None:
+    """Delete the namespaces `pbvs<PID>-*` of a run whose process is gone (a killed test run)."""
+    for ns in listed():
+        match = STALE.fullmatch(ns)
+        if match and not os.path.exists(f"/proc/{match.group(1)}"):
+            delete(ns)

@@ -131,6 +131,7 @@ class GraphRun:
         self.record = spec.record
         self.namespace = spec.namespace
         self.netns = dict(spec.netns)
+        self.lockstep = bool(self.params["sim"]["lockstep"])
         self.processes = graph.Processes()
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
@@ -365,7 +366,11 @@ class GraphRun:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            for name in graph.NODES:  # the sim first: no frame is left unanswered
+            # lockstep, the sim first: no frame is left unanswered; free-running, the controller
+            # first: the robot then stops by its own command_timeout, as when its controller exits,
+            # and the controller does not see the sim's clock stand still (clock_timeout's zeros)
+            order = graph.NODES if self.lockstep else ("controller", *(name for name in graph.NODES if name != "controller"))
+            for name in order:
                 self.processes.stop(name)
             if "recorder" in self.processes.running:
                 self.stop_recorder()

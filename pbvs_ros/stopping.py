@@ -42,6 +42,7 @@ class StopSignals:
 
     def __init__(self, then: Callable[[], Any] | None = None) -> None:
         self.received: int | None = None
+        self.count = 0  # signals received: a second one cuts a stop's waits short
         self._then = then
         self._previous: dict[int, Any] = {}
 
@@ -57,6 +58,7 @@ class StopSignals:
         self._previous.clear()
 
     def _record(self, number: int, frame: object) -> None:
+        self.count += 1
         if self.received is None:
             self.received = number
         if self._then is not None:

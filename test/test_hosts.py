@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -27,6 +28,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosproc import ROOT, node_command
 from pbvs_ros import exit_status, names, netns
 from pbvs_ros.graph import stop_process
+from pbvs_ros.stopping import child_environment
 
 REASON = netns.unavailable()
 needs_hosts = pytest.mark.skipif(REASON is not None, reason=f"test hosts: {REASON}")
@@ -40,6 +42,7 @@ PUBLISHED = {
     "b": [names.resolve(t) for t in (names.TARGET_POSE, names.CMD_TWIST, names.CONTROLLER_STATUS, names.TASK_ERROR)],
 }
 RESULT_KEYS = ("iterations", "final_translation_error_m", "final_rotation_error_rad")
+SCHEDULING = 0.02  # [s] allowed for a loaded machine's scheduling on top of a timeout
 
 
 @pytest.fixture
@@ -49,9 +52,11 @@ def hosts() -> Iterator[netns.HostNetwork]:
 
 
 def subnet_env(**extra: str) -> dict[str, str]:
-    extra = {"FASTRTPS_DEFAULT_PROFILES_FILE": str(Path(ROOT) / "config" / "fastdds_across_hosts.xml"), **extra}
-    """The test's environment (its ROS_DOMAIN_ID) with discovery over the hosts' subnet."""
-    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", **extra}
+    """The test's environment (its ROS_DOMAIN_ID) with discovery over the hosts' subnet, the socket
+    buffers of config/fastdds_across_hosts.xml (README, Across machines), and this process as the
+    parent each process stops with (pbvs_ros.stopping) if the test run is killed."""
+    profile = str(Path(ROOT) / "config" / "fastdds_across_hosts.xml")
+    return {**child_environment(), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTRTPS_DEFAULT_PROFILES_FILE": profile, **extra}
 
 
 def launch_argv(network: netns.HostNetwork, *args: str) -> list[str]:
@@ -73,12 +78,12 @@ def reference_recorders(network: netns.HostNetwork, tmp: Path, env: dict[str, st
         for host, topics in PUBLISHED.items():
             argv = node_command("recorder", params={"topics": topics, "output": str(tmp / f"bag_{host}")},
                                 remaps={"__node": f"recorder_{host}"})
-            log = open(tmp / f"recorder_{host}.log", "w")
-            processes.append(subprocess.Popen(network.argv(host, argv), cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+            with open(tmp / f"recorder_{host}.log", "w") as log:
+                processes.append(subprocess.Popen(network.argv(host, argv), cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
         yield [f"--wait-for={topic}@recorder_{host}" for host, topics in PUBLISHED.items() for topic in topics]
     finally:
-        for process in processes:
-            assert stop_process(process) in (exit_status.OK, exit_status.SIGINT), "a reference recorder failed"
+        codes = [stop_process(process) for process in processes]
+    assert all(code in (exit_status.OK, exit_status.SIGINT) for code in codes), f"a reference recorder failed: {codes}"
 
 
 def bag_sequences(bag: Path) -> dict[str, list[int]]:
@@ -136,7 +141,8 @@ class Probe:
     def __init__(self, network: netns.HostNetwork, host: str, topics: list[str], env: dict[str, str], log: Path) -> None:
         self.name, self.topics = f"probe_{host}", topics
         argv = network.argv(host, [sys.executable, str(Path(ROOT) / "test" / "topic_probe.py"), self.name, *topics])
-        self.process = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=open(log, "w"), text=True)
+        with open(log, "w") as stderr:
+            self.process = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=stderr, text=True)
         self.lines: list[dict] = []
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
@@ -196,23 +202,26 @@ def test_a_cut_link_stops_the_camera_the_loop_resumes_and_the_recorder_reports_i
     summary = json.loads(out)
     assert summary["converged"]
 
-    # the controller, cut off from the clock and the poses, commands zero within pose_timeout
-    last_pose = max(line["wall_ns"] for line in controller_side.of(pose) if line["wall_ns"] < cut)
-    zero = [line for line in controller_side.of(twist) if cut < line["wall_ns"] < restored and not np.any(line["values"])]
+    # the controller, cut off from the clock and the poses, commands zero within pose_timeout of
+    # the last pose (publication times: the publishers' DDS source timestamps, one machine clock)
+    zero = [line for line in controller_side.of(twist) if cut < line["published_ns"] < restored and not np.any(line["values"])]
     assert zero, "no zero command during the cut"
-    assert (zero[0]["wall_ns"] - last_pose) * 1e-9 <= pose_timeout + 0.1, "the zero came late"
-    assert not any(np.any(line["values"]) for line in controller_side.of(twist) if zero[0]["wall_ns"] <= line["wall_ns"] < restored)
+    last_pose = max(line["published_ns"] for line in controller_side.of(pose) if line["published_ns"] < zero[0]["published_ns"])
+    assert (zero[0]["published_ns"] - last_pose) * 1e-9 <= pose_timeout + SCHEDULING, "the zero came late"
+    during = [line for line in controller_side.of(twist) if zero[0]["published_ns"] <= line["published_ns"] < restored]
+    assert len(during) > 10 and not any(np.any(line["values"]) for line in during)  # zeros at watchdog_rate, nothing else
 
-    # the camera moves at most one period's motion after the cut: the sim stops one period after the last command
-    positions = [(line["wall_ns"], np.array(line["values"])) for line in robot_side.of(truth)]
-    before = [p for t, p in positions if t < cut]
-    steps = [np.linalg.norm(b - a) for a, b in zip(before[:-1], before[1:])]
-    one_period = max(steps[-10:])
-    after = [p for t, p in positions if cut <= t < restored]
-    moved = sum(np.linalg.norm(b - a) for a, b in zip([before[-1], *after[:-1]], after))
-    assert one_period > 1e-4, "the camera was not moving before the cut"
-    assert moved <= one_period * 1.01, (moved, one_period)
+    # the camera moves at most one period's motion after the cut: the sim, its commands gone,
+    # executes the last one for one period (command_timeout) and then holds still
+    frames = [(line["published_ns"], np.array(line["values"])) for line in robot_side.of(truth)]
+    steps = [(t, float(np.linalg.norm(p - q))) for (_, q), (t, p) in zip(frames[:-1], frames[1:])]
+    before = [d for t, d in steps if t < cut]
+    after = [d for t, d in steps if cut <= t < restored]
+    assert max(before[-3:]) > 1e-4, "the camera was not moving before the cut"
     assert len(after) > 10, "the sim stopped publishing during the cut"
+    moving = [d for d in after if d > 1e-9]
+    assert len(moving) <= 1, after  # one period's motion at most, then still
+    assert sum(moving) <= 1.5 * max(before[-3:]), (moving, before[-3:])
 
     # the recorder on host c, cut off from host b, says what it lost
     recording = summary["recording"]
@@ -242,23 +251,25 @@ def test_without_multicast_nodes_started_by_hand_on_each_host_converge_through_a
                              cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert written.returncode == 0, written.stderr
     server = subprocess.Popen(hosts.argv("b", [*pbvs, "discovery", "--address", hosts.address("b")]), cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                              env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    said: list[str] = []
+    threading.Thread(target=lambda: said.extend(server.stdout), daemon=True).start()
     # super clients: the sim waits for subscriptions to topics it does not publish, the recorder
     # records every topic; a plain client learns only of the endpoints matching its own
     env = subnet_env(ROS_DISCOVERY_SERVER=f"{hosts.address('b')}:11811", ROS_SUPER_CLIENT="TRUE")
     nodes: dict[str, subprocess.Popen] = {}
     try:
-        assert "Server is running" in server.stdout.readline() + server.stdout.readline(), "no discovery server"
+        assert wait_for(lambda: any("Server is running" in line for line in said), 30), f"no discovery server: {said}"
         for node, host in (("recorder", "c"), ("controller", "b"), ("pose_estimator", "b"), ("led_detector", "a"), ("sim", "a")):
             argv = [*pbvs, "run", node, "--ros-args", "--params-file", str(Path(ROOT) / "config" / "pbvs.yaml"), "--params-file", str(run_file)]
             with open(tmp_path / f"{node}.log", "w") as log:
                 nodes[node] = subprocess.Popen(hosts.argv(host, argv), cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
         assert nodes["sim"].wait(timeout=240) == 0, (tmp_path / "sim.log").read_text()[-2000:]  # ends by itself at max_frames
     finally:
-        for node in ("led_detector", "pose_estimator", "controller", "recorder"):
-            if node in nodes:
-                assert stop_process(nodes[node]) in (exit_status.OK, exit_status.SIGINT), (tmp_path / f"{node}.log").read_text()[-2000:]
+        codes = {node: stop_process(nodes[node]) for node in ("led_detector", "pose_estimator", "controller", "recorder")
+                 if node in nodes}
         stop_process(server)
+    assert all(code in (exit_status.OK, exit_status.SIGINT) for code in codes.values()), codes
     assert "startup: starting without" not in (tmp_path / "sim.log").read_text(), "frame 0 did not wait for every reader"
     report = subprocess.run([*pbvs, "report", str(bag), "--json", "-o", str(tmp_path / "report")], cwd=ROOT,
                             capture_output=True, text=True, timeout=300)
@@ -270,10 +281,13 @@ def test_without_multicast_nodes_started_by_hand_on_each_host_converge_through_a
 
 @needs_hosts
 def test_the_hosts_reach_each_other_and_leave_nothing_behind_even_after_a_failure():
+    stale = "pbvs4194305-x"  # above the largest PID Linux gives: the namespace of a run long gone
+    subprocess.run(["ip", "netns", "add", stale], check=True)
     with pytest.raises(RuntimeError, match="inside"):
         with netns.HostNetwork(("x", "y")) as network:
             made = [network.netns("x"), network.netns("y"), network.switch]
-            assert set(made) <= set(netns.listed())
+            assert set(made) <= set(netns.listed()) and stale not in netns.listed()
+            left_running = subprocess.Popen(network.argv("x", ["sleep", "600"]))
             listen = "import socket; s = socket.create_server(('', 5555)); print(s.accept()[0].recv(5).decode(), flush=True)"
             server = subprocess.Popen(network.argv("y", [sys.executable, "-c", listen]), stdout=subprocess.PIPE, text=True)
             send = (f"import socket, time\nfor _ in range(100):\n    try: socket.create_connection(('{network.address('y')}', 5555)).send(b'hello'); break\n"
@@ -287,6 +301,7 @@ def test_the_hosts_reach_each_other_and_leave_nothing_behind_even_after_a_failur
                 netns.HostNetwork(("x",), prefix=network.prefix).__enter__()
             raise RuntimeError("a failure inside the block")
     assert not set(made) & set(netns.listed())
+    assert left_running.wait(timeout=10) == -signal.SIGKILL  # killed, not left behind in a deleted namespace
 
 
 @needs_hosts

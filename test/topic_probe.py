@@ -1,21 +1,23 @@
 """A passive reader for tests across hosts: one JSON line on stdout per message received.
 
 Usage: python test/topic_probe.py NODE TOPIC...  (of the graph's /cmd_twist, /target/pose, /sim/target_pose_true)
-Each line: {"topic", "wall_ns" (time.time_ns() at reception: one clock for every network
-namespace of the machine), "stamp_ns", "values" (the twist's 6, or the pose's position)}.
-Best effort, depth 100: it matches reliable and best-effort publishers alike.
+Each line: {"topic", "published_ns" (the publisher's DDS source timestamp: its wall clock, one
+clock for every network namespace of the machine), "stamp_ns", "values" (the twist's 6, or the
+pose's position)}. Reliable, depth 100, as the graph's publishers of those topics: on the
+publisher's own host it gets every message sent.
 """
 import json
 import sys
-import time
 
+import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import names
-from pbvs_ros.nodes._ros import main_for
+from pbvs_ros.stopping import StopSignals, watch_parent
 
 TYPES = {names.resolve(names.CMD_TWIST): TwistStamped, names.resolve(names.TARGET_POSE): PoseStamped,
          names.resolve(names.TRUE_POSE): PoseStamped}
@@ -32,16 +34,30 @@ def values(msg) -> list[float]:
 class Probe(Node):
     def __init__(self, name: str, topics: list[str]) -> None:
         super().__init__(name)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         for topic in topics:
-            self.create_subscription(TYPES[topic], topic, lambda msg, topic=topic: self.print(topic, msg), qos)
+            self.create_subscription(TYPES[topic], topic, lambda msg, info, topic=topic: self.print(topic, msg, info), qos)
 
-    def print(self, topic: str, msg) -> None:
+    def print(self, topic: str, msg, info) -> None:
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        print(json.dumps({"topic": topic, "wall_ns": time.time_ns(), "stamp_ns": stamp, "values": values(msg)}), flush=True)
+        line = {"topic": topic, "published_ns": info["source_timestamp"], "stamp_ns": stamp, "values": values(msg)}
+        print(json.dumps(line), flush=True)
+
+
+def main(name: str, topics: list[str]) -> int:
+    # the SingleThreadedExecutor: rclpy 7.1.6's EventsExecutor refuses callbacks that take MessageInfo
+    with StopSignals() as stopped:
+        rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+        node = Probe(name, topics)
+        watch_parent()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while stopped.received is None:
+            executor.spin_once(timeout_sec=0.05)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    name, topics = sys.argv[1], sys.argv[2:]
-    sys.argv[1:] = []
-    sys.exit(main_for(lambda: Probe(name, topics))())
+    sys.exit(main(sys.argv[1], sys.argv[2:]))

@@ -43,6 +43,7 @@ from pbvs_ros import graph, names
 from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands._arguments import int_at_least, positive_float, positive_int
 from pbvs_ros.graph import stop_process
+from pbvs_ros.stopping import child_environment
 
 HELP = "recorder throughput (640x480, and 1920x1080 at 30 Hz) vs the raw mcap writer, and playback timing error"
 HD_WIDTH, HD_HEIGHT, HD_RATE_HZ = 1920, 1080, 30.0
@@ -65,7 +66,7 @@ def _node_process(name: str, params: dict) -> subprocess.Popen:
     # only these parameters: graph.node_argv would add config/pbvs.yaml, whose recorder section
     # outranks -p values
     argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args", *graph.parameter_args(params)]
-    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_environment())
 
 
 def _image(k: int):
@@ -146,7 +147,7 @@ def _sink_hd(probe: "_Probe", frames: int, template: bytearray) -> float:
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HD_PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
     publisher = probe.node.create_publisher(Image, HD_TOPIC, qos)
     sink = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._sink", HD_TOPIC, "sensor_msgs/msg/Image"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_environment())
     try:
         if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
             raise RuntimeError("the sink did not subscribe to the HD stream within 20 s")

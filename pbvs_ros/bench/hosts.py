@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 from pbvs_ros import netns, scenario
+from pbvs_ros.stopping import child_environment
 from pbvs_ros.commands._arguments import int_at_least
 from pbvs_ros.control import laws
 
@@ -41,13 +41,18 @@ def profile() -> Path:
 
 
 def environment() -> dict[str, str]:
-    return {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile())}
+    """This process's environment, its PID as the parent to stop with (pbvs_ros.stopping), discovery
+    over the hosts' subnet and the profile's socket buffers."""
+    return {**child_environment(), "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile())}
 
 
 def pbvs_json(network: netns.HostNetwork, host: str, args: list[str]) -> dict:
     """`pbvs ARGS` on `host`: its JSON output; SystemExit saying what failed if there is none."""
     argv = network.argv(host, [sys.executable, "-m", "pbvs_ros.cli", *args])
-    done = subprocess.run(argv, env=environment(), capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    try:
+        done = subprocess.run(argv, env=environment(), capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        raise SystemExit(f"pbvs bench hosts: `pbvs {' '.join(args[:2])}` on host {host} took over {RUN_TIMEOUT:g} s") from None
     try:
         return json.loads(done.stdout)
     except json.JSONDecodeError:
@@ -59,7 +64,15 @@ def run(args: argparse.Namespace) -> dict:
     reason = netns.unavailable()
     if reason is not None:
         raise SystemExit(f"pbvs bench hosts: cannot make the test hosts: {reason}")
-    work = Path(tempfile.mkdtemp(prefix="pbvs-bench-hosts-"))
+    try:
+        with tempfile.TemporaryDirectory(prefix="pbvs-bench-hosts-") as work:
+            return measure(args, Path(work))
+    except netns.HostNetworkError as error:
+        raise SystemExit(f"pbvs bench hosts: cannot make the test hosts: {error}") from None
+
+
+def measure(args: argparse.Namespace, work: Path) -> dict:
+    """The four runs on hosts a, b and c, and their figures."""
     with netns.HostNetwork(("a", "b", "c")) as network:
         on_b = [f"--netns={node}={network.netns(host)}" for node, host in SPLIT.items() if host == "b"]
         everywhere = [f"--netns={node}={network.netns(host)}" for node, host in SPLIT.items()]

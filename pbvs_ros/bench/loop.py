@@ -31,6 +31,7 @@ from pbvs_ros import graph, names
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import int_at_least
 from pbvs_ros.control import laws
+from pbvs_ros.stopping import child_environment
 
 WARMUP_FRAMES = 10  # not measured: discovery and first allocations
 
@@ -69,7 +70,10 @@ def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
     from pbvs_ros.graph import stop_process
 
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    echo = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._echo"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # this process as the parent it stops with: an inherited PBVS_PARENT_PID (a bench started by
+    # `pbvs bench hosts`) names another, and the node would stop at once
+    echo = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._echo"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=child_environment())
     answered: dict[int, float] = {}
     node.create_subscription(PoseStamped, "pbvs_bench/pong", lambda m: answered.setdefault(m.header.stamp.sec, time.perf_counter()), qos)
     ping = node.create_publisher(PoseStamped, "pbvs_bench/ping", qos)

@@ -22,6 +22,7 @@ import numpy as np
 from pbvs_ros import names
 from pbvs_ros.commands._arguments import positive_float, positive_int
 from pbvs_ros.robot.urdf import ROBOTS
+from pbvs_ros.stopping import child_environment
 
 CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 # the extra render sizes (width, height) of the scaling figures
@@ -161,7 +162,7 @@ def _free_run_images_per_s(rate_hz: float, seconds: float, robot: str) -> float:
                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     argv = [sys.executable, "-m", "pbvs_ros.nodes.sim", "--ros-args", "-p", f"rate_hz:={rate_hz}",
             "-p", f"robot:={robot}", "-p", "lockstep:=false"]
-    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_environment())
     try:
         deadline = time.monotonic() + 30.0
         while len(received) < 5 and time.monotonic() < deadline and process.poll() is None:

@@ -93,7 +93,10 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
         placement = graph.parse_netns(args.netns)
     except ValueError as error:
         raise UsageError(str(error)) from error
-    if placement and getattr(args, "write_params", None):
+    write = getattr(args, "write_params", None)
+    if write is not None and not write.strip():
+        raise UsageError("--write-params: expected a file name, got an empty one")
+    if placement and write is not None:
         raise UsageError("--write-params: --netns places the processes this command starts, and it starts none")
     try:
         for text in args.overrides:
@@ -152,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         from rclpy.signals import SignalHandlerOptions
 
     spec = spec_from_args(args)
-    if args.write_params:
+    if args.write_params is not None:
         return write_params(spec, Path(args.write_params))
     log_dir = Path(args.log_dir or tempfile.mkdtemp(prefix="pbvs-launch-"))
     try:

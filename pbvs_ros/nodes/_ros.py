@@ -16,6 +16,7 @@ import numpy as np
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.duration import Duration
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.exceptions import (
     InvalidParameterException,
@@ -283,8 +284,10 @@ def declare(node: Node, params: Sequence[Param]) -> dict[str, Any]:
 CAMERA_FRAME = "camera_optical_frame"
 
 EXECUTORS = ("events", "single_threaded")
-# the longest a spin_once waits before the loop looks at rclpy.ok() again [s]
-SPIN_SLICE = 0.5
+# the longest a spin_once waits before the loop looks for a stop (SIGINT, SIGTERM) again [s]
+SPIN_SLICE = 0.1
+ACK_TIMEOUT = 5.0  # [s, wall] longest wait, when a node stops, for its readers to acknowledge what it published
+ACK_SLICE = 0.05  # [s, wall] one wait for one publisher's acknowledgements
 
 
 def executor_choice() -> str:
@@ -312,16 +315,44 @@ def make_executor() -> Executor:
     return SingleThreadedExecutor()
 
 
+def running(node: Node) -> bool:
+    """rclpy is up and no SIGINT / SIGTERM came (the `stop_signals` main_for gives the node)."""
+    signals = getattr(node, "stop_signals", None)
+    return rclpy.ok() and (signals is None or signals.received is None)
+
+
 def spin(node: Node) -> None:
-    """Take the node's callbacks until rclpy shuts down (SIGINT/SIGTERM).
+    """Take the node's callbacks until SIGINT / SIGTERM (or rclpy shuts down).
 
     spin_once in slices, not executor.spin(): rclpy 7.1.6's EventsExecutor.spin() busy-waits
-    (a whole core while idle), spin_once(timeout) blocks.
+    (a whole core while idle), spin_once(timeout) blocks; a signal is seen within a slice.
     """
     executor = make_executor()
     executor.add_node(node)
-    while rclpy.ok():
+    while running(node):
         executor.spin_once(timeout_sec=SPIN_SLICE)
+
+
+def wait_for_acknowledgements(node: Node, timeout: float = ACK_TIMEOUT) -> None:
+    """Until every reliable reader of the node's publishers has acknowledged what they published,
+    at most `timeout` [s, wall], or a second SIGINT / SIGTERM.
+
+    A writer's unacknowledged samples die with its process: a recorder a few messages behind
+    (loaded, or on another host) would lose the last ones. A sample its reader missed is sent
+    again only at the writer's next heartbeat (Fast DDS: every 3 s), hence the timeout. A
+    publisher whose readers are leaving (the whole graph stopping) is not waited for.
+    """
+    signals = getattr(node, "stop_signals", None)
+    deadline = time.monotonic() + timeout
+    waiting = {publisher: publisher.get_subscription_count() for publisher in node.publishers}
+    while waiting and time.monotonic() < deadline and rclpy.ok() and (signals is None or signals.count < 2):
+        for publisher, readers in list(waiting.items()):
+            try:
+                acknowledged = publisher.wait_for_all_acked(Duration(nanoseconds=int(ACK_SLICE * 1e9)))
+            except RCLError:  # the context went down meanwhile: nothing to wait for
+                return
+            if acknowledged or publisher.get_subscription_count() < readers:
+                del waiting[publisher]
 
 
 # glibc mallopt parameters (malloc.h) and the values set for every node
@@ -382,14 +413,12 @@ def rcl_reason(error: RCLError) -> str:
     return str(error).split(", at /", 1)[0]
 
 
-def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin,
-             stops_itself: bool = False) -> Callable[[Sequence[str] | None], int]:
+def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin) -> Callable[[Sequence[str] | None], int]:
     """A console-script main(): init, `run(node)` (default: spin), clean shutdown on SIGINT or SIGTERM.
 
-    `stops_itself`: rclpy installs no signal handlers; the node gets `stop_signals` (the
-    StopSignals that record a SIGINT / SIGTERM), its `run` ends when they have, and rclpy stays up
-    while the node is destroyed: it can still wait for its readers' acknowledgements (the sim's last
-    frames, to a recorder across a network).
+    rclpy installs no signal handlers: the node gets `stop_signals` (the StopSignals that record a
+    SIGINT / SIGTERM), its `run` ends when they have (`running`), and rclpy stays up while the node
+    waits for its readers' acknowledgements (`wait_for_acknowledgements`) and is destroyed.
 
     Exit status (pbvs_ros.exit_status): 0 when `run` ends by itself; 130 / 143 when stopped by
     SIGINT / SIGTERM (also when the supervisor that started the node is gone: pbvs_ros.stopping);
@@ -401,10 +430,9 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin,
     def main(args: Sequence[str] | None = None) -> int:
         keep_freed_memory()
         node = None
-        # before rclpy.init: rclpy's handlers shut rclpy down, then call the handlers they replaced
         with StopSignals() as stopped:
             try:
-                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if stops_itself else SignalHandlerOptions.ALL)
+                rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             except RCLError as error:  # a --ros-args rcl cannot parse, a params file it cannot read
                 print(f"{node_class.__name__}: {rcl_reason(error)}", file=sys.stderr)
                 return exit_status.USAGE
@@ -416,6 +444,7 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin,
                 watch_parent()
                 if stopped.received is None:
                     run(node)
+                    wait_for_acknowledgements(node)
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             except RCLError:

@@ -58,7 +58,8 @@ OUTPUTS = ("twist", "joint_velocity")
 ACCELERATION_RANGE = (1e-3, 1000.0)
 # the camera twists recorded for the filter's prediction, at most (a run of equal ones is one)
 COMMAND_HISTORY = 1000
-CLOCK_TIMEOUT_RANGE = (1e-3, 60.0)  # [s, wall] of clock_timeout, or 0
+CLOCK_CHECK_PERIOD = 0.01  # [s, wall] of the clock_timeout check
+CLOCK_TIMEOUT_RANGE = (0.05, 60.0)  # [s, wall] of clock_timeout, or 0
 
 PARAMS = [
     Param("law", "task_function", "control law: the paper's first (task_function) or second (screw) approach", choices=laws.LAWS, per_run=True),
@@ -88,12 +89,14 @@ PARAMS = [
     Param("max_angular_speed", laws.DEFAULT_MAX_ANGULAR_SPEED, "camera angular speed limit [rad/s] (1.99 = 114 deg/s)", 1e-6, 100.0),
     Param("pose_timeout", 0.2, "no pose for this long [s] -> zero command; the followed pose publisher silent this long -> the next one heard is followed", 1e-3, 60.0),
     Param("clock_timeout", 0.0, "the node clock (sim time) still for this long of wall time [s] while a nonzero command is "
-          "in force -> zero command: the link to the clock's host is down (`pbvs launch --realtime` sets pose_timeout); "
+          "in force -> zero commands (within it, at most 20 ms early): the link to the clock's host is down "
+          "(`pbvs launch --realtime` sets pose_timeout); "
           "0: off, as lockstep needs (the clock waits for each command there)", *CLOCK_TIMEOUT_RANGE, off=0.0, per_run=True),
     Param("pose_max_age", 0.1, "a pose stamped more than this [s] before or after the node clock (sim time with use_sim_time) is refused: zero command", 1e-6, 3600.0),
     Param("converged.translation", 0.001, "converged when |X - X*| is below this [m]", 0.0, 10.0),
     Param("converged.rotation", 0.0034906585039886592, "converged when the rotation error is below this [rad] (0.2 deg)", 0.0, 3.2),
-    Param("watchdog_rate", 25.0, "rate of the pose-timeout and clock_timeout checks [Hz]; a change restarts their timers", 0.1, 1000.0),
+    Param("watchdog_rate", 25.0, "rate of the pose-timeout check and of the zero commands of both timeouts [Hz]; a change restarts "
+          "the check's timer", 0.1, 1000.0),
     # command shaping (docs/design.md, Delay and Command shaping)
     Param("command_delay_frames", 0, "the plant's delay the controller is told of, as the sim's parameter of that name: the "
           "command answering frame k moves the robot from frame k + d [frames]; a lambda (screw.lambda, or "
@@ -159,7 +162,8 @@ class Controller(GuardedNode):
         self.clock_seen = (self.get_clock().now().nanoseconds, time.monotonic())  # (clock [ns], when it was last seen to change [s, wall])
         self.clock_stopped = False  # zero is commanded because the clock stands still
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)  # the clock_timeout check's: a timer of sim time stops with it
-        self.clock_check = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_clock_check, clock=self.steady)
+        self.clock_check = self.create_timer(CLOCK_CHECK_PERIOD, self.on_clock_check, clock=self.steady)
+        self.last_clock_zero = 0.0  # [s, wall] when the clock check last commanded zero
         self.last_c_M_o: np.ndarray | None = None
         self.last_c_T = np.zeros(6)  # the last camera twist commanded; a stop resets it to zero
         self._delay_warned: tuple | None = None
@@ -254,8 +258,6 @@ class Controller(GuardedNode):
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
-            self.destroy_timer(self.clock_check)
-            self.clock_check = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_clock_check, clock=self.steady)
         self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
 
@@ -411,7 +413,10 @@ class Controller(GuardedNode):
 
     def on_clock_check(self) -> None:
         """The node clock stood still for `clock_timeout` of wall time with a command in force: zero,
-        and zero again each tick while it stands still, as the pose watchdog does while no pose comes."""
+        then zero again at `watchdog_rate` while it stands still, as the pose watchdog does while no
+        pose comes. Seen every CLOCK_CHECK_PERIOD, a change is known late by at most one period,
+        and the zero comes at a check: so the zero is due two periods early, within clock_timeout
+        of the clock's last change and never more than two periods before."""
         now, steady = self.get_clock().now().nanoseconds, time.monotonic()
         if now != self.clock_seen[0]:
             if self.clock_stopped:
@@ -419,12 +424,18 @@ class Controller(GuardedNode):
             self.clock_seen, self.clock_stopped = (now, steady), False
             return
         timeout, still = self.values["clock_timeout"], steady - self.clock_seen[1]
-        if timeout <= 0.0 or still < timeout or not (self.clock_stopped or np.any(self.last_c_T)):
+        if timeout <= 0.0 or still < timeout - 2 * CLOCK_CHECK_PERIOD:
             return
-        if not self.clock_stopped:
+        if self.clock_stopped:
+            if steady - self.last_clock_zero < 1.0 / self.values["watchdog_rate"]:
+                return
+        elif not np.any(self.last_c_T):
+            return  # the robot was told to stop already
+        else:
             self.get_logger().warn(f"the clock has not advanced for {still:.2f} s of wall time (no sim time from the sim's "
                                    "host: a link down?): commanding zero")
         self.clock_stopped = self.stale = True
+        self.last_clock_zero = steady
         self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
         self.commands.clear()
 

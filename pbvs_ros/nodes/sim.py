@@ -42,11 +42,8 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rclpy._rclpy_pybind11 import RCLError
-from rclpy.duration import Duration
 from rclpy.executors import Executor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -68,6 +65,7 @@ from pbvs_ros.nodes._ros import (
     hand_eye_params,
     main_for,
     make_executor,
+    running,
 )
 from pbvs_ros.control.source_follower import SourceFollower
 from pbvs_ros.msgconv import matrix_to_pose, twist_to_array
@@ -84,8 +82,6 @@ from pbvs_ros.sim.world import World, WorldConfig, check_physics_rate, check_pla
 PLACEMENTS = ("home", "world_pose")
 # after the last frame (max_frames), keep spinning this long [s] so reliable messages get out
 DRAIN_SECONDS = 0.5
-ACK_TIMEOUT = 5.0  # [s, wall] longest wait, when stopping, for the readers to acknowledge the last frames
-ACK_SLICE = 0.05  # [s, wall] one wait for one publisher's acknowledgements
 SMALL_TOPIC_DEPTH = 100  # clock, joint states, camera info, truth: ~100 B to 1 kB each
 
 PARAMS = [
@@ -425,7 +421,7 @@ class SimNode(GuardedNode):
             if self.lockstep:
                 timeout = float(self.get_parameter("lockstep_timeout").value)
                 self.spin_until(executor, time.monotonic() + timeout, lambda: self.schedule.answered)
-                if not self.schedule.answered:
+                if not self.schedule.answered and self.running():
                     self.get_logger().warn(
                         f"lockstep: no command answered frame {self.world.frame} within {timeout:g} s",
                         throttle_duration_sec=5.0,
@@ -442,32 +438,9 @@ class SimNode(GuardedNode):
         self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
 
     def running(self) -> bool:
-        """rclpy is up and no SIGINT / SIGTERM came (main_for's stop_signals)."""
-        signals = getattr(self, "stop_signals", None)
-        return rclpy.ok() and (signals is None or signals.received is None)
-
-    def wait_for_acknowledgements(self, timeout: float = ACK_TIMEOUT) -> None:
-        """Until every reliable reader has acknowledged the frames published, at most `timeout` [s, wall].
-
-        A writer's unacknowledged samples die with its process: a recorder a few frames behind
-        (loaded, or on another host) would lose the last frames. A sample its reader missed is sent
-        again only after the writer's next heartbeat (Fast DDS: every 3 s), hence the timeout. A
-        publisher whose readers are leaving (the whole graph stopping) is not waited for.
-        """
-        deadline = time.monotonic() + timeout
-        publishers = (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub)
-        waiting = {publisher: publisher.get_subscription_count() for publisher in publishers}
-        while waiting and time.monotonic() < deadline and rclpy.ok():
-            for publisher, readers in list(waiting.items()):
-                try:
-                    acknowledged = publisher.wait_for_all_acked(Duration(nanoseconds=int(ACK_SLICE * 1e9)))
-                except RCLError:  # the context went down meanwhile: nothing to wait for
-                    return
-                if acknowledged or publisher.get_subscription_count() < readers:
-                    del waiting[publisher]
+        return running(self)
 
     def destroy_node(self) -> None:
-        self.wait_for_acknowledgements()
         for subscription in self.command_subs:
             subscription.destroy()
         self.world.close()
@@ -481,7 +454,7 @@ def run_frames(node: SimNode) -> None:
     node.run(executor)
 
 
-main = main_for(SimNode, run=run_frames, stops_itself=True)
+main = main_for(SimNode, run=run_frames)
 
 
 if __name__ == "__main__":
