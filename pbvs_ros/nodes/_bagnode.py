@@ -69,6 +69,7 @@ def run(
     with StopSignals(then=stop.set) as stopped:
         try:
             node = node_factory()
+            node.stop_signals = stopped  # a second signal cuts a stopping node's waits short
             refuse_undeclared_parameters(node)
             watch_parent()
             # not the EventsExecutor of the other nodes: rclpy 7.1.6's raises SystemError ("null

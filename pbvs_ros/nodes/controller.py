@@ -204,10 +204,7 @@ class Controller(GuardedNode):
         if values["output"] == "joint_velocity":
             robot = RobotModel(values["robot"], hand_eye(values))
         acceleration_limits(values)
-        clock_timeout = float(values["clock_timeout"])
-        if clock_timeout != 0.0 and not CLOCK_TIMEOUT_RANGE[0] <= clock_timeout <= CLOCK_TIMEOUT_RANGE[1]:
-            raise ValueError(f"clock_timeout must be 0 (off) or within [{CLOCK_TIMEOUT_RANGE[0]:g}, {CLOCK_TIMEOUT_RANGE[1]:g}], "
-                             f"got {clock_timeout}")
+        off_or_within(values, "clock_timeout", *CLOCK_TIMEOUT_RANGE, "off")
         return config, cd_M_o, robot
 
     @staticmethod
@@ -563,16 +560,19 @@ def joint_positions(msg: JointState, joint_names: list[str]) -> np.ndarray:
     return q
 
 
+def off_or_within(values: dict, name: str, low: float, high: float, off: str) -> float:
+    """values[name], which is 0 (`off` says what that means) or within [low, high]; ValueError otherwise."""
+    value = float(values[name])
+    if value != 0.0 and not low <= value <= high:
+        raise ValueError(f"{name} must be 0 ({off}) or within [{low:g}, {high:g}], got {value}")
+    return value
+
+
 def acceleration_limits(values: dict) -> AccelerationLimits:
     """The max_*_acceleration parameters (0: none); ValueError unless each is 0 or within ACCELERATION_RANGE."""
-    low, high = ACCELERATION_RANGE
-    limits = []
-    for name in ("max_linear_acceleration", "max_angular_acceleration"):
-        value = float(values[name])
-        if value != 0.0 and not low <= value <= high:
-            raise ValueError(f"{name} must be 0 (no limit) or within [{low:g}, {high:g}], got {value}")
-        limits.append(value if value else math.inf)
-    return AccelerationLimits(*limits)
+    limits = [off_or_within(values, name, *ACCELERATION_RANGE, "no limit")
+              for name in ("max_linear_acceleration", "max_angular_acceleration")]
+    return AccelerationLimits(*(value if value else math.inf for value in limits))
 
 
 main = main_for(Controller)

@@ -28,14 +28,13 @@ import threading
 import time
 from typing import Any
 
-from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
 from pbvs_ros import exit_status, names, rosbag
 from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
-from pbvs_ros.nodes._ros import GuardedNode, Param, declare
+from pbvs_ros.nodes._ros import GuardedNode, Param, declare, wait_for_acknowledgements
 
 _PARAMS = [
     Param("bag", "", "bag directory or .mcap file to play", per_run=True),
@@ -272,12 +271,9 @@ class Player(GuardedNode):
         if self._progress:
             self._print_progress()
             print(file=sys.stderr)
-        # let reliable subscribers take the last messages before the publishers go; Fast DDS
-        # acknowledges on its heartbeat period (seconds), so this is a bounded linger
-        linger = time.monotonic() + 0.5
-        for publisher in self.publishers_by_topic.values():
-            if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
-                publisher.wait_for_all_acked(Duration(nanoseconds=max(0, int((linger - time.monotonic()) * 1e9))))
+        # reliable subscribers take the last messages before the publishers go (as every node does
+        # when it stops: a missed sample is sent again only at the next heartbeat)
+        wait_for_acknowledgements(self)
 
     def destroy_node(self) -> None:
         self._stop.set()

@@ -381,7 +381,7 @@ class SimNode(GuardedNode):
                                    f"after {self.values['startup_timeout']:g} s (startup_timeout); their readers may miss frame 0")
             return
         settling = schedule.Settling(self.matched(), time.monotonic())
-        while self.running() and time.monotonic() < min(deadline, settling.deadline):
+        while running(self) and time.monotonic() < min(deadline, settling.deadline):
             executor.spin_once(timeout_sec=0.02)
             settling.observe(self.matched(), time.monotonic())
 
@@ -407,7 +407,7 @@ class SimNode(GuardedNode):
     def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
         executor.spin_once(timeout_sec=0.0)  # at least once: commands are taken even when running late
-        while self.running() and not done() and time.monotonic() < deadline:
+        while running(self) and not done() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=max(0.0, min(0.05, deadline - time.monotonic())))
 
     def run(self, executor: Executor) -> None:
@@ -416,12 +416,12 @@ class SimNode(GuardedNode):
         # frame 0 is not lost to DDS discovery: it waits for its readers (bounded)
         self.wait_for_readers(executor, time.monotonic() + float(self.values["startup_timeout"]))
         start = time.monotonic()
-        while self.running() and (max_frames == 0 or self.world.frame < max_frames):
+        while running(self) and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
             if self.lockstep:
                 timeout = float(self.get_parameter("lockstep_timeout").value)
                 self.spin_until(executor, time.monotonic() + timeout, lambda: self.schedule.answered)
-                if not self.schedule.answered and self.running():
+                if not self.schedule.answered and running(self):
                     self.get_logger().warn(
                         f"lockstep: no command answered frame {self.world.frame} within {timeout:g} s",
                         throttle_duration_sec=5.0,
@@ -436,9 +436,6 @@ class SimNode(GuardedNode):
                 self.get_logger().warn(f"no command for command_timeout ({self.world.command_timeout:g} s of sim time): "
                                        "the robot holds still until the next one", throttle_duration_sec=5.0)
         self.spin_until(executor, time.monotonic() + DRAIN_SECONDS)
-
-    def running(self) -> bool:
-        return running(self)
 
     def destroy_node(self) -> None:
         for subscription in self.command_subs:
