@@ -289,6 +289,34 @@ def test_clock_going_back_after_a_pose_commands_zero(tmp_path):
     assert "the clock went back" in log.read_text()
 
 
+def test_clock_timeout_off_commands_nothing_on_a_still_clock_and_set_at_run_time_zeroes(tmp_path):
+    """Lockstep's clock stands still while a frame is being answered: with clock_timeout 0 (off, the
+    default) a still clock never zeroes the command in force; set to 0.3 s at run time, the check
+    starts and commands zero once the clock has stood still that long."""
+    log = tmp_path / "controller.log"
+    T = 50 * S
+    with controller_on_test_clock(log, lambda: T) as listener:
+        params = AsyncParameterClient(listener.node, "/controller")
+        assert params.wait_for_services(timeout_sec=20.0)
+        msg = pose_msg(C_M_O)
+        msg.header.stamp = time_of(T)
+        acted = lambda: any(stamp_ns(m) == T and np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        deadline = time.monotonic() + 10.0
+        while not acted() and time.monotonic() < deadline:
+            listener.poses.publish(msg)
+            listener.wait_for(acted, 0.2)
+        assert acted()
+        listener.messages["/cmd_twist"].clear()
+        time.sleep(1.0)  # the clock stands at T all along
+        assert listener.received("/cmd_twist") == [], "a command with clock_timeout off and no pose"
+        future = params.set_parameters([Parameter("clock_timeout", value=0.3)])
+        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        assert listener.wait_for(zero, 3.0), "no zero command on a still clock after clock_timeout was set"
+    text = log.read_text()
+    assert "the clock has not advanced" in text and text.count("the clock has not advanced") == 1
+
+
 def test_robot_changed_at_run_time_commands_zero_until_its_joint_states(tmp_path):
     """/joint_states still name cartesian6's joints after `robot` is set to panda: the 6 old
     positions are not the panda's 7. Zero joint commands of the panda's size, and no failure."""

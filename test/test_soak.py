@@ -1,11 +1,13 @@
 """`pbvs bench soak`: its RSS reading against the kernel's page count, its growth and lost-frame
 accounting on hand-made stamps, and a short soak of the whole graph with its recorder."""
+import csv
 import json
 import os
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from pbvs_ros.bench import soak
 
@@ -30,6 +32,27 @@ def test_rss_growth_is_end_minus_baseline_per_node_in_mb():
     growth = soak.rss_growth_mb({"sim": 100_000_000, "controller": 50_000_000, "gone": 1},
                                 {"sim": 103_500_000, "controller": 49_000_000})
     assert growth == {"sim": 3.5, "controller": -1.0}
+
+
+def test_rss_slope_is_the_least_squares_line_in_mb_per_1000_frames():
+    frames = [1000, 2000, 3000, 4000]
+    # a leak of 2.5 MB per 1,000 frames on a noisy reading: the fit's slope, not the end points'
+    rss = [50_000_000 + 2_500 * (f - 1000) + e for f, e in zip(frames, (100_000, -100_000, -100_000, 100_000))]
+    assert abs(soak.rss_slope_mb_per_1000_frames(frames, rss) - 2.5) < 1e-9
+    # a pool that grew once, early, then stayed: the closed form sum (x - mx)(y - my) / sum (x - mx)^2
+    frames = list(range(0, 40_000, 1000))
+    step = [50_000_000] + [56_000_000] * 39
+    mx, my = sum(frames) / 40, sum(step) / 40
+    closed = sum((x - mx) * (y - my) for x, y in zip(frames, step)) / sum((x - mx) ** 2 for x in frames)
+    assert abs(soak.rss_slope_mb_per_1000_frames(frames, step) - closed * 1000 / 1e6) < 1e-9
+    with pytest.raises(ValueError):
+        soak.rss_slope_mb_per_1000_frames([1000, 1000], [1, 2])
+
+
+def test_rss_csv_has_a_frame_column_and_one_column_per_node(tmp_path):
+    soak.write_rss_csv(tmp_path / "rss.csv", [(1000, {"sim": 5, "controller": 7}), (2000, {"sim": 6, "controller": 7})])
+    with (tmp_path / "rss.csv").open() as stream:
+        assert list(csv.reader(stream)) == [["frame", "controller", "sim"], ["1000", "7", "5"], ["2000", "7", "6"]]
 
 
 def test_a_frame_is_lost_unless_its_command_came_before_the_next_image():
@@ -60,3 +83,13 @@ def test_a_short_soak_runs_every_node_with_a_recorder_and_loses_no_frame():
               if key.startswith("rss_growth_mb_") and key != "rss_growth_mb_max"}
     assert set(growth) == set(figures["nodes"]) and figures["rss_growth_mb_max"] == max(growth.values())
     assert all(40 < figures[f"rss_mb_end_{node}"] < 2000 for node in figures["nodes"])  # a Python rclpy process
+    # the readings between baseline and end: every node's RSS in rss.csv, and their slopes
+    with open(os.path.join(figures["log_dir"], "rss.csv")) as stream:
+        rows = list(csv.reader(stream))
+    assert rows[0] == ["frame", *figures["nodes"]] and len(rows) - 1 == figures["rss_samples"] and 2 <= figures["rss_samples"] <= soak.RSS_SAMPLES
+    frames = [int(row[0]) for row in rows[1:]]
+    assert frames == sorted(frames) and frames[0] >= 30 and frames[-1] >= 60
+    for k, node in enumerate(figures["nodes"], start=1):
+        rss = [int(row[k]) for row in rows[1:]]
+        assert int(rows[-1][k]) / 1e6 == figures[f"rss_mb_end_{node}"]
+        assert abs(figures[f"rss_slope_mb_per_1000_frames_{node}"] - soak.rss_slope_mb_per_1000_frames(frames, rss)) < 1e-12

@@ -5,7 +5,10 @@ controller) and, as `pbvs launch --record` runs it, a recorder of every topic (t
 zstd by default: 20,000 frames of 640x480 images are 6 GB uncompressed). Every node process's
 resident set (VmRSS of /proc/PID/status) is read after the first `baseline_frames` frames and
 again after `frames`; its growth is the node's `rss_growth_mb_<node>`, the largest of them
-`rss_growth_mb_max` [MB = 1e6 bytes].
+`rss_growth_mb_max` [MB = 1e6 bytes]. Between the two, every node's RSS is read RSS_SAMPLES times at
+even frame intervals (`rss.csv` in the kept log directory): the least-squares slope of RSS over frames,
+`rss_slope_mb_per_1000_frames_<node>`, tells a leak (a steady slope) from a pool that grew once to a
+bound and stays (a step, then no slope), which the two readings alone cannot.
 
 A frame k < `frames` is lost unless a command stamped as its image was published before the image
 of frame k+1 (DDS source timestamps, one host clock, read by a passive subscriber): a lockstep
@@ -15,13 +18,16 @@ answer that came too late, or an image or command the monitor never saw.
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import sys
 import struct
 import tempfile
 import time
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
+
+import numpy as np
 
 from pbvs_ros import graph, names
 from pbvs_ros.commands import UsageError
@@ -30,6 +36,7 @@ from pbvs_ros.control import laws
 
 HELP = "RSS growth of every node over a long lockstep run (20,000 frames), and frames lost"
 BASELINE_FRAMES = 1000
+RSS_SAMPLES = 41  # RSS readings from the baseline to the end, both included
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,6 +61,23 @@ def vm_rss_bytes(pid: int) -> int:
 def rss_growth_mb(baseline: Mapping[str, int], end: Mapping[str, int]) -> dict[str, float]:
     """Per node, RSS at the end minus RSS at the baseline [MB]; nodes read both times only."""
     return {name: (end[name] - baseline[name]) / 1e6 for name in baseline if name in end}
+
+
+def rss_slope_mb_per_1000_frames(frames: Sequence[int], rss: Sequence[int]) -> float:
+    """The least-squares slope of RSS [bytes] over frame numbers, in MB per 1,000 frames."""
+    if len(frames) < 2 or len(set(frames)) < 2:
+        raise ValueError("a slope needs readings at two frames at least")
+    slope, _ = np.polyfit(np.asarray(frames, float), np.asarray(rss, float), 1)
+    return float(slope) * 1000 / 1e6
+
+
+def write_rss_csv(path: Path, samples: Sequence[tuple[int, Mapping[str, int]]]) -> None:
+    """The RSS readings as CSV: a column `frame`, then one per node [bytes]."""
+    nodes = sorted(samples[0][1]) if samples else []
+    with path.open("w", newline="") as stream:
+        writer = csv.writer(stream)
+        writer.writerow(["frame", *nodes])
+        writer.writerows([frame, *(rss.get(node, "") for node in nodes)] for frame, rss in samples)
 
 
 def frames_lost(images: Mapping[int, int], commands: Mapping[int, int], frames: int) -> int:
@@ -118,15 +142,29 @@ def run(args: argparse.Namespace) -> dict:
             if not graph_run.wait_until(lambda: graph_run.progress.frames >= args.baseline_frames, timeout=timeout):
                 raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {logs}")
             baseline, baseline_at = _rss_of(pids), time.monotonic()
-            # one frame beyond: frame `frames - 1` is answered when frame `frames` is published
-            if not graph_run.wait_until(lambda: len(images) > args.frames, timeout=timeout):
+            samples = [(graph_run.progress.frames, baseline)]
+            step = (args.frames - args.baseline_frames) / (RSS_SAMPLES - 1)
+            due = [round(args.baseline_frames + k * step) for k in range(1, RSS_SAMPLES - 1)]
+
+            def sampled_until_the_end() -> bool:
+                while due and graph_run.progress.frames >= due[0]:
+                    due.pop(0)
+                    samples.append((graph_run.progress.frames, _rss_of(pids)))
+                # one frame beyond: frame `frames - 1` is answered when frame `frames` is published
+                return len(images) > args.frames
+
+            if not graph_run.wait_until(sampled_until_the_end, timeout=timeout):
                 raise SystemExit(f"pbvs bench soak: the graph stalled at frame {graph_run.progress.frames}; logs: {logs}")
             end, end_at = _rss_of(pids), time.monotonic()
+            samples.append((graph_run.progress.frames, end))
             measured_frames = graph_run.progress.frames
             lost = frames_lost(images, commands, args.frames)
             seen = len(images)
         rclpy.try_shutdown()
     growth = rss_growth_mb(baseline, end)
+    write_rss_csv(logs / "rss.csv", samples)
+    slopes = {name: rss_slope_mb_per_1000_frames([frame for frame, _ in samples], [rss[name] for _, rss in samples])
+              for name in sorted(pids)}
     figures = {
         "frames": args.frames,
         "frames_lost": lost,
@@ -140,7 +178,10 @@ def run(args: argparse.Namespace) -> dict:
         "lockstep_timeouts_logged": (logs / "sim.log").read_text(errors="replace").count("lockstep: no command answered"),
         "log_dir": str(logs),
         "rss_growth_mb_max": max(growth.values()),
+        "rss_samples": len(samples),
+        "rss_slope_mb_per_1000_frames_max": max(slopes.values()),
     }
+    figures.update({f"rss_slope_mb_per_1000_frames_{name}": value for name, value in slopes.items()})
     figures.update({f"rss_growth_mb_{name}": value for name, value in sorted(growth.items())})
     figures.update({f"rss_mb_end_{name}": end[name] / 1e6 for name in sorted(end)})
     return figures

@@ -162,7 +162,7 @@ class Controller(GuardedNode):
         self.clock_seen = (self.get_clock().now().nanoseconds, time.monotonic())  # (clock [ns], when it was last seen to change [s, wall])
         self.clock_stopped = False  # zero is commanded because the clock stands still
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)  # the clock_timeout check's: a timer of sim time stops with it
-        self.clock_check = self.create_timer(CLOCK_CHECK_PERIOD, self.on_clock_check, clock=self.steady)
+        self.clock_check = self._clock_check_timer()
         self.last_clock_zero = 0.0  # [s, wall] when the clock check last commanded zero
         self.last_c_M_o: np.ndarray | None = None
         self.last_c_T = np.zeros(6)  # the last camera twist commanded; a stop resets it to zero
@@ -255,6 +255,11 @@ class Controller(GuardedNode):
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
+        if any(p.name == "clock_timeout" for p in parameters):
+            if self.clock_check is not None:
+                self.destroy_timer(self.clock_check)
+            self.clock_seen, self.clock_stopped = (self.get_clock().now().nanoseconds, time.monotonic()), False
+            self.clock_check = self._clock_check_timer()
         self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
 
@@ -407,6 +412,12 @@ class Controller(GuardedNode):
             self.stale = True
             self.publish_command(np.zeros(6), self.get_clock().now().to_msg(), stop=True)
             self.commands.clear()  # the camera was told to stop: no command is in force any more
+
+    def _clock_check_timer(self):
+        """The clock_timeout check's timer on wall time, or None while it is off (lockstep: no wake-ups at 100 Hz)."""
+        if self.values["clock_timeout"] <= 0.0:
+            return None
+        return self.create_timer(CLOCK_CHECK_PERIOD, self.on_clock_check, clock=self.steady)
 
     def on_clock_check(self) -> None:
         """The node clock stood still for `clock_timeout` of wall time with a command in force: zero,
