@@ -419,7 +419,8 @@ def test_data_section_crc_of_image_sized_chunks_is_zlibs_over_the_file(tmp_path,
 
 def test_chunk_indexes_of_a_long_recording_are_kept_packed(tmp_path):
     """The summary needs one ChunkIndex per chunk: kept as the mcap library's objects, a chunk per
-    second and one per ~3 images of 640x480 made the recorder grow ~1 kB per chunk without bound."""
+    second and one per ~3 images of 640x480 made the recorder grow ~1 kB per chunk without bound;
+    serialized ~120 B (one channel), compressed in blocks ~20."""
     import tracemalloc
 
     payload = serialize_message(pose(0))
@@ -433,7 +434,9 @@ def test_chunk_indexes_of_a_long_recording_are_kept_packed(tmp_path):
                 before = tracemalloc.get_traced_memory()[0]
         after = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
-    assert (after - before) / 2500 < 250  # bytes per chunk: ~120 packed; the ChunkIndex objects took ~490 (one channel)
+    # bytes per chunk, with at most one block (64 KiB) not compressed yet: serialized they were ~120,
+    # the ChunkIndex objects ~490 (one channel)
+    assert (after - before) / 2500 < 60, (after - before) / 2500
     with open(tmp_path / "long" / "long_0.mcap", "rb") as stream:
         reader = make_reader(stream)
         indexes = reader.get_summary().chunk_indexes

@@ -7,7 +7,6 @@ record holding the bag's metadata.
 """
 from __future__ import annotations
 
-import array
 import functools
 import os
 import shutil
@@ -32,6 +31,8 @@ LIBRARY = "pbvs_ros bag 0.1.0 (python mcap writer)"
 COMPRESSIONS = ("none", "zstd")
 MIN_SPLIT_SIZE = 1024  # bytes; rosbag2_storage_mcap's get_minimum_split_file_size()
 DEFAULT_CHUNK_SIZE = 1024 * 1024  # the mcap library's default
+PACKED_BLOCK_BYTES = 64 * 1024  # the chunk indexes are compressed in blocks of this many bytes
+_RECORD_LENGTH = struct.Struct("<Q")
 # kept free in the bag directory while recording, and released when a write fails (disk full), so
 # that the summary of the file and metadata.yaml still fit: a few kB, ~80 B per chunk
 RESERVE_FILE = ".pbvs_reserve"
@@ -141,28 +142,41 @@ class _RawRecord:
 
 
 class _PackedChunkIndexes:
-    """The mcap Writer's list of ChunkIndex records, kept serialized (~70 B + 10 B per channel
-    instead of ~0.5-1 kB of Python objects): the summary needs one per chunk, so a long recording
-    keeps thousands (a 20,000-frame run of the graph: ~7000)."""
+    """The mcap Writer's list of ChunkIndex records, kept serialized and zlib-compressed in blocks
+    of about PACKED_BLOCK_BYTES: the summary needs one per chunk until the file is closed, so a
+    long recording keeps thousands (a 20,000-frame run of the graph: ~7000; a day at that rate:
+    ~2 million). As the mcap library's objects a record took ~0.5-1 kB, serialized ~70 B + 10 B per
+    channel, compressed (its offsets and times change little from one to the next) a few tens."""
 
     def __init__(self) -> None:
-        self._records = bytearray()
-        self._ends = array.array("Q")  # where each record ends in _records: 8 B, not an int object
+        self._blocks: list[bytes] = []  # zlib-compressed runs of whole records
+        self._current = bytearray()  # the records not compressed yet
+        self._count = 0
 
     def append(self, index: ChunkIndex) -> None:
         builder = RecordBuilder()
         index.write(builder)
-        self._records += builder.end()
-        self._ends.append(len(self._records))
+        self._current += builder.end()
+        self._count += 1
+        if len(self._current) >= PACKED_BLOCK_BYTES:
+            self._blocks.append(zlib.compress(self._current, 6))
+            self._current = bytearray()
 
     def __len__(self) -> int:
-        return len(self._ends)
+        return self._count
+
+    def packed_bytes(self) -> int:
+        """The bytes the records take here (compressed blocks and the run not compressed yet)."""
+        return sum(len(block) for block in self._blocks) + len(self._current)
 
     def __iter__(self) -> Iterator[_RawRecord]:
-        start = 0
-        for end in self._ends:
-            yield _RawRecord(bytes(self._records[start:end]))
-            start = end
+        for block in [*(zlib.decompress(b) for b in self._blocks), bytes(self._current)]:
+            start = 0
+            while start < len(block):
+                (length,) = _RECORD_LENGTH.unpack_from(block, start + 1)  # opcode, then the content's length
+                end = start + 9 + length
+                yield _RawRecord(block[start:end])
+                start = end
 
 
 # the mcap 1.6 Writer's private state this module reaches (requirements.txt pins mcap): its chunk
