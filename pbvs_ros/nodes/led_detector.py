@@ -28,6 +28,7 @@ from sensor_msgs.msg import Image
 
 from pbvs_ros import names
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare, main_for
+from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.leds import ENCODINGS, DetectorConfig, detect_image
 
 _DEFAULT = DetectorConfig()
@@ -101,6 +102,7 @@ def image_array(msg: Image, max_pixels: int) -> np.ndarray:
 class LedDetector(GuardedNode):
     def __init__(self) -> None:
         super().__init__("led_detector")
+        self.warnings = ThrottledWarnings(self.get_logger())
         # OpenCV's thread pool: an image of a few LEDs is too small a job to split, and the pool's
         # hand-offs (its worker spinning while it waits) cost the node more CPU than they save
         cv2.setNumThreads(1)
@@ -130,7 +132,7 @@ class LedDetector(GuardedNode):
         try:
             blobs = detect_image(image_array(msg, self.values["max_pixels"]), msg.encoding, self.config)
         except ValueError as error:
-            self.get_logger().warn(f"image refused: {error}", throttle_duration_sec=1.0)
+            self.warnings.warn(f"image {error}", f"image refused: {error}")
             return
         if not self.values["publish_flagged"]:
             blobs = [b for b in blobs if not b.flagged]

@@ -27,6 +27,7 @@ from sensor_msgs.msg import CameraInfo
 from pbvs_ros import names
 from pbvs_ros.msgconv import matrix_to_pose
 from pbvs_ros.nodes._ros import CAMERA_FRAME, GuardedNode, Param, declare, main_for
+from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.camera import CameraIntrinsics, Distortion, camera_matrix_intrinsics, lens_distortion, undistort_points
 from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
 from pbvs_ros.perception.posit import DEFAULT_MAX_ITERATIONS, DEFAULT_TOLERANCE, METHODS, PoseEstimator
@@ -93,6 +94,7 @@ def stamp_seconds(stamp) -> float:
 class PoseEstimatorNode(GuardedNode):
     def __init__(self) -> None:
         super().__init__("pose_estimator")
+        self.warnings = ThrottledWarnings(self.get_logger())
         self.values = declare(self, PARAMS)
         self.labeller = build_labeller(self.values)
         self.intrinsics: CameraIntrinsics | None = None
@@ -145,7 +147,7 @@ class PoseEstimatorNode(GuardedNode):
             self.intrinsics, self.distortion = intrinsics_of(msg)
         except ValueError as error:
             kept = "the previous intrinsics stay in use" if self.intrinsics is not None else "no intrinsics yet"
-            self.get_logger().warn(f"camera_info refused: {error}; {kept}", throttle_duration_sec=max(self.values["log_period"], 1e-3))
+            self.warnings.warn("camera_info refused", f"camera_info refused: {error}; {kept}", self.values["log_period"])
             return
         self._camera_key = key
 
@@ -174,7 +176,7 @@ class PoseEstimatorNode(GuardedNode):
         return undistort_points(self.intrinsics, self.distortion, points)
 
     def no_pose(self, reason: str) -> None:
-        self.get_logger().warn(f"no pose: {reason}", throttle_duration_sec=max(self.values["log_period"], 1e-3))
+        self.warnings.warn("no pose", f"no pose: {reason}", self.values["log_period"])
 
 
 main = main_for(PoseEstimatorNode)

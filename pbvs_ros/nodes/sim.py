@@ -308,20 +308,18 @@ class SimNode(GuardedNode):
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if not self.schedule.twist_heard(stamp_ns):
             # not heard: a looping bag player's twists, answering no frame, would keep the controller out
-            self.get_logger().warn(
-                f"lockstep: {self.topic(names.CMD_TWIST)} stamped {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} answers no "
-                "pending frame: ignored", throttle_duration_sec=1.0,
-            )
+            self.warnings.warn("answers no frame", lambda: f"lockstep: {self.topic(names.CMD_TWIST)} stamped {msg.header.stamp.sec}."
+                               f"{msg.header.stamp.nanosec:09d} answers no pending frame: ignored")
             return
         self.heard(self.command_subs[0], arrival_ns)
         if msg.header.frame_id not in ("", CAMERA_FRAME):
-            self.get_logger().warn(f"{self.topic(names.CMD_TWIST)} in frame {msg.header.frame_id!r}, not {CAMERA_FRAME}: refused, robot stops")
+            self.warnings.warn(f"twist frame {msg.header.frame_id!r}", f"{self.topic(names.CMD_TWIST)} in frame {msg.header.frame_id!r}, not {CAMERA_FRAME}: refused, robot stops")
             self.world.stop()
         else:
             try:
                 self.world.command_twist(twist_to_array(msg.twist))
             except ValueError as error:
-                self.get_logger().warn(f"{self.topic(names.CMD_TWIST)} refused ({error}): robot holds still")
+                self.warnings.warn(f"twist {error}", f"{self.topic(names.CMD_TWIST)} refused ({error}): robot holds still")
         self.schedule.twist_executed(stamp_ns)
 
     def on_joint_command(self, msg: Float64MultiArray, publisher: bytes, arrival_ns: int) -> None:
@@ -331,7 +329,7 @@ class SimNode(GuardedNode):
         try:
             self.world.command_joint_velocities(np.asarray(msg.data, float))
         except ValueError as error:
-            self.get_logger().warn(f"joint command refused ({error}): robot holds still")
+            self.warnings.warn(f"joint command {error}", f"joint command refused ({error}): robot holds still")
         self.schedule.joint_command_executed()
 
     # --- frames ------------------------------------------------------------------------------
