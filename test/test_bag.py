@@ -466,3 +466,26 @@ def test_an_mcap_library_without_the_pinned_private_state_still_writes_a_valid_b
     with open(tmp_path / "other" / "other_0.mcap", "rb") as stream:
         reader = make_reader(stream)
         assert len(reader.get_summary().chunk_indexes) == 5 and sum(1 for _ in reader.iter_messages()) == 5
+
+
+def test_closing_a_long_recording_does_not_unpack_every_chunk_index_at_once():
+    """REVIEW (defect): the summary is written from the packed indexes one record at a time; the
+    iteration must not hold every block decompressed at once (the size the packing saved, at close)."""
+    import tracemalloc
+
+    from mcap.records import ChunkIndex
+
+    from pbvs_ros.rosbag.writer import PACKED_BLOCK_BYTES, _PackedChunkIndexes
+
+    packed = _PackedChunkIndexes()
+    for k in range(20_000):
+        packed.append(ChunkIndex(message_start_time=k, message_end_time=k + 1, chunk_start_offset=1000 * k, chunk_length=1000,
+                                 message_index_offsets={c: 1000 * k + c for c in range(14)}, message_index_length=100,
+                                 compression="zstd", compressed_size=900, uncompressed_size=1000))
+    tracemalloc.start()
+    base = tracemalloc.get_traced_memory()[0]
+    count = sum(1 for _ in packed)
+    peak = tracemalloc.get_traced_memory()[1] - base
+    tracemalloc.stop()
+    assert count == 20_000
+    assert peak < 4 * PACKED_BLOCK_BYTES, f"{peak} B held while iterating {packed.packed_bytes()} B of packed indexes"

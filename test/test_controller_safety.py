@@ -317,6 +317,36 @@ def test_clock_timeout_off_commands_nothing_on_a_still_clock_and_set_at_run_time
     assert "the clock has not advanced" in text and text.count("the clock has not advanced") == 1
 
 
+def test_a_clock_timeout_change_while_the_clock_stands_keeps_the_zeros_and_the_moves_again_line(tmp_path):
+    """REVIEW (defect): docs/design.md: zero commands at watchdog_rate once the clock has stood still
+    clock_timeout, until it moves again. A run-time change of clock_timeout (0.3 -> 0.4 s) while the
+    clock stands must not end those zeros, nor lose 'the clock moves again' when it moves."""
+    log = tmp_path / "controller.log"
+    now = [50 * S]
+    with controller_on_test_clock(log, lambda: now[0]) as listener:
+        params = AsyncParameterClient(listener.node, "/controller")
+        assert params.wait_for_services(timeout_sec=20.0)
+        future = params.set_parameters([Parameter("clock_timeout", value=0.3)])
+        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        msg = pose_msg(C_M_O)
+        msg.header.stamp = time_of(now[0])
+        acted = lambda: any(np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        deadline = time.monotonic() + 10.0
+        while not acted() and time.monotonic() < deadline:
+            listener.poses.publish(msg)
+            listener.wait_for(acted, 0.2)
+        assert acted()
+        assert listener.wait_for(lambda: "the clock has not advanced" in log.read_text(), 5.0)
+        future = params.set_parameters([Parameter("clock_timeout", value=0.4)])
+        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        listener.messages["/cmd_twist"].clear()
+        # 25 Hz zeros while the clock stands: some dozens within 1.5 s
+        zeros = lambda: len(listener.received("/cmd_twist")) >= 10  # noqa: E731
+        assert listener.wait_for(zeros, 1.5), f"{len(listener.received('/cmd_twist'))} zero commands after the change"
+        now[0] += S // 25
+        assert listener.wait_for(lambda: "the clock moves again" in log.read_text(), 3.0), "no 'the clock moves again' line"
+
+
 def test_robot_changed_at_run_time_commands_zero_until_its_joint_states(tmp_path):
     """/joint_states still name cartesian6's joints after `robot` is set to panda: the 6 old
     positions are not the panda's 7. Zero joint commands of the panda's size, and no failure."""
