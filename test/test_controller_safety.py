@@ -347,6 +347,37 @@ def test_a_clock_timeout_change_while_the_clock_stands_keeps_the_zeros_and_the_m
         assert listener.wait_for(lambda: "the clock moves again" in log.read_text(), 3.0), "no 'the clock moves again' line"
 
 
+def test_sets_of_clock_timeout_while_the_clock_stands_do_not_postpone_its_zero(tmp_path):
+    """REVIEW (defect): the zero is due clock_timeout after the clock's last change. A set of
+    clock_timeout (here the same 0.5 s, every 0.2 s, as a tuning script or a param load would) must
+    not restart that wait: the clock standing still 2 s with a command in force must give a zero."""
+    log = tmp_path / "controller.log"
+    now = [50 * S]
+    with controller_on_test_clock(log, lambda: now[0]) as listener:
+        params = AsyncParameterClient(listener.node, "/controller")
+        assert params.wait_for_services(timeout_sec=20.0)
+
+        def set_timeout() -> None:
+            future = params.set_parameters([Parameter("clock_timeout", value=0.5)])
+            assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+
+        set_timeout()
+        msg = pose_msg(C_M_O)
+        msg.header.stamp = time_of(now[0])
+        acted = lambda: any(np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        deadline = time.monotonic() + 10.0
+        while not acted() and time.monotonic() < deadline:
+            listener.poses.publish(msg)
+            listener.wait_for(acted, 0.1)
+        assert acted()
+        zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+        stood = time.monotonic()
+        while not zero() and time.monotonic() - stood < 2.0:
+            set_timeout()
+            listener.wait_for(zero, 0.2)
+        assert zero(), "no zero: each set of clock_timeout restarted the wait"
+
+
 def test_robot_changed_at_run_time_commands_zero_until_its_joint_states(tmp_path):
     """/joint_states still name cartesian6's joints after `robot` is set to panda: the 6 old
     positions are not the panda's 7. Zero joint commands of the panda's size, and no failure."""
