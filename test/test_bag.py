@@ -469,7 +469,7 @@ def test_an_mcap_library_without_the_pinned_private_state_still_writes_a_valid_b
 
 
 def test_closing_a_long_recording_does_not_unpack_every_chunk_index_at_once():
-    """REVIEW (defect): the summary is written from the packed indexes one record at a time; the
+    """The summary is written from the packed indexes one record at a time; the
     iteration must not hold every block decompressed at once (the size the packing saved, at close)."""
     import tracemalloc
 

@@ -313,12 +313,19 @@ def test_clock_timeout_off_commands_nothing_on_a_still_clock_and_set_at_run_time
         assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
         zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
         assert listener.wait_for(zero, 3.0), "no zero command on a still clock after clock_timeout was set"
+        # turned off again: the zeros at watchdog_rate stop
+        future = params.set_parameters([Parameter("clock_timeout", value=0.0)])
+        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        time.sleep(0.2)  # a zero published before the set may still be on its way
+        listener.messages["/cmd_twist"].clear()
+        time.sleep(1.0)
+        assert listener.received("/cmd_twist") == [], "zero commands with clock_timeout off"
     text = log.read_text()
     assert "the clock has not advanced" in text and text.count("the clock has not advanced") == 1
 
 
 def test_a_clock_timeout_change_while_the_clock_stands_keeps_the_zeros_and_the_moves_again_line(tmp_path):
-    """REVIEW (defect): docs/design.md: zero commands at watchdog_rate once the clock has stood still
+    """docs/design.md: zero commands at watchdog_rate once the clock has stood still
     clock_timeout, until it moves again. A run-time change of clock_timeout (0.3 -> 0.4 s) while the
     clock stands must not end those zeros, nor lose 'the clock moves again' when it moves."""
     log = tmp_path / "controller.log"
@@ -348,7 +355,7 @@ def test_a_clock_timeout_change_while_the_clock_stands_keeps_the_zeros_and_the_m
 
 
 def test_sets_of_clock_timeout_while_the_clock_stands_do_not_postpone_its_zero(tmp_path):
-    """REVIEW (defect): the zero is due clock_timeout after the clock's last change. A set of
+    """The zero is due clock_timeout after the clock's last change. A set of
     clock_timeout (here the same 0.5 s, every 0.2 s, as a tuning script or a param load would) must
     not restart that wait: the clock standing still 2 s with a command in force must give a zero."""
     log = tmp_path / "controller.log"

@@ -5,10 +5,12 @@ controller) and, as `pbvs launch --record` runs it, a recorder of every topic (t
 zstd by default: 20,000 frames of 640x480 images are 6 GB uncompressed). Every node process's
 resident set (VmRSS of /proc/PID/status) is read after the first `baseline_frames` frames and
 again after `frames`; its growth is the node's `rss_growth_mb_<node>`, the largest of them
-`rss_growth_mb_max` [MB = 1e6 bytes]. Between the two, every node's RSS is read RSS_SAMPLES times at
-even frame intervals (`rss.csv` in the kept log directory): the least-squares slope of RSS over frames,
-`rss_slope_mb_per_1000_frames_<node>`, tells a leak (a steady slope) from a pool that grew once to a
-bound and stays (a step, then no slope), which the two readings alone cannot.
+`rss_growth_mb_max` [MB = 1e6 bytes]. From the baseline to the end, both included, every node's RSS
+is read RSS_SAMPLES times at even frame intervals (`rss.csv` in the kept log directory, `rss_samples`
+readings): `rss_slope_mb_per_1000_frames_<node>` is the least-squares slope of RSS over frames
+(`..._max` the largest). The curve in rss.csv tells what the two readings cannot: a leak rises
+steadily, a pool grown once to a bound (a backlog's high-water mark) is a step and then flat; the
+slope alone does not tell them apart.
 
 A frame k < `frames` is lost unless a command stamped as its image was published before the image
 of frame k+1 (DDS source timestamps, one host clock, read by a passive subscriber): a lockstep
@@ -104,7 +106,14 @@ def _stamp_of_serialized(serialized: bytes) -> int:
 
 
 def _rss_of(pids: Mapping[str, int]) -> dict[str, int]:
-    return {name: vm_rss_bytes(pid) for name, pid in pids.items()}
+    """VmRSS of every node process still there (one that died is left out: the run then stops as stalled)."""
+    rss = {}
+    for name, pid in pids.items():
+        try:
+            rss[name] = vm_rss_bytes(pid)
+        except (OSError, ValueError):
+            continue
+    return rss
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -163,7 +172,8 @@ def run(args: argparse.Namespace) -> dict:
         rclpy.try_shutdown()
     growth = rss_growth_mb(baseline, end)
     write_rss_csv(logs / "rss.csv", samples)
-    slopes = {name: rss_slope_mb_per_1000_frames([frame for frame, _ in samples], [rss[name] for _, rss in samples])
+    slopes = {name: rss_slope_mb_per_1000_frames([frame for frame, rss in samples if name in rss],
+                                                 [rss[name] for _, rss in samples if name in rss])
               for name in sorted(pids)}
     figures = {
         "frames": args.frames,

@@ -255,9 +255,10 @@ class Controller(GuardedNode):
         if any(p.name == "watchdog_rate" for p in parameters):
             self.destroy_timer(self.watchdog)
             self.watchdog = self.create_timer(1.0 / self.values["watchdog_rate"], self.on_watchdog)
-        if any(p.name == "clock_timeout" for p in parameters):
-            if self.clock_check is not None:
+        if any(p.name == "clock_timeout" for p in parameters) and (self.values["clock_timeout"] > 0.0) != (self.clock_check is not None):
+            if self.clock_check is not None:  # turned off
                 self.destroy_timer(self.clock_check)
+            # turned on: the clock was not watched while off, so its stillness counts from now
             self.clock_seen, self.clock_stopped = (self.get_clock().now().nanoseconds, time.monotonic()), False
             self.clock_check = self._clock_check_timer()
         self._apply_command_shaping()

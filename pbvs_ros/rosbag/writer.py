@@ -8,6 +8,7 @@ record holding the bag's metadata.
 from __future__ import annotations
 
 import functools
+import itertools
 import os
 import shutil
 import struct
@@ -170,7 +171,8 @@ class _PackedChunkIndexes:
         return sum(len(block) for block in self._blocks) + len(self._current)
 
     def __iter__(self) -> Iterator[_RawRecord]:
-        for block in [*(zlib.decompress(b) for b in self._blocks), bytes(self._current)]:
+        # one block unpacked at a time: all at once would hold what the packing saves, at the close
+        for block in itertools.chain((zlib.decompress(b) for b in self._blocks), [bytes(self._current)]):
             start = 0
             while start < len(block):
                 (length,) = _RECORD_LENGTH.unpack_from(block, start + 1)  # opcode, then the content's length
