@@ -1,20 +1,23 @@
 """A node that takes one topic raw, with its MessageInfo, and only counts: the DDS reception floor of
-`pbvs bench bag` (the recorder's executor and main loop, pbvs_ros.nodes._bagnode.run, without the bag).
+`pbvs bench bag` (the recorder's subscription, executor and main loop, pbvs_ros.nodes._bagnode.run, without the bag).
 
 Usage: python -m pbvs_ros.bench._sink TOPIC TYPE; prints the messages taken when stopped (SIGINT)."""
 import sys
 
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from pbvs_ros.nodes._bagnode import message_class, run
+from pbvs_ros.nodes._ros import GuardedNode
+from pbvs_ros.nodes.recorder import RETAINED_TAKE_BUFFER_BYTES
 
 
-class Sink(Node):
+class Sink(GuardedNode):
     def __init__(self, topic: str, type_name: str) -> None:
         super().__init__("pbvs_bench_sink")
         self.count = 0
-        self.create_subscription(message_class(type_name), topic, self._on_message, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+        self.create_attributed_subscription(message_class(type_name), topic, self._on_message,
+                                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True,
+                                            retained_bytes=RETAINED_TAKE_BUFFER_BYTES)
 
     def _on_message(self, data: bytes, info: dict) -> None:
         self.count += 1

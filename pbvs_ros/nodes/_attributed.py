@@ -84,15 +84,25 @@ _rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Se
 
 # callback(message, publisher gid, arrival [ns]: the middleware's reception stamp, system clock)
 AttributedCallback = Callable[[Any, bytes, int], None]
+# raw: callback(serialized bytes, info) with the keys of rclpy's raw MessageInfo dict (recorder)
+RawCallback = Callable[[bytes, dict], None]
 
 
 class AttributedSubscription(Waitable):
-    """A subscription of `node` whose callback gets (message, publisher gid, arrival ns), in the node's executor."""
+    """A subscription of `node` whose callback gets (message, publisher gid, arrival ns), in the node's executor.
 
-    def __init__(self, node: Node, msg_type: type, topic: str, callback: AttributedCallback, qos: QoSProfile) -> None:
+    `raw`: the callback gets (serialized bytes, info) instead, info with the keys of rclpy's
+    MessageInfo (source_timestamp, received_timestamp, publication_sequence_number,
+    reception_sequence_number) and publisher_gid: what a recorder needs, without deserializing,
+    and on the EventsExecutor, which refuses rclpy's own subscriptions that take a MessageInfo.
+    """
+
+    def __init__(self, node: Node, msg_type: type, topic: str, callback: AttributedCallback | RawCallback, qos: QoSProfile,
+                 raw: bool = False, retained_bytes: int = RETAINED_BUFFER_BYTES) -> None:
         super().__init__(node.default_callback_group)
         check_is_valid_msg_type(msg_type)  # imports the type support the rcl subscription needs
-        self.msg_type, self.callback, self._node = msg_type, callback, node
+        self.msg_type, self.callback, self._node, self.raw = msg_type, callback, node, raw
+        self.retained_bytes = retained_bytes  # a take buffer grown beyond this is freed after its message
         with node.handle:
             self.handle = _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
         self.topic = self.handle.get_topic_name()
@@ -128,9 +138,16 @@ class AttributedSubscription(Waitable):
                 raise RuntimeError(f"rcl_take_serialized_message on {self.topic} failed with {ret}")
             data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
             publisher, arrival = bytes(self._info.publisher_gid.data), self._info.received_timestamp
-            if self._buffer.buffer_capacity > RETAINED_BUFFER_BYTES:
+            if self.raw:
+                info = self._info
+                arrival = {"source_timestamp": info.source_timestamp, "received_timestamp": info.received_timestamp,
+                           "publication_sequence_number": info.publication_sequence_number,
+                           "reception_sequence_number": info.reception_sequence_number, "publisher_gid": publisher}
+            if self._buffer.buffer_capacity > self.retained_bytes:
                 _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
                 self._init_buffer()
+        if self.raw:
+            return data, arrival
         return deserialize_message(data, self.msg_type), publisher, arrival
 
     def publisher_name(self, gid: bytes) -> str:

@@ -16,12 +16,11 @@ import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import exit_status, rosbag
-from pbvs_ros.nodes._ros import START_REFUSALS, keep_freed_memory, rcl_reason, refuse_undeclared_parameters
+from pbvs_ros.nodes._ros import START_REFUSALS, keep_freed_memory, make_executor, rcl_reason, refuse_undeclared_parameters
 from pbvs_ros.rosbag import msgdefs
 from pbvs_ros.stopping import StopSignals, watch_parent
 
@@ -72,9 +71,10 @@ def run(
             node.stop_signals = stopped  # a second signal cuts a stopping node's waits short
             refuse_undeclared_parameters(node)
             watch_parent()
-            # not the EventsExecutor of the other nodes: rclpy 7.1.6's raises SystemError ("null
-            # argument to internal routine") for a callback that takes MessageInfo, as the recorder's do
-            executor = SingleThreadedExecutor()
+            # the other nodes' executor: the recorder takes its messages with their MessageInfo
+            # through attributed subscriptions (nodes/_attributed.py), which rclpy 7.1.6's
+            # EventsExecutor runs (it refuses rclpy's own subscriptions that take a MessageInfo)
+            executor = make_executor()
             executor.add_node(node)
             while not stop.is_set() and rclpy.ok() and not (finished is not None and finished(node)):
                 executor.spin_once(timeout_sec=0.05)

@@ -211,13 +211,13 @@ class GuardedNode(Node):
         service = super().create_service(srv_type, srv_name, self._guarded(callback, describe, answer), **kwargs)
         return service
 
-    def create_attributed_subscription(self, msg_type, topic: str, callback: Callable, qos_profile):
-        """An AttributedSubscription (nodes/_attributed.py), guarded like create_subscription's.
+    def create_attributed_subscription(self, msg_type, topic: str, callback: Callable, qos_profile, **kwargs: Any):
+        """An AttributedSubscription (nodes/_attributed.py; `kwargs`: raw, retained_bytes), guarded like create_subscription's.
 
         Its take and callback both run in its take_data, called by the executor: that is what is
         wrapped, so a message that fails to deserialize is caught as well.
         """
-        subscription = AttributedSubscription(self, msg_type, topic, callback, qos_profile)
+        subscription = AttributedSubscription(self, msg_type, topic, callback, qos_profile, **kwargs)
         subscription.take_data = self._guarded(
             subscription.take_data, lambda: f"subscription {subscription.topic} [{interface_name(msg_type)}]"
         )
