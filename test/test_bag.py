@@ -384,7 +384,7 @@ def test_crc32_combine_is_zlib_of_the_concatenation():
     import os
     import zlib
 
-    from pbvs_ros.rosbag.writer import crc32_combine
+    from pbvs_ros.rosbag.crc import crc32_combine
 
     for length in (0, 1, 2, 3, 255, 4096, 2_073_668):
         a, b = os.urandom(49), os.urandom(length)

@@ -2,8 +2,8 @@
 
 An MCAP file is the magic, a data section of records (opcode u8, length u64, content), a DataEnd
 record, an optional summary section, a Footer and the magic again. `check_file` walks the data
-section record by record. Each chunk is decompressed and its uncompressed CRC checked by the
-mcap library (`get_chunk_data_stream`), then its records are framed and its header's size and
+section record by record. Each chunk is decompressed by the mcap library (`get_chunk_data_stream`)
+and its uncompressed CRC checked (pbvs_ros.rosbag.crc), then its records are framed and its header's size and
 message times checked against its content; so are the data-section CRC of DataEnd when the
 writer wrote one and the summary CRC of the Footer. A record whose framing is damaged (a flipped length or opcode) is
 not the end of what can be trusted: the walk searches the following bytes for the next chunk
@@ -22,7 +22,6 @@ import io
 import mmap
 import os
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -33,6 +32,8 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Schema, Statistics
 from mcap.stream_reader import get_chunk_data_stream
 import zstandard
+
+from pbvs_ros.rosbag.crc import crc32
 
 MAGIC = b"\x89MCAP0\r\n"
 RECORD_HEAD = 9  # opcode u8 + length u64
@@ -162,8 +163,10 @@ def _verify_chunk(chunk: Chunk, keep_messages: bool = True) -> tuple[list, dict[
         if size >= 0 and size != chunk.uncompressed_size:
             return [], {}, f"uncompressed size {chunk.uncompressed_size} in its header, {size} in its zstd frame"
     try:
-        stream, length = get_chunk_data_stream(chunk, validate_crc=True)
+        stream, length = get_chunk_data_stream(chunk, validate_crc=False)  # the CRC with this package's crc32
         data = stream.read(length)
+        if chunk.uncompressed_crc != 0 and crc32(data) != chunk.uncompressed_crc:
+            return [], {}, f"CRC {crc32(data):#010x} of its records, {chunk.uncompressed_crc:#010x} in its header"
         records, counts, times = _chunk_records(data, keep_messages)
     except Exception as error:  # any failure to decompress or decode untrusted bytes is damage
         return [], {}, f"{type(error).__name__}: {error}"
@@ -265,7 +268,7 @@ def _check_summary(check: FileCheck, view: memoryview, footer: Footer) -> None:
         check.summary_problem = f"summary start {footer.summary_start} outside the file's summary section"
         return
     if footer.summary_crc != 0:
-        crc = zlib.crc32(view[footer.summary_start : footer_at + RECORD_HEAD + 16])
+        crc = crc32(view[footer.summary_start : footer_at + RECORD_HEAD + 16])
         if crc != footer.summary_crc:
             check.summary_problem = "summary CRC mismatch"
             return
@@ -391,7 +394,7 @@ def _read_plain(check: FileCheck, view: memoryview, opcode: int, content: memory
             raise ValueError(f"DataEnd record of {len(content)} bytes, not 4")
         crc = DataEnd.read(stream).data_section_crc
         if crc:
-            check.data_crc = "ok" if crc == zlib.crc32(view[:at]) else "mismatch"
+            check.data_crc = "ok" if crc == crc32(view[:at]) else "mismatch"
 
 
 def check_file(path: str | os.PathLike) -> FileCheck:
@@ -520,7 +523,7 @@ def finish_in_place(path: str | os.PathLike) -> FileCheck:
             ).write(builder)
         summary = builder.end()
         footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, 0)
-        crc = zlib.crc32(footer_head, zlib.crc32(summary[summary_start - end :]))
+        crc = crc32(footer_head, crc32(summary[summary_start - end :]))
         Footer(summary_start=summary_start, summary_offset_start=0, summary_crc=crc).write(builder)
         stream.write(summary + builder.end() + MAGIC)
     return check_file(path)

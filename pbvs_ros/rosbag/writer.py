@@ -8,20 +8,21 @@ record holding the bag's metadata.
 from __future__ import annotations
 
 import array
-import functools
 import os
 import shutil
 import struct
 import threading
-import zlib
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from mcap.data_stream import RecordBuilder
-from mcap.records import ChunkIndex
+from mcap.opcode import Opcode
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, Writer
+import zstandard
 
 from pbvs_ros.rosbag import integrity, msgdefs
+from pbvs_ros.rosbag.crc import Buffer, crc32, crc32_combine
 from pbvs_ros.rosbag.errors import BagError, BagExistsError, BagWriteError
 from pbvs_ros.rosbag.metadata import METADATA_FILE, FileInfo, TopicInfo, bag_metadata, dump_metadata, write_metadata_file
 from pbvs_ros.rosbag.qos import dump_qos_profiles, normalize_qos
@@ -38,66 +39,11 @@ RESERVE_FILE = ".pbvs_reserve"
 RESERVE_SIZE = 256 * 1024
 
 
-_CRC_POLY = 0xEDB88320  # CRC-32 (zlib), reflected
-
-
-def _crc_multiply(a: int, b: int) -> int:
-    """a * b modulo the CRC-32 polynomial (reflected bit order), as zlib's multmodp."""
-    m, product = 1 << 31, 0
-    while True:
-        if a & m:
-            product ^= b
-            if a & (m - 1) == 0:
-                return product
-        m >>= 1
-        b = (b >> 1) ^ _CRC_POLY if b & 1 else b >> 1
-
-
-_X_POW_2N = [1 << 30]  # x^(2^n) modulo the polynomial, n = 0..31
-for _ in range(31):
-    _X_POW_2N.append(_crc_multiply(_X_POW_2N[-1], _X_POW_2N[-1]))
-
-
-@functools.lru_cache(maxsize=256)  # a stream's images are one size: its chunks' data lengths repeat
-def _x_power(length: int) -> int:
-    """x^(8 * length) modulo the polynomial: `length` zero bytes appended to a CRC."""
-    power, n, k = 1 << 31, length, 3
-    while n:
-        if n & 1:
-            power = _crc_multiply(_X_POW_2N[k & 31], power)
-        n >>= 1
-        k += 1
-    return power
-
-
-def crc32_combine(crc1: int, crc2: int, length2: int) -> int:
-    """zlib.crc32(A + B) from crc1 = zlib.crc32(A), crc2 = zlib.crc32(B) and len(B), without B (zlib's crc32_combine)."""
-    return _crc_multiply(_x_power(length2), crc1) ^ crc2
-
-
-# a Chunk record up to its data: opcode, length, start, end, uncompressed size, CRC, an empty
-# compression string, the data length
-_PLAIN_CHUNK_HEAD = struct.Struct("<BQQQQII Q")
-_CHUNK_OPCODE = 0x06
-
-
-def _data_crc(crc: int, record: bytes | memoryview) -> int:
-    """The data-section CRC after `record` (whole records, as the mcap Writer writes them): an
-    uncompressed chunk's CRC field is the CRC of its data, which is then not read a second time
-    (an image-sized chunk, bytes 49.. of the record, is most of the bytes a recorder writes)."""
-    head = _PLAIN_CHUNK_HEAD.size
-    if len(record) > head and record[0] == _CHUNK_OPCODE:
-        opcode, length, _, _, size, chunk_crc, name_length, data_length = _PLAIN_CHUNK_HEAD.unpack_from(record)
-        if name_length == 0 and chunk_crc != 0 and length == len(record) - 9 and data_length == size == len(record) - head:
-            return crc32_combine(zlib.crc32(memoryview(record)[:head], crc), chunk_crc, data_length)
-    return zlib.crc32(record, crc)
-
-
 class _DiskFile:
-    """The bytes of an MCAP file being written, unbuffered: the mcap Writer writes whole records
-    (a chunk and its message indexes at a time), and a write that fails (disk full) is cut back,
-    so the file on disk always ends after a whole record and can be finished in place. `crc` is
-    the CRC of every byte written (the data section's, until the close writes DataEnd)."""
+    """The bytes of an MCAP file being written, unbuffered: whole records at a time (a chunk and
+    its message indexes), and a write that fails (disk full) is cut back, so the file on disk
+    always ends after a whole record and can be finished in place. `crc` is the CRC of every byte
+    written (the data section's, until the close writes DataEnd)."""
 
     def __init__(self, path: Path) -> None:
         self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -105,16 +51,33 @@ class _DiskFile:
         self.crc = 0
 
     def write(self, data: bytes) -> int:
-        view = memoryview(data)
+        """Records serialized by the mcap Writer (header, metadata, summary)."""
+        self._write_all([data])
+        self.crc = crc32(data, self.crc)
+        return len(data)
+
+    def write_chunk(self, parts: Sequence[Buffer], data_crc: int, data_length: int) -> None:
+        """A chunk record and its message indexes in one system call, from their parts as they are
+        (an image is not copied into a record first). `data_crc` is the CRC of the chunk's data, the
+        `data_length` bytes of parts[1:-1], so they are not read again for the data-section CRC."""
+        head, indexes = parts[0], parts[-1]
+        self._write_all(parts)
+        self.crc = crc32(indexes, crc32_combine(crc32(head, self.crc), data_crc, data_length))
+
+    def _write_all(self, parts: Sequence[Buffer]) -> None:
+        views = [memoryview(p) for p in parts]
+        total = sum(v.nbytes for v in views)
         try:
-            while view:
-                view = view[os.write(self._fd, view):]
+            while views:
+                written = os.writev(self._fd, views)
+                while views and written >= views[0].nbytes:
+                    written -= views.pop(0).nbytes
+                if written:
+                    views[0] = views[0][written:]
         except OSError:
             os.ftruncate(self._fd, self.position)
             raise
-        self.position += len(data)
-        self.crc = _data_crc(self.crc, data)
-        return len(data)
+        self.position += total
 
     def tell(self) -> int:
         return self.position
@@ -166,25 +129,47 @@ class _PackedChunkIndexes:
 
 
 # the mcap 1.6 Writer's private state this module reaches (requirements.txt pins mcap): its chunk
-# indexes, and the data-section CRC it writes into DataEnd
+# indexes, the data-section CRC it writes into DataEnd, and the chunk builder, chunk size and
+# statistics of its messages, so that the chunks are finished here (McapFile._write_chunk)
 _WRITER_CHUNK_INDEXES = "_Writer__chunk_indices"
 _WRITER_DATA_CRC = "_Writer__data_section_crc"
+_WRITER_CHUNK_BUILDER = "_Writer__chunk_builder"
+_WRITER_CHUNK_SIZE = "_Writer__chunk_size"
+_WRITER_STATISTICS = "_Writer__statistics"
+_NEVER = 2**63  # the Writer's own chunk size: it never finishes a chunk itself
+
+# a Message record up to its data: opcode, length, channel id, sequence, log time, publish time
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+# a Chunk record up to its compression string: opcode, length, start, end, uncompressed size, CRC
+_CHUNK_HEAD = struct.Struct("<BQQQQI")
 
 
 class McapFile:
-    """One MCAP file of a bag being written: schemas, channels, messages, statistics."""
+    """One MCAP file of a bag being written: schemas, channels, messages, statistics.
+
+    With the pinned mcap, the chunks are finished here, as the mcap Writer finishes them (the same
+    bytes), with the CRC of pbvs_ros.rosbag.crc; a message whose record alone exceeds the chunk
+    size (an image) is written as a chunk of its own straight from the bytes received, without the
+    two copies the Writer makes (into its chunk, then into the chunk record), after the chunk of
+    the messages before it."""
 
     def __init__(self, path: Path, compression: str, chunk_size: int, library: str) -> None:
         self.path = path
         self._stream = _DiskFile(path)
+        self._compression = compression
+        self._chunk_size = chunk_size
         kind = CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE
-        # the data-section CRC computed by _DiskFile, once per byte but an image's
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kind, enable_data_crcs=False)
-        self._packed = (isinstance(getattr(self._writer, _WRITER_CHUNK_INDEXES, None), list)
-                        and hasattr(self._writer, _WRITER_DATA_CRC))
-        if self._packed:
-            setattr(self._writer, _WRITER_CHUNK_INDEXES, _PackedChunkIndexes())
-        else:  # an mcap other than the pinned one: its own CRC and chunk indexes (slower, more memory), the same file
+        state = (_WRITER_CHUNK_INDEXES, _WRITER_DATA_CRC, _WRITER_CHUNK_BUILDER, _WRITER_CHUNK_SIZE, _WRITER_STATISTICS)
+        self._own_chunks = (all(hasattr(self._writer, name) for name in state)
+                            and isinstance(getattr(self._writer, _WRITER_CHUNK_INDEXES), list))
+        if self._own_chunks:
+            self._chunk_indexes = _PackedChunkIndexes()
+            setattr(self._writer, _WRITER_CHUNK_INDEXES, self._chunk_indexes)
+            setattr(self._writer, _WRITER_CHUNK_SIZE, _NEVER)
+            self._builder = getattr(self._writer, _WRITER_CHUNK_BUILDER)
+            self._statistics = getattr(self._writer, _WRITER_STATISTICS)
+        else:  # an mcap other than the pinned one: its own chunks, CRC and indexes (slower, more memory), a valid file
             self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kind, enable_data_crcs=True)
         self._writer.start(profile=PROFILE, library=library)
         self._schemas: dict[str, int] = {}
@@ -209,7 +194,17 @@ class McapFile:
     def write(self, topic: str, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
         # a finished chunk goes straight to the OS (_DiskFile), so that a SIGKILL loses at most
         # the chunk being built
-        self._writer.add_message(self._channels[topic], log_time, data, publish_time, sequence & 0xFFFFFFFF)
+        channel, sequence = self._channels[topic], sequence & 0xFFFFFFFF
+        if not self._own_chunks:
+            self._writer.add_message(channel, log_time, data, publish_time, sequence)
+        elif _MESSAGE_HEAD.size + len(data) > self._chunk_size and (self._builder.num_messages or not self._builder.count):
+            # (a chunk holding only the records of a new channel is finished with its first message)
+            self._finish_chunk()
+            self._write_alone(channel, data, log_time, publish_time, sequence)
+        else:
+            self._writer.add_message(channel, log_time, data, publish_time, sequence)
+            if self._builder.count > self._chunk_size:  # as the Writer closes a chunk
+                self._finish_chunk()
         if self.info.message_count == 0:
             self.info.starting_time = self._end = log_time
         self.info.starting_time = min(self.info.starting_time, log_time)
@@ -217,8 +212,58 @@ class McapFile:
         self.info.duration = self._end - self.info.starting_time
         self.info.message_count += 1
 
+    def _write_alone(self, channel: int, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
+        """One message as a chunk of its own, its data written as it is; the statistics as Writer.add_message keeps them."""
+        stats = self._statistics
+        stats.message_start_time = log_time if stats.message_count == 0 else min(log_time, stats.message_start_time)
+        stats.message_end_time = max(log_time, stats.message_end_time)
+        stats.channel_message_counts[channel] += 1
+        stats.message_count += 1
+        head = _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_HEAD.size - 9 + len(data), channel, sequence, log_time, publish_time)
+        self._write_chunk([head, data], {channel: [(log_time, 0)]}, log_time, log_time)
+
+    def _finish_chunk(self) -> None:
+        """Write the chunk the Writer's builder holds, if it holds a message."""
+        builder = self._builder
+        if builder.num_messages:
+            records = builder.end()
+            indexes = {channel: index.records for channel, index in builder.message_indices.items()}
+            self._write_chunk([records], indexes, builder.message_start_time, builder.message_end_time)
+            builder.reset()
+
+    def _write_chunk(self, records: list[bytes], indexes: dict[int, list[tuple[int, int]]], start: int, end: int) -> None:
+        """A Chunk record of `records` (whole Message records, their bytes in order) and its
+        MessageIndex records {channel: [(log time, offset in the chunk)]}, as the Writer writes them."""
+        size, crc = 0, 0
+        for part in records:
+            size, crc = size + len(part), crc32(part, crc)
+        if self._compression == "zstd":
+            name, data = b"zstd", [zstandard.compress(b"".join(records))]
+            data_crc = crc32(data[0])
+        else:
+            name, data, data_crc = b"", records, crc
+        length = sum(len(part) for part in data)
+        head = (_CHUNK_HEAD.pack(Opcode.CHUNK, 40 + len(name) + length, start, end, size, crc)
+                + struct.pack("<I", len(name)) + name + struct.pack("<Q", length))
+        chunk_start = self._stream.tell()
+        index_start = chunk_start + len(head) + length
+        builder, offsets = RecordBuilder(), {}
+        for channel, entries in indexes.items():
+            offsets[channel] = index_start + builder.count
+            MessageIndex(channel_id=channel, records=entries).write(builder)
+        index_records = builder.end()
+        self._stream.write_chunk([head, *data, index_records], data_crc, length)
+        self._statistics.chunk_count += 1
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+            chunk_length=len(head) + length, message_index_offsets=offsets, message_index_length=len(index_records),
+            compression=name.decode(), compressed_size=length, uncompressed_size=size,
+        ))
+
     def flush(self) -> None:
         """Close the chunk being built (if it holds a message) and hand it to the OS."""
+        if self._own_chunks:
+            self._finish_chunk()
         self._writer.flush()
 
     def size(self) -> int:
@@ -227,9 +272,9 @@ class McapFile:
 
     def close(self, metadata: dict[str, Any]) -> None:
         try:
-            self._writer.flush()  # the last chunk before the rosbag2 record, which counts it
+            self.flush()  # the last chunk before the rosbag2 record, which counts it
             self._writer.add_metadata("rosbag2", {"serialized_metadata": dump_metadata(metadata)})
-            if self._packed:
+            if self._own_chunks:
                 setattr(self._writer, _WRITER_DATA_CRC, self._stream.crc)  # for DataEnd: every byte before it
             self._writer.finish()
         finally:
