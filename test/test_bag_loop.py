@@ -162,6 +162,36 @@ def test_the_launch_file_graph_records_frame_0_of_every_topic_without_a_monitor(
     assert len(by_rosbags["/controller/task_error"]) == FRAMES
 
 
+def test_the_large_data_profile_keeps_the_lockstep_graph_whole_with_and_without_it(tmp_path, monkeypatch):
+    """config/fastdds_large_data.xml (README, Recording) on the sim, the led_detector and the
+    recorder, not on the others: the images go sim -> detector and sim -> recorder between two
+    participants with the profile, the answers between participants with and without it. Every
+    frame is answered in lockstep and recorded, as without the profile."""
+    from pbvs_ros import scenario
+
+    profile = scenario.config_dir() / "fastdds_large_data.xml"
+    with_profile = {graph.RECORDER_NODE, "sim", "led_detector"}
+    out = tmp_path / "bag"
+    spec = graph.RunSpec(law="screw", record=str(out), monitor=False, overrides={"sim": {"max_frames": FRAMES}})
+    run_params = graph.write_run_params(graph.node_parameters(spec), tmp_path / "run_params.yaml")
+    processes = graph.Processes()
+    try:
+        for name in graph.run_nodes(spec):
+            if name in with_profile:
+                monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(profile))
+            else:
+                monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
+            processes.start(name, graph.node_argv(name, run_params), tmp_path / f"{name}.log")
+        assert processes.running["sim"].wait(90) == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    finally:
+        processes.stop_all()
+    assert set(graph.run_nodes(spec)) > with_profile  # some nodes ran without it
+    by_rosbags = rosbags_messages(out)
+    published = [k * PERIOD_NS for k in range(FRAMES)]
+    for topic in (*SIM_TOPICS, *ANSWERS):
+        assert [message_stamp(topic, m) for m in by_rosbags[topic]] == published, topic
+
+
 def test_replayed_images_into_fresh_perception_nodes_give_the_recorded_poses(tmp_path):
     # config/pbvs.yaml, then the detector's reliable image subscription (a later file's section wins)
     run_params = tmp_path / "replay_params.yaml"

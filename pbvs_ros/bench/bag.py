@@ -16,7 +16,14 @@ the images published minus those in the bag, read back with the mcap library's r
 included) per MB recorded over the mcap library writer's CPU seconds per MB writing as many
 images of the same size (process time of its calls only, its chunk size and compression).
 `hd_sink_cpu_ms_per_MB`: the same stream taken by a node that only counts (pbvs_ros.bench._sink,
-the recorder's executor and loop): the DDS reception in the recorder's figure.
+the recorder's executor and loop): the DDS reception in the recorder's figure. The images come
+from a process of their own (pbvs_ros.bench._hd_publisher). Every process of this part has Fast
+DDS's default transports (no profile file); the part is then run again with
+config/fastdds_large_data.xml for the publisher, the recorder and the sink: the same keys with
+the suffix `_large_data` (`recorder_cpu_over_writer_large_data`, `hd_sink_cpu_ms_per_MB_large_data`,
+`lost_1920x1080_large_data`, ...), the writer measured again beside it. `crc_implementation`:
+"zlib-ng" or "zlib", the bag writer's CRC-32 (pbvs_ros.rosbag.crc). Each recording is deleted as
+soon as it is read back, so the page cache and the disk's writeback do not drift between parts.
 
 Playback: a bag of `play_frames` images at 25 Hz is played by a `player` process; the error is
 |received interval - recorded interval| per consecutive pair, received in this process.
@@ -29,6 +36,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import select
+import shutil
 import struct
 import subprocess
 import sys
@@ -39,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import graph, names
+from pbvs_ros import graph, names, scenario
 from pbvs_ros.bench.loop import cpu_seconds
 from pbvs_ros.commands._arguments import int_at_least, positive_float, positive_int
 from pbvs_ros.graph import stop_process
@@ -49,6 +58,11 @@ HELP = "recorder throughput (640x480, and 1920x1080 at 30 Hz) vs the raw mcap wr
 HD_WIDTH, HD_HEIGHT, HD_RATE_HZ = 1920, 1080, 30.0
 HD_TOPIC = "/bench/image_hd"
 HD_PUBLISHER_DEPTH = 10  # a camera driver's reliable KEEP_LAST history
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")  # Fast DDS 2.x's, 3.x's
+
+
+def large_data_profile() -> Path:
+    return scenario.config_dir() / "fastdds_large_data.xml"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,11 +76,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"seconds of {HD_WIDTH}x{HD_HEIGHT} mono8 images at {HD_RATE_HZ:g} Hz published to the recorder")
 
 
-def _node_process(name: str, params: dict) -> subprocess.Popen:
+def _node_process(name: str, params: dict, env: dict[str, str] | None = None) -> subprocess.Popen:
     # only these parameters: graph.node_argv would add config/pbvs.yaml, whose recorder section
     # outranks -p values
     argv = [sys.executable, "-m", f"pbvs_ros.nodes.{name}", "--ros-args", *graph.parameter_args(params)]
-    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=child_environment())
+    return subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env or child_environment())
+
+
+def transport_environment(profile: Path | None) -> dict[str, str]:
+    """The environment of the HD part's processes: Fast DDS's default transports (no profile file,
+    whatever this process was given), or `profile` as every participant's default profile."""
+    env = {k: v for k, v in child_environment().items() if k not in PROFILE_VARIABLES}
+    if profile is not None:
+        env[PROFILE_VARIABLES[0]] = str(profile)
+    return env
+
+
+class _HdStream:
+    """The HD images from a process of their own (pbvs_ros.bench._hd_publisher), whose participant
+    takes the part's profile."""
+
+    def __init__(self, frames: int, env: dict[str, str]) -> None:
+        self.frames = frames
+        self.process = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._hd_publisher", HD_TOPIC, str(frames)],
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                        text=True, env=env)
+
+    def _line(self, timeout: float, what: str) -> list[str]:
+        ready, _, _ = select.select([self.process.stdout], [], [], timeout)
+        line = self.process.stdout.readline().split() if ready else []
+        if not line:
+            raise RuntimeError(f"the HD publisher process did not {what} within {timeout:g} s")
+        return line
+
+    def matched(self, timeout: float = 20.0) -> None:
+        """Once its publisher has a subscription (RuntimeError after `timeout`)."""
+        self._line(timeout, "match a subscription")
+
+    def publish(self) -> tuple[float, int]:
+        """Publish the images paced at HD_RATE_HZ; (seconds taken, frames sent late)."""
+        self.process.stdin.write("go\n")
+        self.process.stdin.flush()
+        _, seconds, late = self._line(30.0 + 2 * self.frames / HD_RATE_HZ, "publish its images")
+        return float(seconds), int(late)
+
+    def close(self) -> None:
+        if self.process.stdin:
+            self.process.stdin.close()
+        stop_process(self.process, timeout=20.0)
 
 
 def _image(k: int):
@@ -79,7 +136,7 @@ def _image(k: int):
     return msg
 
 
-def _hd_template() -> bytearray:
+def hd_template() -> bytearray:
     """A serialized 1920x1080 mono8 Image; its stamp (bytes 4..12, after the CDR encapsulation) is set per frame."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import Image
@@ -120,10 +177,11 @@ def _raw_mcap_cpu(template: bytearray, frames: int, compression: str, directory:
         started = time.process_time()
         writer.finish()
         cpu += time.process_time() - started
+    os.unlink(os.path.join(directory, "raw_hd.mcap"))
     return cpu
 
 
-def _publish_hd(publisher, template: bytearray, frames: int) -> tuple[float, int]:
+def publish_hd(publisher, template: bytearray, frames: int) -> tuple[float, int]:
     """Publish `frames` HD images paced at HD_RATE_HZ on wall time; (seconds taken, frames sent late)."""
     start, late = time.monotonic(), 0
     for k in range(frames):
@@ -138,69 +196,64 @@ def _publish_hd(publisher, template: bytearray, frames: int) -> tuple[float, int
     return time.monotonic() - start, late
 
 
-def _sink_hd(probe: "_Probe", frames: int, template: bytearray) -> float:
+def _sink_hd(frames: int, image_bytes: int, env: dict[str, str]) -> float:
     """CPU seconds per MB of a node that only takes the HD stream raw (pbvs_ros.bench._sink): what
     DDS reception and the executor cost a recorder before it writes anything."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Image
-
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HD_PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-    publisher = probe.node.create_publisher(Image, HD_TOPIC, qos)
     sink = subprocess.Popen([sys.executable, "-m", "pbvs_ros.bench._sink", HD_TOPIC, "sensor_msgs/msg/Image"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=child_environment())
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    stream = _HdStream(frames, env)
     try:
-        if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
-            raise RuntimeError("the sink did not subscribe to the HD stream within 20 s")
+        stream.matched()
         time.sleep(0.5)  # its discovery settles outside the measured window
         cpu_start = cpu_seconds(sink.pid)
-        _publish_hd(publisher, template, frames)
+        stream.publish()
         time.sleep(0.5)
         cpu = cpu_seconds(sink.pid) - cpu_start
     finally:
+        stream.close()
         stop_process(sink, timeout=20.0)
-        probe.node.destroy_publisher(publisher)
     taken = int((sink.stdout.read().split() or ["0"])[-1])
-    return cpu / (max(taken, 1) * len(template) / 1e6)
+    return cpu / (max(taken, 1) * image_bytes / 1e6)
 
 
-def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str) -> dict:
+def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str, profile: Path | None) -> dict:
     """HD_WIDTH x HD_HEIGHT mono8 at HD_RATE_HZ for `seconds` to a recorder with its default
-    parameters; the loss is read back from the bag's .mcap files with the mcap library's reader."""
+    parameters, every process with Fast DDS's default transports or with `profile`; the loss is
+    read back from the bag's .mcap files with the mcap library's reader, and the bag deleted then
+    (the page cache and the disk's writeback are the same for every part)."""
     from mcap.reader import make_reader
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Image
 
     from pbvs_ros.rosbag import mcap_files
 
     frames = max(1, round(seconds * HD_RATE_HZ))
-    template = _hd_template()
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HD_PUBLISHER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
-    publisher = probe.node.create_publisher(Image, HD_TOPIC, qos)
+    template = hd_template()
+    env = transport_environment(profile)
     out = os.path.join(directory, "recorded_hd")
-    recorder = _node_process("recorder", {"output": out, "topics": [HD_TOPIC], "compression": compression})
+    recorder = _node_process("recorder", {"output": out, "topics": [HD_TOPIC], "compression": compression}, env)
+    stream = _HdStream(frames, env)
     try:
-        if not probe.wait(lambda: publisher.get_subscription_count() >= 1, 20.0):
-            raise RuntimeError("the recorder did not subscribe to the HD stream within 20 s")
+        stream.matched()
         if not probe.connect_recorder(20.0):
             raise RuntimeError("the recorder's ~/counts service did not appear within 20 s")
         cpu_start = cpu_seconds(recorder.pid)
-        published, late = _publish_hd(publisher, template, frames)
+        published, late = stream.publish()
         # polled slowly: each poll is a service call the recorder answers within the measured window
         deadline = time.monotonic() + 30.0
         while probe.recorded(HD_TOPIC) < frames and time.monotonic() < deadline:
             time.sleep(0.2)
         cpu = cpu_seconds(recorder.pid) - cpu_start
     finally:
+        stream.close()
         stop_process(recorder, timeout=20.0)
-        probe.node.destroy_publisher(publisher)
     recorded, size = 0, 0
     for path in mcap_files(Path(out)):
-        with open(path, "rb") as stream:
-            for _, channel, message in make_reader(stream).iter_messages(topics=[HD_TOPIC]):
+        with open(path, "rb") as file:
+            for _, channel, message in make_reader(file).iter_messages(topics=[HD_TOPIC]):
                 recorded += 1
                 size += len(message.data)
+    shutil.rmtree(out)
     raw_cpu = _raw_mcap_cpu(template, max(recorded, 1), compression, directory)
-    sink_per_mb = _sink_hd(probe, frames, template)
+    sink_per_mb = _sink_hd(frames, len(template), env)
     megabytes = size / 1e6
     raw_megabytes = max(recorded, 1) * len(template) / 1e6
     recorder_per_mb = cpu / megabytes if megabytes else float("nan")
@@ -236,6 +289,7 @@ def _raw_mcap(payloads: list[bytes], compression: str, directory: str) -> tuple[
             writer.add_message(channel, k * 40_000_000, data, k * 40_000_000)
         writer.finish()
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    os.unlink(path)
     return sum(len(p) for p in payloads) / elapsed / 1e6, cpu / len(payloads)
 
 
@@ -329,6 +383,7 @@ def _record(probe: _Probe, frames: int, compression: str, directory: str) -> dic
         for message in recorded.messages():
             times.append(message.log_time)
             size += len(message.data)
+    shutil.rmtree(out)
     span = (times[-1] - times[0]) / 1e9 if len(times) > 1 else float("nan")
     raw, raw_cpu = _raw_mcap(payloads, compression, directory)
     rate = size / span / 1e6
@@ -370,6 +425,7 @@ def _playback(probe: _Probe, frames: int, directory: str) -> dict:
         probe.wait(lambda: len(arrivals) >= frames, 30.0 + frames * 0.04)
     finally:
         stop_process(player, timeout=20.0)
+    shutil.rmtree(path)
     error = np.abs(np.diff(arrivals) - 0.040) * 1e3 if len(arrivals) > 1 else np.array([np.nan])
     return {
         "playback_frames_sent": frames,
@@ -398,6 +454,7 @@ def _opening(messages: int, directory: str) -> dict:
     started = time.process_time()
     check = integrity.check_file(path)
     checking = time.process_time() - started
+    shutil.rmtree(os.path.join(directory, "small"))
     if not check.intact_message_count == decoded == messages:
         raise RuntimeError(f"opening counted {check.intact_message_count} messages, decoding {decoded}, of {messages} written")
     return {
@@ -411,12 +468,17 @@ def _opening(messages: int, directory: str) -> dict:
 def run(args: argparse.Namespace) -> dict:
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    from pbvs_ros.rosbag import crc
+
     probe = _Probe()
     try:
         with tempfile.TemporaryDirectory(prefix="pbvs_bench_bag_") as directory:
             figures = {"compression": args.compression}
             figures.update(_record(probe, args.frames, args.compression, directory))
-            figures.update(_record_hd(probe, args.hd_seconds, args.compression, directory))
+            figures["crc_implementation"] = crc.IMPLEMENTATION
+            figures.update(_record_hd(probe, args.hd_seconds, args.compression, directory, None))
+            large_data = _record_hd(probe, args.hd_seconds, args.compression, directory, large_data_profile())
+            figures.update({f"{key}_large_data": value for key, value in large_data.items()})
             figures.update(_playback(probe, args.play_frames, directory))
             figures.update(_opening(args.open_messages, directory))
     finally:
