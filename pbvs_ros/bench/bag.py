@@ -14,7 +14,8 @@ reliable KEEP_LAST 10 publisher to a recorder with its default parameters. `lost
 the images published minus those in the bag, read back with the mcap library's reader;
 `recorder_cpu_over_writer` the recorder process's CPU seconds (from /proc, DDS reception
 included) per MB recorded over the mcap library writer's CPU seconds per MB writing as many
-images of the same size (process time of its calls only, its chunk size and compression).
+images of the same size (process time of its calls only, its chunk size and compression; the
+median of three such writes, each file deleted after it).
 `hd_sink_cpu_ms_per_MB`: the same stream taken by a node that only counts (pbvs_ros.bench._sink,
 the recorder's executor and loop): the DDS reception in the recorder's figure. The images come
 from a process of their own (pbvs_ros.bench._hd_publisher). Every process of this part has Fast
@@ -38,6 +39,7 @@ import argparse
 import os
 import select
 import shutil
+import statistics
 import struct
 import subprocess
 import sys
@@ -58,6 +60,7 @@ HELP = "recorder throughput (640x480, and 1920x1080 at 30 Hz) vs the raw mcap wr
 HD_WIDTH, HD_HEIGHT, HD_RATE_HZ = 1920, 1080, 30.0
 HD_TOPIC = "/bench/image_hd"
 HD_PUBLISHER_DEPTH = 10  # a camera driver's reliable KEEP_LAST history
+WRITER_RUNS = 3  # the writer's CPU per MB varies from one write to the next by up to 1.7x here: the median of 3
 PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")  # Fast DDS 2.x's, 3.x's
 
 
@@ -252,7 +255,7 @@ def _record_hd(probe: "_Probe", seconds: float, compression: str, directory: str
                 recorded += 1
                 size += len(message.data)
     shutil.rmtree(out)
-    raw_cpu = _raw_mcap_cpu(template, max(recorded, 1), compression, directory)
+    raw_cpu = statistics.median(_raw_mcap_cpu(template, max(recorded, 1), compression, directory) for _ in range(WRITER_RUNS))
     sink_per_mb = _sink_hd(frames, len(template), env)
     megabytes = size / 1e6
     raw_megabytes = max(recorded, 1) * len(template) / 1e6
