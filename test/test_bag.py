@@ -417,34 +417,6 @@ def test_data_section_crc_of_image_sized_chunks_is_zlibs_over_the_file(tmp_path,
         assert sum(1 for _ in make_reader(stream).iter_messages()) == 12
 
 
-def test_disk_blocks_are_reserved_ahead_of_the_writes_and_freed_at_the_close(tmp_path):
-    """While recording, the file's blocks run ahead of its size (a write into them skips the
-    filesystem's delayed allocation); the size is the bytes written all along, so a killed
-    recording ends where it does without the reservation, and the close frees what is past the end."""
-    import os
-
-    from pbvs_ros.rosbag import preallocation
-
-    scratch = os.open(tmp_path / "scratch", os.O_WRONLY | os.O_CREAT)
-    granted = preallocation.reserve(scratch, 0, 1 << 20)
-    os.close(scratch)
-    if not granted:
-        pytest.skip("this filesystem reserves no blocks (fallocate refused)")
-    path = tmp_path / "hd" / "hd_0.mcap"
-    rng = np.random.default_rng(2)
-    with rosbag.BagWriter(tmp_path / "hd") as writer:
-        writer.add_topic("/camera/image_raw", "sensor_msgs/msg/Image")
-        for k in range(5):
-            writer.write("/camera/image_raw", rng.integers(0, 256, 2_000_000, dtype=np.uint8).tobytes(), T0 + k)
-            on_disk = path.stat()
-            assert on_disk.st_size == writer.size()  # the bytes written, no more
-            assert on_disk.st_blocks * 512 > on_disk.st_size + (1 << 20)  # 16 MiB reserved at a time: 10 MB written
-    closed = path.stat()
-    assert closed.st_blocks * 512 < closed.st_size + 64 * 1024  # the filesystem's rounding only
-    check = rosbag.check_file(path)
-    assert not check.damaged and check.data_crc == "ok" and check.intact_message_count == 5
-
-
 def test_chunk_indexes_of_a_long_recording_are_kept_packed(tmp_path):
     """The summary needs one ChunkIndex per chunk: kept as the mcap library's objects, a chunk per
     second and one per ~3 images of 640x480 made the recorder grow ~1 kB per chunk without bound."""

@@ -12,9 +12,8 @@ Times are integer nanoseconds: `log_time` is the receive time, `publish_time` th
 One job a module: qos.py (QoS profiles), metadata.py (topics, files, metadata.yaml), writer.py
 (BagWriter), reader.py (Bag), recovery.py (salvage, reindex), errors.py, delivery.py (Delivery:
 what never reached the recorder, from the DDS sequence numbers); msgdefs.py (message definitions
-and type hashes), integrity.py (the record-by-record check of an MCAP file), crc.py (the
-CRC-32 of both, zlib-ng's when installed) and preallocation.py (disk blocks reserved ahead of
-the writer's writes).
+and type hashes), integrity.py (the record-by-record check of an MCAP file) and crc.py (the
+CRC-32 of both, zlib-ng's when installed).
 Callers use the names below from the package (`from pbvs_ros import rosbag; rosbag.Bag(...)`);
 msgdefs and integrity are imported as modules.
 

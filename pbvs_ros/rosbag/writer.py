@@ -8,7 +8,6 @@ record holding the bag's metadata.
 from __future__ import annotations
 
 import array
-import contextlib
 import os
 import shutil
 import struct
@@ -22,7 +21,7 @@ from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, Writer
 import zstandard
 
-from pbvs_ros.rosbag import integrity, msgdefs, preallocation
+from pbvs_ros.rosbag import integrity, msgdefs
 from pbvs_ros.rosbag.crc import Buffer, crc32, crc32_combine
 from pbvs_ros.rosbag.errors import BagError, BagExistsError, BagWriteError
 from pbvs_ros.rosbag.metadata import METADATA_FILE, FileInfo, TopicInfo, bag_metadata, dump_metadata, write_metadata_file
@@ -44,15 +43,12 @@ class _DiskFile:
     """The bytes of an MCAP file being written, unbuffered: whole records at a time (a chunk and
     its message indexes), and a write that fails (disk full) is cut back, so the file on disk
     always ends after a whole record and can be finished in place. `crc` is the CRC of every byte
-    written (the data section's, until the close writes DataEnd). Disk blocks are reserved ahead
-    of the writes (pbvs_ros.rosbag.preallocation) while the filesystem grants them."""
+    written (the data section's, until the close writes DataEnd)."""
 
     def __init__(self, path: Path) -> None:
         self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self.position = 0
         self.crc = 0
-        self._reserved = 0  # the file's blocks are reserved up to this offset
-        self._reserving = True  # until the filesystem refuses (no fallocate, no space left)
 
     def write(self, data: bytes) -> int:
         """Records serialized by the mcap Writer (header, metadata, summary)."""
@@ -71,15 +67,6 @@ class _DiskFile:
     def _write_all(self, parts: Sequence[Buffer]) -> None:
         views = [memoryview(p) for p in parts]
         total = sum(v.nbytes for v in views)
-        if self._reserving and self.position + total > self._reserved:
-            start = max(self._reserved, self.position)
-            length = self.position + total - start + preallocation.STEP
-            if preallocation.reserve(self._fd, start, length):
-                self._reserved = start + length
-            else:  # refused, maybe after reserving part (no space left): free that part, reserve no more
-                self._reserving = False
-                with contextlib.suppress(OSError):
-                    os.ftruncate(self._fd, self.position)
         try:
             while views:
                 written = os.writev(self._fd, views)
@@ -100,9 +87,6 @@ class _DiskFile:
 
     def close(self) -> None:
         if self._fd is not None:
-            if self._reserved > self.position:
-                with contextlib.suppress(OSError):  # only space is at stake: the size is already right
-                    os.ftruncate(self._fd, self.position)  # frees the blocks reserved past the end
             os.close(self._fd)
             self._fd = None
 
