@@ -3,6 +3,7 @@ publishers, damaged bags, parameter sets that cannot take effect."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -273,3 +274,15 @@ def test_recorder_and_player_parameters_are_refused_read_only_with_restart_the_n
     # refused, with the reason naming the parameter and what to do, and the old value kept
     assert all(not ok and reason.startswith(f"{name}: read-only: restart the node") and kept
                for _, name, ok, reason, kept in refused), refused
+
+
+def test_an_unknown_pbvs_executor_refuses_the_recorder_before_it_creates_its_bag(tmp_path):
+    """As for every node, PBVS_EXECUTOR is checked before the node exists: a usage error (exit 2)
+    leaves no bag behind (the same command run again would fail on the existing output)."""
+    out = tmp_path / "bag"
+    env = dict(os.environ, PBVS_EXECUTOR="multi")
+    result = subprocess.run([sys.executable, "-m", "pbvs_ros.nodes.recorder", "--ros-args", "-p", "topics:=[/a]",
+                             "-p", f"output:={out}"], env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == exit_status.USAGE
+    assert "PBVS_EXECUTOR must be one of" in result.stderr
+    assert not out.exists(), sorted(p.name for p in out.iterdir())

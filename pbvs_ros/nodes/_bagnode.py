@@ -20,7 +20,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from pbvs_ros import exit_status, rosbag
-from pbvs_ros.nodes._ros import START_REFUSALS, keep_freed_memory, make_executor, rcl_reason, refuse_undeclared_parameters
+from pbvs_ros.nodes._ros import START_REFUSALS, executor_choice, keep_freed_memory, make_executor, rcl_reason, refuse_undeclared_parameters
 from pbvs_ros.rosbag import msgdefs
 from pbvs_ros.stopping import StopSignals, watch_parent
 
@@ -67,6 +67,7 @@ def run(
     code = exit_status.OK
     with StopSignals(then=stop.set) as stopped:
         try:
+            executor_choice()  # a bad PBVS_EXECUTOR is refused before the node makes its bag
             node = node_factory()
             node.stop_signals = stopped  # a second signal cuts a stopping node's waits short
             refuse_undeclared_parameters(node)

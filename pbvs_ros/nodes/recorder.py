@@ -306,6 +306,8 @@ class Recorder(GuardedNode):
         print(f"\r{line}", end="", file=sys.stderr, flush=True)
 
     def destroy_node(self) -> None:
+        for subscription in self.subscribed.values():
+            subscription.destroy()  # its DDS reader goes now, not with the process (rclpy's destroy_node leaves waitables)
         if self.writer is not None:
             if self._progress:
                 print(file=sys.stderr)
