@@ -71,6 +71,35 @@ def controller_on_test_clock(log, clock_ns: Callable[[], int]):
             ticker.join()
 
 
+@contextlib.contextmanager
+def controller_and_parameters(log, clock_ns: Callable[[], int]):
+    """controller_on_test_clock, and a parameter client of the controller, its services found."""
+    with controller_on_test_clock(log, clock_ns) as listener:
+        params = AsyncParameterClient(listener.node, "/controller")
+        assert params.wait_for_services(timeout_sec=20.0)
+        yield listener, params
+
+
+def act_on_pose_at(listener, stamp: int, every: float = 0.2) -> None:
+    """Publish a pose stamped `stamp` [ns] until the controller acts on it (a nonzero twist stamped
+    so): until it has taken the listener's /clock, such a pose is from the future, answered by a
+    zero that acts on nothing."""
+    msg = pose_msg(C_M_O)
+    msg.header.stamp = time_of(stamp)
+    acted = lambda: any(stamp_ns(m) == stamp and np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
+    deadline = time.monotonic() + 10.0
+    while not acted() and time.monotonic() < deadline:
+        listener.poses.publish(msg)
+        listener.wait_for(acted, every)
+    assert acted(), f"no command acted on the pose stamped {stamp}"
+
+
+def set_parameter(listener, params: AsyncParameterClient, name: str, value) -> None:
+    """Set one parameter of the controller and check it was taken."""
+    future = params.set_parameters([Parameter(name, value=value)])
+    assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+
+
 def test_in_sim_time_only_fresh_ordered_camera_frame_poses_servo(tmp_path):
     """Lockstep's clock: the test holds /clock at T, as the sim holds it until a frame is answered."""
     log = tmp_path / "controller.log"
@@ -272,16 +301,7 @@ def test_clock_going_back_after_a_pose_commands_zero(tmp_path):
     restart = [None]  # wall time of the restart; from then on the clock runs from 1 s at wall pace
     clock_ns = lambda: T if restart[0] is None else S + round((time.monotonic() - restart[0]) * S)  # noqa: E731
     with controller_on_test_clock(log, clock_ns) as listener:
-        msg = pose_msg(C_M_O)
-        msg.header.stamp = time_of(T)
-        # until the controller has taken the listener's /clock, a pose stamped T is from the future:
-        # a zero command that acts on nothing; sent again until one is acted on (a non-zero twist)
-        acted = lambda: any(stamp_ns(m) == T and np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not acted() and time.monotonic() < deadline:
-            listener.poses.publish(msg)
-            listener.wait_for(acted, 0.2)
-        assert acted()
+        act_on_pose_at(listener, T)
         restart[0] = time.monotonic()
         listener.messages["/cmd_twist"].clear()
         zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
@@ -295,27 +315,16 @@ def test_clock_timeout_off_commands_nothing_on_a_still_clock_and_set_at_run_time
     starts and commands zero once the clock has stood still that long."""
     log = tmp_path / "controller.log"
     T = 50 * S
-    with controller_on_test_clock(log, lambda: T) as listener:
-        params = AsyncParameterClient(listener.node, "/controller")
-        assert params.wait_for_services(timeout_sec=20.0)
-        msg = pose_msg(C_M_O)
-        msg.header.stamp = time_of(T)
-        acted = lambda: any(stamp_ns(m) == T and np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not acted() and time.monotonic() < deadline:
-            listener.poses.publish(msg)
-            listener.wait_for(acted, 0.2)
-        assert acted()
+    with controller_and_parameters(log, lambda: T) as (listener, params):
+        act_on_pose_at(listener, T)
         listener.messages["/cmd_twist"].clear()
         time.sleep(1.0)  # the clock stands at T all along
         assert listener.received("/cmd_twist") == [], "a command with clock_timeout off and no pose"
-        future = params.set_parameters([Parameter("clock_timeout", value=0.3)])
-        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        set_parameter(listener, params, "clock_timeout", 0.3)
         zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
         assert listener.wait_for(zero, 3.0), "no zero command on a still clock after clock_timeout was set"
         # turned off again: the zeros at watchdog_rate stop
-        future = params.set_parameters([Parameter("clock_timeout", value=0.0)])
-        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        set_parameter(listener, params, "clock_timeout", 0.0)
         time.sleep(0.2)  # a zero published before the set may still be on its way
         listener.messages["/cmd_twist"].clear()
         time.sleep(1.0)
@@ -330,22 +339,11 @@ def test_a_clock_timeout_change_while_the_clock_stands_keeps_the_zeros_and_the_m
     clock stands must not end those zeros, nor lose 'the clock moves again' when it moves."""
     log = tmp_path / "controller.log"
     now = [50 * S]
-    with controller_on_test_clock(log, lambda: now[0]) as listener:
-        params = AsyncParameterClient(listener.node, "/controller")
-        assert params.wait_for_services(timeout_sec=20.0)
-        future = params.set_parameters([Parameter("clock_timeout", value=0.3)])
-        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
-        msg = pose_msg(C_M_O)
-        msg.header.stamp = time_of(now[0])
-        acted = lambda: any(np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not acted() and time.monotonic() < deadline:
-            listener.poses.publish(msg)
-            listener.wait_for(acted, 0.2)
-        assert acted()
+    with controller_and_parameters(log, lambda: now[0]) as (listener, params):
+        set_parameter(listener, params, "clock_timeout", 0.3)
+        act_on_pose_at(listener, now[0])
         assert listener.wait_for(lambda: "the clock has not advanced" in log.read_text(), 5.0)
-        future = params.set_parameters([Parameter("clock_timeout", value=0.4)])
-        assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
+        set_parameter(listener, params, "clock_timeout", 0.4)
         listener.messages["/cmd_twist"].clear()
         # 25 Hz zeros while the clock stands: some dozens within 1.5 s
         zeros = lambda: len(listener.received("/cmd_twist")) >= 10  # noqa: E731
@@ -360,27 +358,14 @@ def test_sets_of_clock_timeout_while_the_clock_stands_do_not_postpone_its_zero(t
     not restart that wait: the clock standing still 2 s with a command in force must give a zero."""
     log = tmp_path / "controller.log"
     now = [50 * S]
-    with controller_on_test_clock(log, lambda: now[0]) as listener:
-        params = AsyncParameterClient(listener.node, "/controller")
-        assert params.wait_for_services(timeout_sec=20.0)
-
-        def set_timeout() -> None:
-            future = params.set_parameters([Parameter("clock_timeout", value=0.5)])
-            assert listener.wait_for(future.done, 5.0) and future.result().results[0].successful
-
-        set_timeout()
-        msg = pose_msg(C_M_O)
-        msg.header.stamp = time_of(now[0])
-        acted = lambda: any(np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not acted() and time.monotonic() < deadline:
-            listener.poses.publish(msg)
-            listener.wait_for(acted, 0.1)
-        assert acted()
+    with controller_and_parameters(log, lambda: now[0]) as (listener, params):
+        set_parameter(listener, params, "clock_timeout", 0.5)
+        act_on_pose_at(listener, now[0], every=0.1)
+        listener.messages["/cmd_twist"].clear()  # the zeros for poses taken before the clock, if any
         zero = lambda: any(not np.any(twist_to_array(m.twist)) for m in listener.received("/cmd_twist"))  # noqa: E731
         stood = time.monotonic()
         while not zero() and time.monotonic() - stood < 2.0:
-            set_timeout()
+            set_parameter(listener, params, "clock_timeout", 0.5)
             listener.wait_for(zero, 0.2)
         assert zero(), "no zero: each set of clock_timeout restarted the wait"
 
