@@ -6,9 +6,9 @@ import sys
 
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from pbvs_ros.nodes._attributed import RETAINED_IMAGE_BUFFER_BYTES
 from pbvs_ros.nodes._bagnode import message_class, run
 from pbvs_ros.nodes._ros import GuardedNode
-from pbvs_ros.nodes.recorder import RETAINED_TAKE_BUFFER_BYTES
 
 
 class Sink(GuardedNode):
@@ -17,7 +17,7 @@ class Sink(GuardedNode):
         self.count = 0
         self.create_attributed_subscription(message_class(type_name), topic, self._on_message,
                                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE), raw=True,
-                                            retained_bytes=RETAINED_TAKE_BUFFER_BYTES)
+                                            retained_bytes=RETAINED_IMAGE_BUFFER_BYTES)
 
     def _on_message(self, data: bytes, info: dict) -> None:
         self.count += 1

@@ -36,6 +36,9 @@ RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401  # nothing to take (rcl/types.h)
 # kept 48 MB for the node's life. A buffer grown beyond this (far above any pose, twist or joint
 # command) is freed once its message is copied out.
 RETAINED_BUFFER_BYTES = 1 << 20
+# for a subscription of images (the recorder's): its take buffer follows the largest message, and
+# one beyond this (far above a 4K mono8 image, 8 MB) is freed once copied out
+RETAINED_IMAGE_BUFFER_BYTES = 32 * 2**20
 
 
 class _Allocator(ctypes.Structure):

@@ -433,7 +433,7 @@ class Controller(GuardedNode):
             self.clock_seen, self.clock_stopped = (now, steady), False
             return
         timeout, still = self.values["clock_timeout"], steady - self.clock_seen[1]
-        if timeout <= 0.0 or still < timeout - 2 * CLOCK_CHECK_PERIOD:
+        if still < timeout - 2 * CLOCK_CHECK_PERIOD:  # the check runs only while clock_timeout > 0
             return
         if self.clock_stopped:
             if steady - self.last_clock_zero < 1.0 / self.values["watchdog_rate"]:

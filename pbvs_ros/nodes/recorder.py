@@ -52,13 +52,10 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from std_srvs.srv import Trigger
 
 from pbvs_ros import exit_status, names, rosbag
+from pbvs_ros.nodes._attributed import RETAINED_IMAGE_BUFFER_BYTES
 from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 from pbvs_ros.nodes._throttle import ThrottledWarnings
-
-# the take buffer follows the largest message (an image); one beyond this (far above a 4K mono8
-# image, 8 MB) is freed once copied out rather than kept for the recorder's life
-RETAINED_TAKE_BUFFER_BYTES = 32 * 2**20
 
 _PARAMS = [
     Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>", per_run=True),
@@ -213,7 +210,7 @@ class Recorder(GuardedNode):
         # raw, with its MessageInfo, on the EventsExecutor (nodes/_attributed.py): about 2.4 times less
         # CPU per small message than rclpy's raw subscription on the SingleThreadedExecutor
         self.subscribed[topic] = self.create_attributed_subscription(msg_type, topic, callback, qos, raw=True,
-                                                                     retained_bytes=RETAINED_TAKE_BUFFER_BYTES)
+                                                                     retained_bytes=RETAINED_IMAGE_BUFFER_BYTES)
         self.delivery.subscribed(topic, len(publishers), qos.durability == DurabilityPolicy.VOLATILE)
         self.get_logger().info(f"subscribed to {topic} [{type_name}]")
 
