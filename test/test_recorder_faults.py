@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import re
 import subprocess
 import sys
@@ -16,6 +17,8 @@ from mcap_ros2.reader import read_ros2_messages
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader as RosbagsReader
 from std_msgs.msg import String
@@ -52,6 +55,30 @@ def test_sigkill_loses_at_most_the_last_max_chunk_interval(tmp_path):
     assert recovered == sent[: len(recovered)] and len(recovered) == metadata["message_count"]
     # killed ~0.1 s after the last message: at most one interval (0.5 s, 25 messages) plus that
     assert len(recovered) >= len(sent) - int(0.6 * rate) - 5, f"{len(recovered)} of {len(sent)} recovered"
+
+
+def test_a_recorder_stopped_by_sigint_keeps_every_message_acknowledged_before_the_stop(tmp_path):
+    """A burst the recorder is still taking when Ctrl-C comes: DDS acknowledged every message to
+    the publisher on reception (the publisher will not send them again), so the bag must hold them
+    all, in order, however many were still untaken at the signal."""
+    out = tmp_path / "burst"
+    burst = 20_000
+    params = {"output": str(out), "topics": ["/burst/chatter"], "qos_depth": burst}
+    qos = QoSProfile(depth=burst, reliability=ReliabilityPolicy.RELIABLE)
+    sent = [String(data=f"{k:05d}") for k in range(burst)]
+    with rosproc.listening(name="burst_stop") as listener:
+        chatter = listener.publisher("/burst/chatter", String, qos)
+        with rosproc.running_node("recorder", params=params) as process:
+            wait_subscribed(listener, ["/burst/chatter"])
+            assert listener.wait_for(lambda: chatter.get_subscription_count() >= 1, 10.0)
+            for msg in sent:
+                chatter.publish(msg)
+            assert chatter.wait_for_all_acked(Duration(seconds=30)), "the recorder did not acknowledge the burst"
+            process.send_signal(signal.SIGINT)
+            assert process.wait(timeout=30) == exit_status.SIGINT
+    with RosbagsReader(out) as reader:
+        recorded = [deserialize_message(raw, String) for _, _, raw in reader.messages()]
+    assert recorded == sent, f"{len(recorded)} of {burst} in the bag"
 
 
 @pytest.fixture

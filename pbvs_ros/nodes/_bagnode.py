@@ -79,6 +79,8 @@ def run(
             executor.add_node(node)
             while not stop.is_set() and rclpy.ok() and not (finished is not None and finished(node)):
                 executor.spin_once(timeout_sec=0.05)
+            if stop.is_set() and rclpy.ok() and hasattr(node, "drain"):
+                node.drain(executor)  # the recorder: what DDS had received before the stop
             executor.remove_node(node)
         except (*START_REFUSALS, ParameterException) as error:  # a parameter refused at start
             print(f"error: {error}", file=sys.stderr)

@@ -57,6 +57,9 @@ from pbvs_ros.nodes._bagnode import explain_read_only, message_class, run
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 
+DRAIN_TIMEOUT = 5.0  # [s] the longest a stopped recorder takes what it had received
+DRAIN_QUIET = 0.05  # [s] a drain ends when nothing more is taken within this
+
 _PARAMS = [
     Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>", per_run=True),
     Param("topics", [], "topics to record (full names); empty: see all_topics and regex", array_of=str, per_run=True),
@@ -132,6 +135,8 @@ class Recorder(GuardedNode):
             overwrite=self.p["overwrite"],
         )
         self.subscribed: dict[str, Any] = {}
+        self._taken = 0  # messages taken (the drain's progress)
+        self._stopped_at: int | None = None  # [ns, system time] while draining after a stop
         self._skipped: set[str] = set()
         self._reported: set[str] = set()  # topics whose loss has been logged
         self.delivery = rosbag.Delivery()  # missed and dropped messages, from the sequence numbers
@@ -221,7 +226,27 @@ class Recorder(GuardedNode):
         if not was_untracked and topic in self.delivery.untracked:
             self.get_logger().info(f"{topic} has several publishers: its messages dropped in transport are not counted any more")
 
+    def drain(self, executor) -> None:
+        """After a stop: take what the middleware had received before it. A message DDS has
+        acknowledged to its publisher is no longer the publisher's to resend: untaken, it would be
+        lost with this process (a burst, a recorder behind). Stops at the first message received
+        after the stop, when nothing is left to take, after DRAIN_TIMEOUT, or at a second signal."""
+        self._stopped_at = time.time_ns()  # the middleware's received_timestamp is system time
+        start = time.monotonic()
+        taken, last_taken = self._taken, start
+        # a spin may run a timer instead of a take: the drain ends after DRAIN_QUIET without a take
+        while (self._stopped_at is not None and time.monotonic() - last_taken < DRAIN_QUIET
+               and time.monotonic() - start < DRAIN_TIMEOUT and getattr(getattr(self, "stop_signals", None), "count", 0) < 2):
+            executor.spin_once(timeout_sec=DRAIN_QUIET)
+            if self._taken != taken:
+                taken, last_taken = self._taken, time.monotonic()
+        self._stopped_at = None
+
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        self._taken += 1
+        if self._stopped_at is not None and int(info.get("received_timestamp") or 0) > self._stopped_at:
+            self._stopped_at = None  # received after the stop: not the run's; the drain ends
+            return
         now = self.get_clock().now().nanoseconds
         sequence = int(info.get("publication_sequence_number") or 0)
         gap = self.delivery.received(topic, sequence)
