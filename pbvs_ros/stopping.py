@@ -23,6 +23,7 @@ import os
 import select
 import signal
 import threading
+import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
@@ -31,6 +32,9 @@ from pbvs_ros import exit_status
 PARENT_PID_ENV = "PBVS_PARENT_PID"
 SIGNAL_STOP_IS_SUCCESS_ENV = "PBVS_SIGNAL_STOP_IS_SUCCESS"
 SIGNAL_STATUS = {signal.SIGINT: exit_status.SIGINT, signal.SIGTERM: exit_status.SIGTERM}
+
+
+REPEAT_AFTER = 0.5  # [s] a signal this long after the first one is a second request
 
 
 class StopSignals:
@@ -43,6 +47,9 @@ class StopSignals:
     def __init__(self, then: Callable[[], Any] | None = None) -> None:
         self.received: int | None = None
         self.count = 0  # signals received: a second one cuts a stop's waits short
+        self.first_ns: int | None = None  # [ns, system time] when the first one came
+        self.last_at: float | None = None  # [s, monotonic] when the last one came
+        self.first_at: float | None = None  # [s, monotonic] when the first one came
         self._then = then
         self._previous: dict[int, Any] = {}
 
@@ -59,10 +66,17 @@ class StopSignals:
 
     def _record(self, number: int, frame: object) -> None:
         self.count += 1
+        self.last_at = time.monotonic()
         if self.received is None:
-            self.received = number
+            self.received, self.first_ns, self.first_at = number, time.time_ns(), self.last_at
         if self._then is not None:
             self._then()
+
+    def repeated(self, after: float = REPEAT_AFTER) -> bool:
+        """Whether a second signal came at least `after` [s] after the first: Ctrl-C under `ros2
+        launch` gives each process two SIGINTs at once (the terminal's, then launch's), which
+        is one request to stop, not a second one to hurry."""
+        return self.count >= 2 and self.last_at is not None and self.first_at is not None and self.last_at - self.first_at >= after
 
     def status(self, otherwise: int = exit_status.OK) -> int:
         """130 / 143 if SIGINT / SIGTERM came, else `otherwise`."""

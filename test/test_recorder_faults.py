@@ -8,6 +8,7 @@ import signal
 import re
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -58,27 +59,46 @@ def test_sigkill_loses_at_most_the_last_max_chunk_interval(tmp_path):
 
 
 def test_a_recorder_stopped_by_sigint_keeps_every_message_acknowledged_before_the_stop(tmp_path):
-    """A burst the recorder is still taking when Ctrl-C comes: DDS acknowledged every message to
-    the publisher on reception (the publisher will not send them again), so the bag must hold them
-    all, in order, however many were still untaken at the signal."""
+    """A burst the recorder is still taking when Ctrl-C comes, while another topic goes on live:
+    DDS acknowledged every message of the burst to its publisher on reception (it will not send
+    them again), so the bag must hold them all, in order; the live topic's messages after the
+    stop end that topic's drain, not the burst's."""
     out = tmp_path / "burst"
+    log = tmp_path / "recorder.log"
     burst = 20_000
-    params = {"output": str(out), "topics": ["/burst/chatter"], "qos_depth": burst}
+    params = {"output": str(out), "topics": ["/burst/chatter", "/burst/live"], "qos_depth": burst}
     qos = QoSProfile(depth=burst, reliability=ReliabilityPolicy.RELIABLE)
     sent = [String(data=f"{k:05d}") for k in range(burst)]
     with rosproc.listening(name="burst_stop") as listener:
         chatter = listener.publisher("/burst/chatter", String, qos)
-        with rosproc.running_node("recorder", params=params) as process:
-            wait_subscribed(listener, ["/burst/chatter"])
-            assert listener.wait_for(lambda: chatter.get_subscription_count() >= 1, 10.0)
-            for msg in sent:
-                chatter.publish(msg)
-            assert chatter.wait_for_all_acked(Duration(seconds=30)), "the recorder did not acknowledge the burst"
-            process.send_signal(signal.SIGINT)
-            assert process.wait(timeout=30) == exit_status.SIGINT
+        live = listener.publisher("/burst/live", String, RELIABLE)
+        with rosproc.running_node("recorder", params=params, log_path=str(log)) as process:
+            wait_subscribed(listener, ["/burst/chatter", "/burst/live"])
+            assert listener.wait_for(lambda: chatter.get_subscription_count() >= 1 and live.get_subscription_count() >= 1, 10.0)
+            going = threading.Event()
+
+            def publish_live() -> None:
+                while not going.wait(0.01):  # 100 Hz, through the stop
+                    live.publish(String(data="live"))
+
+            ticker = threading.Thread(target=publish_live, daemon=True)
+            ticker.start()
+            try:
+                for msg in sent:
+                    chatter.publish(msg)
+                assert chatter.wait_for_all_acked(Duration(seconds=30)), "the recorder did not acknowledge the burst"
+                process.send_signal(signal.SIGINT)
+                assert process.wait(timeout=30) == exit_status.SIGINT
+            finally:
+                going.set()
+                ticker.join()
     with RosbagsReader(out) as reader:
-        recorded = [deserialize_message(raw, String) for _, _, raw in reader.messages()]
+        recorded = [deserialize_message(raw, String) for connection, _, raw in reader.messages() if connection.topic == "/burst/chatter"]
     assert recorded == sent, f"{len(recorded)} of {burst} in the bag"
+    text = log.read_text()
+    # the burst was still being taken at the signal (else this test shows nothing), and not cut short
+    assert re.search(r"took [1-9][0-9]* messages received before the stop", text), text[-2000:]
+    assert "stopped taking what was received before the stop" not in text
 
 
 @pytest.fixture

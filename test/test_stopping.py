@@ -219,3 +219,19 @@ def test_a_signal_held_during_a_step_is_raised_once_it_is_done(signal_name):
         signal.signal(number, previous)
     assert steps == ["after the signal", "block done"]
     assert raised.value.args == (number,)
+
+
+def test_two_signals_at_once_are_one_request_and_a_later_one_a_second():
+    """Ctrl-C under ros2 launch: the terminal's SIGINT and launch's come together (one request to
+    stop); one half a second or more after the first asks to hurry (a drain is cut short)."""
+    import signal as signals
+
+    from pbvs_ros.stopping import REPEAT_AFTER, StopSignals
+
+    stopped = StopSignals()
+    stopped._record(signals.SIGINT, None)
+    first = stopped.first_ns
+    stopped._record(signals.SIGINT, None)
+    assert stopped.count == 2 and not stopped.repeated() and stopped.first_ns == first
+    stopped.last_at = stopped.first_at + REPEAT_AFTER  # as if the second came that much later
+    assert stopped.repeated() and stopped.received == signals.SIGINT

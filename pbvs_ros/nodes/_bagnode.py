@@ -47,7 +47,8 @@ def run(
     args: Sequence[str] | None = None,
     finished: Callable[[Node], bool] | None = None,
 ) -> int:
-    """init, create the node, spin until SIGINT/SIGTERM (or `finished(node)`), destroy, shutdown.
+    """init, create the node, spin until SIGINT/SIGTERM (or `finished(node)`), then, after a
+    signal, the node's `drain(executor)` if it has one (the recorder), destroy, shutdown.
 
     Exit status (pbvs_ros.exit_status), without a traceback: the node's `exit_code` attribute when
     not 0 (a failure of its own, read after the node is destroyed: closing the bag can fail too,

@@ -58,7 +58,7 @@ from pbvs_ros.nodes._ros import GuardedNode, Param, declare
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 
 DRAIN_TIMEOUT = 5.0  # [s] the longest a stopped recorder takes what it had received
-DRAIN_QUIET = 0.05  # [s] a drain ends when nothing more is taken within this
+DRAIN_QUIET = 0.2  # [s] a drain ends when nothing received before the stop is taken within this
 
 _PARAMS = [
     Param("output", "", "bag directory to create; empty: bags/rosbag2_<YYYY_MM_DD-HH_MM_SS>", per_run=True),
@@ -135,8 +135,9 @@ class Recorder(GuardedNode):
             overwrite=self.p["overwrite"],
         )
         self.subscribed: dict[str, Any] = {}
-        self._taken = 0  # messages taken (the drain's progress)
-        self._stopped_at: int | None = None  # [ns, system time] while draining after a stop
+        self._taken_before_stop = 0  # messages the drain took that came before the stop
+        self._stopped_at: int | None = None  # [ns, system time] of the stop, while draining
+        self._done_topics: set[str] = set()  # topics drained (a message after the stop came)
         self._skipped: set[str] = set()
         self._reported: set[str] = set()  # topics whose loss has been logged
         self.delivery = rosbag.Delivery()  # missed and dropped messages, from the sequence numbers
@@ -179,6 +180,8 @@ class Recorder(GuardedNode):
         return self.p["all_topics"] or (self.regex is not None and self.regex.fullmatch(topic) is not None)
 
     def _discover(self) -> None:
+        if self._stopped_at is not None:
+            return  # draining after a stop: no new topics
         for topic in self.subscribed:
             self._count_publishers(topic)
         for topic in list(self._unwarned):
@@ -229,24 +232,41 @@ class Recorder(GuardedNode):
     def drain(self, executor) -> None:
         """After a stop: take what the middleware had received before it. A message DDS has
         acknowledged to its publisher is no longer the publisher's to resend: untaken, it would be
-        lost with this process (a burst, a recorder behind). Stops at the first message received
-        after the stop, when nothing is left to take, after DRAIN_TIMEOUT, or at a second signal."""
-        self._stopped_at = time.time_ns()  # the middleware's received_timestamp is system time
+        lost with this process (a burst, a recorder behind). A topic is done at its first message
+        received after the stop (or without a reception time); the drain ends once DRAIN_QUIET
+        passes without a message of before the stop, after DRAIN_TIMEOUT, or at a second signal
+        (SIGINT, SIGTERM) later than StopSignals' REPEAT_AFTER; it says so if cut short."""
+        signals = getattr(self, "stop_signals", None)
+        self._stopped_at = getattr(signals, "first_ns", None) or time.time_ns()  # received_timestamp: system time
+        self._done_topics: set[str] = set()
         start = time.monotonic()
-        taken, last_taken = self._taken, start
-        # a spin may run a timer instead of a take: the drain ends after DRAIN_QUIET without a take
-        while (self._stopped_at is not None and time.monotonic() - last_taken < DRAIN_QUIET
-               and time.monotonic() - start < DRAIN_TIMEOUT and getattr(getattr(self, "stop_signals", None), "count", 0) < 2):
-            executor.spin_once(timeout_sec=DRAIN_QUIET)
-            if self._taken != taken:
-                taken, last_taken = self._taken, time.monotonic()
+        before, last_taken = self._taken_before_stop, start
+        cut = ""
+        while time.monotonic() - last_taken < DRAIN_QUIET:
+            if time.monotonic() - start >= DRAIN_TIMEOUT:
+                cut = f"after {DRAIN_TIMEOUT:g} s"
+                break
+            if signals is not None and signals.repeated():
+                cut = "at a second signal"
+                break
+            executor.spin_once(timeout_sec=DRAIN_QUIET / 4)
+            if self._taken_before_stop != before:
+                before, last_taken = self._taken_before_stop, time.monotonic()
+        taken = self._taken_before_stop
         self._stopped_at = None
+        if cut:
+            self.get_logger().warning(f"stopped taking what was received before the stop {cut} ({taken} messages taken): "
+                                      "messages still held by the middleware are not in the bag")
+        elif taken:
+            self.get_logger().info(f"took {taken} messages received before the stop")
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        self._taken += 1
-        if self._stopped_at is not None and int(info.get("received_timestamp") or 0) > self._stopped_at:
-            self._stopped_at = None  # received after the stop: not the run's; the drain ends
-            return
+        if self._stopped_at is not None:
+            received = int(info.get("received_timestamp") or 0)
+            if topic in self._done_topics or not 0 < received <= self._stopped_at:
+                self._done_topics.add(topic)  # received after the stop (or when, unknown): not the run's
+                return
+            self._taken_before_stop += 1
         now = self.get_clock().now().nanoseconds
         sequence = int(info.get("publication_sequence_number") or 0)
         gap = self.delivery.received(topic, sequence)
