@@ -128,8 +128,9 @@ class AttributedSubscription(Waitable):
     def get_publisher_count(self) -> int:
         return self.handle.get_publisher_count()
 
-    def take(self) -> tuple[Any, bytes, int] | None:
-        """The next (message, publisher gid, arrival ns) from rcl, or None if there is none (or it is destroyed)."""
+    def take(self) -> tuple[Any, bytes, int] | tuple[bytes, dict] | None:
+        """The next (message, publisher gid, arrival ns) from rcl ((serialized bytes, info) when raw),
+        or None if there is none (or it is destroyed)."""
         with self._buffer_lock:
             if self._destroyed:
                 return None
@@ -141,17 +142,20 @@ class AttributedSubscription(Waitable):
                 raise RuntimeError(f"rcl_take_serialized_message on {self.topic} failed with {ret}")
             data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
             publisher, arrival = bytes(self._info.publisher_gid.data), self._info.received_timestamp
-            if self.raw:
-                info = self._info
-                arrival = {"source_timestamp": info.source_timestamp, "received_timestamp": info.received_timestamp,
-                           "publication_sequence_number": info.publication_sequence_number,
-                           "reception_sequence_number": info.reception_sequence_number, "publisher_gid": publisher}
+            info = self._info_dict(publisher) if self.raw else None
             if self._buffer.buffer_capacity > self.retained_bytes:
                 _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
                 self._init_buffer()
-        if self.raw:
-            return data, arrival
+        if info is not None:
+            return data, info
         return deserialize_message(data, self.msg_type), publisher, arrival
+
+    def _info_dict(self, publisher: bytes) -> dict:
+        """The message info of the last take, with the keys of rclpy's raw MessageInfo (raw mode)."""
+        info = self._info
+        return {"source_timestamp": info.source_timestamp, "received_timestamp": info.received_timestamp,
+                "publication_sequence_number": info.publication_sequence_number,
+                "reception_sequence_number": info.reception_sequence_number, "publisher_gid": publisher}
 
     def publisher_name(self, gid: bytes) -> str:
         """The fully qualified node name of the publisher `gid` on this topic, from the ROS graph."""
