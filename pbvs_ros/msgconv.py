@@ -5,6 +5,8 @@ in the units of the messages (m, rad, m/s, rad/s). No rclpy: only the message cl
 """
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from geometry_msgs.msg import Pose, Twist
 
@@ -44,3 +46,11 @@ def array_to_twist(xi: np.ndarray) -> Twist:
     twist.linear.x, twist.linear.y, twist.linear.z = (float(v) for v in xi[:3])
     twist.angular.x, twist.angular.y, twist.angular.z = (float(v) for v in xi[3:])
     return twist
+
+
+def header_stamp_ns(serialized: bytes) -> int:
+    """The header stamp [ns] of a serialized message that starts with a std_msgs/Header (Image,
+    TwistStamped, PoseStamped, PolygonStamped ...): its first field, after the 4-byte CDR encapsulation."""
+    byte_order = "<" if serialized[1] & 1 else ">"  # encapsulation 0x0001 CDR_LE, 0x0000 CDR_BE
+    sec, nanosec = struct.unpack_from(byte_order + "iI", serialized, 4)
+    return sec * 1_000_000_000 + nanosec

@@ -149,13 +149,17 @@ class GraphRun:
 
         import rclpy
         from geometry_msgs.msg import PoseStamped
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
 
+        from pbvs_ros.commands import UsageError
         from pbvs_ros.msgconv import pose_to_matrix
-        from pbvs_ros.nodes._ros import keep_freed_memory
+        from pbvs_ros.nodes._ros import executor_choice, keep_freed_memory, make_executor
 
+        try:  # the executor of this process and of every node it starts (they inherit the variable)
+            executor_choice()
+        except ValueError as error:
+            raise UsageError(str(error)) from None
         keep_freed_memory()  # the monitor may take images (bench loop)
         if not rclpy.ok():
             # without rclpy's signal handlers: a Ctrl-C is a KeyboardInterrupt (or the launcher's
@@ -171,9 +175,10 @@ class GraphRun:
         )
         if self.on_node is not None:
             self.on_node(self.node)
-        # not the nodes' EventsExecutor: callbacks of `on_node` may take MessageInfo (bench loop),
-        # which rclpy 7.1.6's EventsExecutor refuses with a SystemError
-        self._executor = SingleThreadedExecutor()
+        # the nodes' executor (the EventsExecutor): a subscription of `on_node` whose callback needs
+        # the message info is an AttributedSubscription, which rclpy 7.1.6's EventsExecutor runs
+        # (it refuses rclpy's own subscriptions that take a MessageInfo, with a SystemError)
+        self._executor = make_executor()
         self._executor.add_node(self.node)
         self._spinning = True
         self._thread = threading.Thread(target=self._spin, daemon=True)

@@ -51,6 +51,16 @@ def test_unknown_executor_is_refused_with_the_reason(monkeypatch):
     assert "Traceback" not in result.stderr
 
 
+def test_unknown_executor_is_refused_by_pbvs_launch_before_any_node_starts(tmp_path):
+    # the launcher's monitor spins the same executor as its nodes: its own check comes first
+    env = dict(os.environ, PBVS_EXECUTOR="multi")
+    result = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "launch", "--log-dir", str(tmp_path / "logs")],
+                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "pbvs launch: PBVS_EXECUTOR must be one of events, single_threaded, got 'multi'" in result.stderr
+    assert "Traceback" not in result.stderr and not list((tmp_path / "logs").glob("*.log"))
+
+
 @pytest.mark.dds
 def test_an_idle_node_sleeps(tmp_path):
     # rclpy 7.1.6's EventsExecutor.spin() takes a whole core while idle; the nodes' spin must not

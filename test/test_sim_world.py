@@ -9,7 +9,9 @@ from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics, project
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel
-from pbvs_ros.sim.render import Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter, opengl_projection
+from pbvs_ros.sim.render import (
+    WINDOW_MARGIN, Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter, led_window, opengl_projection,
+)
 from pbvs_ros.sim.world import World, WorldConfig, initial_placement
 
 PAPER = scenario.load("paper-exp")
@@ -239,6 +241,47 @@ def test_two_worlds_with_same_seed_and_commands_are_identical():
         runs.append(frames)
     for (image_a, pose_a), (image_b, pose_b) in zip(*runs):
         assert np.array_equal(image_a, image_b) and np.array_equal(pose_a, pose_b)
+
+
+SMALL_CAMERA = CameraIntrinsics(fx=400.0, fy=400.0, cx=159.5, cy=119.5, width=320, height=240)
+
+
+@pytest.mark.parametrize("points, radii, supersampling", [
+    ([(0.0, 0.0, 0.5), (0.05, 0.02, 0.6), (-0.04, -0.03, 0.45), (0.01, -0.05, 0.7)], [0.008, 0.006, 0.004, 0.004], 4),
+    ([(0.0, 0.0, 0.06), (0.3, 0.2, 0.5), (-0.3, -0.22, 0.5), (0.39, -0.29, 1.0)], [0.02, 0.01, 0.01, 0.008], 4),  # near; corners
+    ([(0.41, 0.0, 1.0), (-0.4, 0.31, 1.0), (0.0, -0.305, 1.0), (0.2, 0.1, 0.03)], [0.01, 0.01, 0.01, 0.02], 3),  # on the borders
+    ([(0.0013, -0.0007, 1.5), (0.7, 0.5, 0.9), (-0.6, 0.45, 0.9), (0.0, 0.0, 0.011 + 0.01)], [0.004, 0.05, 0.05, 0.01], 5),
+], ids=["default_leds", "near_and_corners", "borders", "wide_angle"])
+def test_led_windows_are_byte_for_byte_the_full_supersampled_frame_and_tight(points, radii, supersampling):
+    """The windows' render equals one render of the whole frame at the same supersampling, box-filtered:
+    nothing of a sphere's image lies outside its window. A window inside the image is the sphere's
+    exact image box: at most WINDOW_MARGIN + 1 pixels beyond its lit pixels on each side."""
+    scene = LedScene(TargetModel(np.array(points, float), np.array(radii, float)), SMALL_CAMERA, supersampling)
+    try:
+        windowed, full = scene.render(np.eye(4)), scene.render_full(np.eye(4), supersampling)
+        assert full.max() == 1.0 and np.array_equal(windowed, full)
+        for point, radius in zip(points, radii):
+            alone = LedScene(TargetModel(np.array([point, *FAR_AWAY], float), np.array([radius, 1e-3, 1e-3, 1e-3])),
+                             SMALL_CAMERA, supersampling)
+            try:
+                rows, cols = np.nonzero(alone.render_full(np.eye(4), supersampling))
+            finally:
+                alone.close()
+            box = led_window(SMALL_CAMERA, np.array(point), radius)
+            if box is None:  # out of view, or reaching the near plane (not drawn by the windows)
+                assert rows.size == 0 or point[2] - radius <= 0.01
+                continue
+            u0, v0, u1, v1 = box
+            inside = u0 > 0 and v0 > 0 and u1 < SMALL_CAMERA.width and v1 < SMALL_CAMERA.height
+            if rows.size == 0:  # a sphere just beyond the image's edge
+                assert not inside
+                continue
+            assert u0 <= cols.min() and cols.max() < u1 and v0 <= rows.min() and rows.max() < v1
+            if inside and SMALL_CAMERA.fx * radius / point[2] <= 20.0:  # beyond, the mesh's facets fall short of the sphere
+                slack = WINDOW_MARGIN + 1
+                assert max(cols.min() - u0, rows.min() - v0, u1 - 1 - cols.max(), v1 - 1 - rows.max()) <= slack
+    finally:
+        scene.close()
 
 
 def reference_image(world: World, rng: np.random.Generator) -> np.ndarray:

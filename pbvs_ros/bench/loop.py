@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import struct
 import sys
 import tempfile
 import time
@@ -135,6 +134,8 @@ def run(args: argparse.Namespace) -> dict:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
+    from pbvs_ros.msgconv import header_stamp_ns
+    from pbvs_ros.nodes._attributed import AttributedSubscription
     from pbvs_ros.run import GraphRun
 
     # stamp key -> the publisher's DDS source timestamp [ns] (its write time, this host's clock)
@@ -142,26 +143,19 @@ def run(args: argparse.Namespace) -> dict:
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     subscriptions = []
 
-    def key(stamp) -> int:
-        return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-    def raw_key(serialized: bytes) -> int:
-        """key() of a serialized message's header stamp: its first field, after the CDR encapsulation."""
-        byte_order = "<" if serialized[1] & 1 else ">"  # encapsulation 0x0001 CDR_LE, 0x0000 CDR_BE
-        sec, nanosec = struct.unpack_from(byte_order + "iI", serialized, 4)
-        return sec * 1_000_000_000 + nanosec
-
-    def recorder(name: str, stamp_key):
-        return lambda msg, info: published[name].setdefault(stamp_key(msg), info["source_timestamp"])
+    def recorder(name: str):
+        return lambda data, info: published[name].setdefault(header_stamp_ns(data), info["source_timestamp"])
 
     def subscribe(node) -> None:
-        # raw: the image is not deserialised here (300 kB), only its stamp read
-        node.create_subscription(Image, names.IMAGE, recorder("image", raw_key), qos, raw=True)
-        topics = [(TwistStamped, names.CMD_TWIST, "command")]
+        # raw, on the monitor's EventsExecutor: only the stamps are read, no message deserialized
+        # (the image is 300 kB), so that the monitor takes as little as it can of the two cores
+        topics = [(Image, names.IMAGE, "image"), (TwistStamped, names.CMD_TWIST, "command")]
         if args.stages:
             topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
         for msg_type, topic, name in topics:
-            subscriptions.append(node.create_subscription(msg_type, topic, recorder(name, lambda m: key(m.header.stamp)), qos))
+            subscription = AttributedSubscription(node, msg_type, topic, recorder(name), qos, raw=True)
+            if name != "image":  # its publisher, the sim, starts once the others have matched
+                subscriptions.append(subscription)
 
     def pipeline_matched() -> bool:
         """Whether each subscription here to the pipeline's topics has matched its publisher.

@@ -23,7 +23,6 @@ import argparse
 import csv
 import os
 import sys
-import struct
 import tempfile
 import time
 from pathlib import Path
@@ -98,13 +97,6 @@ def frames_lost(images: Mapping[int, int], commands: Mapping[int, int], frames: 
     return frames - answered
 
 
-def _stamp_of_serialized(serialized: bytes) -> int:
-    """The header stamp [ns] of a serialized message: its first field, after the CDR encapsulation."""
-    byte_order = "<" if serialized[1] & 1 else ">"
-    sec, nanosec = struct.unpack_from(byte_order + "iI", serialized, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
 def _rss_of(pids: Mapping[str, int]) -> dict[str, int]:
     """VmRSS of every node process still there (one that died is left out: the run then stops as stalled)."""
     rss = {}
@@ -122,6 +114,8 @@ def run(args: argparse.Namespace) -> dict:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
 
+    from pbvs_ros.msgconv import header_stamp_ns
+    from pbvs_ros.nodes._attributed import AttributedSubscription
     from pbvs_ros.run import GraphRun
 
     if args.baseline_frames >= args.frames:
@@ -132,12 +126,10 @@ def run(args: argparse.Namespace) -> dict:
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
     def subscribe(node) -> None:
-        # raw: only the image's stamp is read
-        node.create_subscription(Image, names.IMAGE, lambda data, info: images.setdefault(_stamp_of_serialized(data), info["source_timestamp"]),
-                                 qos, raw=True)
-        node.create_subscription(TwistStamped, names.CMD_TWIST,
-                                 lambda m, info: commands.setdefault(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec,
-                                                                     info["source_timestamp"]), qos)
+        # raw: only the stamps are read, no message deserialized (the monitor's share of the two cores)
+        for msg_type, topic, stamps in ((Image, names.IMAGE, images), (TwistStamped, names.CMD_TWIST, commands)):
+            AttributedSubscription(node, msg_type, topic, lambda data, info, stamps=stamps: stamps.setdefault(
+                header_stamp_ns(data), info["source_timestamp"]), qos, raw=True)
 
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     with tempfile.TemporaryDirectory(prefix="pbvs-bench-soak-") as directory:

@@ -32,22 +32,22 @@ Clutter, off by default (the sim's `distractors`, `point_noise_px`):
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pybullet
 
 from pbvs_ros.control import se3
-from pbvs_ros.perception.camera import CameraIntrinsics, project
+from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.target import TargetModel
 
 NEAR = 0.01  # clipping planes [m]
 FAR = 100.0
-WINDOW_MARGIN = 2  # pixels around each LED's projected bounding box
+WINDOW_MARGIN = 1  # pixels around each LED's exact image box (led_window)
 # optical frame -> OpenGL eye frame: pi about x
 GL_M_C = np.diag([1.0, -1.0, -1.0, 1.0])
-# the 8 corners of the cube [-1, 1]^3, (8, 3): scaled by an LED's radius, they bound its sphere
-UNIT_CUBE_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
 DISTRACTOR_MOTIONS = ("static", "random", "moving")
 # keys of the clutter's generators, numpy.random.default_rng([seed, STREAM, ...]): streams independent
 # of the pixel noise's default_rng(seed) and of each other
@@ -101,20 +101,36 @@ def window_intrinsics(intrinsics: CameraIntrinsics, u0: int, v0: int, width: int
     )
 
 
+def tangent_range(a: float, z: float, radius: float) -> tuple[float, float]:
+    """tan of the two planes through the camera's other image axis tangent to a sphere: (lo, hi).
+
+    In the plane of that axis' normal, the sphere is a circle of `radius` at (a, z), at distance
+    d from the camera, seen at the angle phi (tan phi = a / z); a tangent plane is at phi -+ alpha,
+    sin alpha = radius / d. With z > radius both lie within (-pi/2, pi/2): the tangents are finite.
+    """
+    t = a / z
+    s = radius / math.sqrt(a * a + z * z - radius * radius)  # tan alpha
+    return (t - s) / (1.0 + t * s), (t + s) / (1.0 - t * s)
+
+
 def led_window(intrinsics: CameraIntrinsics, c_centre: np.ndarray, radius: float) -> tuple[int, int, int, int] | None:
     """Pixel box (u0, v0, u1, v1), end exclusive, holding the image of a sphere; None if not in view.
 
-    The sphere lies inside its bounding cube; the cube's 8 corners project around the image of the
-    sphere whenever the cube is in front of the near plane.
+    The sphere's image spans exactly u = fx tan + cx over `tangent_range` of (x, z), v likewise
+    over (y, z) (the planes u = const contain the camera's y axis); every pixel one of whose
+    sub-pixel samples can fall in that span is in the box, with WINDOW_MARGIN pixels more for the
+    rasterizer's rounding. None when the sphere reaches the near plane (z - radius <= NEAR).
     """
-    corners = c_centre + radius * UNIT_CUBE_CORNERS
-    if np.any(corners[:, 2] <= NEAR):
+    x, y, z = (float(v) for v in c_centre)
+    if z - radius <= NEAR:
         return None
-    u, v = project(intrinsics, corners).T
-    u0 = max(int(np.floor(u.min())) - WINDOW_MARGIN, 0)
-    v0 = max(int(np.floor(v.min())) - WINDOW_MARGIN, 0)
-    u1 = min(int(np.ceil(u.max())) + WINDOW_MARGIN + 1, intrinsics.width)
-    v1 = min(int(np.ceil(v.max())) + WINDOW_MARGIN + 1, intrinsics.height)
+    u_lo, u_hi = tangent_range(x, z, radius)
+    v_lo, v_hi = tangent_range(y, z, radius)
+    # pixel u holds samples strictly within (u - 1/2, u + 1/2)
+    u0 = max(math.floor(intrinsics.fx * u_lo + intrinsics.cx + 0.5) - WINDOW_MARGIN, 0)
+    v0 = max(math.floor(intrinsics.fy * v_lo + intrinsics.cy + 0.5) - WINDOW_MARGIN, 0)
+    u1 = min(math.floor(intrinsics.fx * u_hi + intrinsics.cx + 0.5) + WINDOW_MARGIN + 1, intrinsics.width)
+    v1 = min(math.floor(intrinsics.fy * v_hi + intrinsics.cy + 0.5) + WINDOW_MARGIN + 1, intrinsics.height)
     if u0 >= u1 or v0 >= v1:
         return None
     return u0, v0, u1, v1
@@ -178,9 +194,13 @@ class LedScene:
         red = np.asarray(rgba, np.uint8).reshape(intrinsics.height, intrinsics.width, 4)[..., 0]
         return 1.0 - red.astype(np.float32) / 255.0
 
-    def render_full(self, w_M_c: np.ndarray) -> np.ndarray:
-        """Radiance (H, W) in [0, 1] of one point-sampled full-frame render (no anti-aliasing)."""
-        return self._render(self.intrinsics, column_major(opengl_view(w_M_c)))
+    def render_full(self, w_M_c: np.ndarray, supersampling: int = 1) -> np.ndarray:
+        """Radiance (H, W) in [0, 1] of one full-frame render, `supersampling` times finer and
+        box-filtered (1: point-sampled, no anti-aliasing); with the scene's supersampling it is
+        what `render` gives from the LEDs' windows, at the cost of the whole frame."""
+        K = self.intrinsics
+        fine = self._render(window_intrinsics(K, 0, 0, K.width, K.height, supersampling), column_major(opengl_view(w_M_c)))
+        return box_filter(fine, supersampling)
 
     def render(self, w_M_c: np.ndarray, image_offsets: np.ndarray | None = None) -> np.ndarray:
         """Radiance (H, W) in [0, 1] seen by the camera at w_M_c (4, 4): LED windows, anti-aliased.
@@ -212,10 +232,22 @@ class LedScene:
                 continue
             u0, v0, u1, v1 = box
             fine = self._render(window_intrinsics(K, u0, v0, u1 - u0, v1 - v0, s), view)
-            windows.append(Window(u0, v0, fine.reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))))
+            windows.append(Window(u0, v0, box_filter(fine, s)))
         if image_offsets is not None:
             self.set_target_pose(self.w_M_o)  # the LEDs back where the target holds them
         return windows
+
+
+def box_filter(fine: np.ndarray, scale: int) -> np.ndarray:
+    """(H, W) float32: the mean of each `scale` x `scale` block of `fine` (H scale, W scale).
+
+    OpenCV's area resampling, which at an integer factor is exactly this box; the flat-shaded
+    radiance is 0 or 1, so each mean, a multiple of 1 / scale^2, is exact whatever the order of the sum.
+    """
+    if scale == 1:
+        return fine
+    height, width = fine.shape[0] // scale, fine.shape[1] // scale
+    return cv2.resize(fine, (width, height), interpolation=cv2.INTER_AREA)
 
 
 @dataclass(frozen=True)
