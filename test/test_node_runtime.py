@@ -236,3 +236,41 @@ def test_an_attributed_subscription_frees_the_buffer_a_large_message_grew(tmp_pa
         subscription.destroy()
         subscription.destroy()  # a second destroy is a no-op
         assert subscription.take() is None
+
+
+@pytest.mark.dds
+def test_a_borrowed_message_is_the_serialized_bytes_until_its_callback_returns(tmp_path):
+    """borrowed (the recorder's take): the callback gets a view of the take buffer holding exactly
+    what rclpy serializes for the message published, with its source timestamp; a view kept past
+    the callback is released (using it raises, it never reads the buffer's next message); a large
+    message's grown buffer is still freed; borrowed without raw is refused."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from pbvs_ros.nodes._attributed import RETAINED_BUFFER_BYTES, AttributedSubscription
+
+    reliable = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE)
+    seen, kept = [], []
+
+    def on_message(data, info):
+        assert isinstance(data, memoryview) and info["source_timestamp"] > 0
+        seen.append(bytes(data))
+        kept.append(data)
+
+    with listening(name="borrowed_host") as host, listening(name="borrowed_sender") as sender:
+        with pytest.raises(ValueError, match="borrowed needs raw"):
+            AttributedSubscription(host.node, Float64MultiArray, "/borrowed_probe", on_message, reliable, borrowed=True)
+        subscription = AttributedSubscription(host.node, Float64MultiArray, "/borrowed_probe", on_message, reliable,
+                                              raw=True, borrowed=True)
+        publisher = sender.publisher("/borrowed_probe", Float64MultiArray, reliable)
+        assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 10.0)
+        messages = [Float64MultiArray(data=[float(k)] * n) for k, n in ((1, 3), (2, 200_000), (3, 5))]  # 1.6 MB between
+        for count, message in enumerate(messages, 1):
+            publisher.publish(message)
+            assert host.wait_for(lambda: len(seen) == count, 20.0), len(seen)
+            assert seen[-1] == serialize_message(message)
+            assert subscription._buffer.buffer_capacity <= RETAINED_BUFFER_BYTES
+        for view in kept:
+            with pytest.raises(ValueError, match="released"):
+                bytes(view)
+        subscription.destroy()

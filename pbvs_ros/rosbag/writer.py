@@ -208,7 +208,7 @@ class McapFile:
             },
         )
 
-    def write(self, topic: str, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
+    def write(self, topic: str, data: Buffer, log_time: int, publish_time: int, sequence: int) -> None:
         # a finished chunk goes straight to the OS (_DiskFile), so that a SIGKILL loses at most
         # the chunk being built
         channel, sequence = self._channels[topic], sequence & 0xFFFFFFFF
@@ -229,7 +229,7 @@ class McapFile:
         self.info.duration = self._end - self.info.starting_time
         self.info.message_count += 1
 
-    def _write_alone(self, channel: int, data: bytes, log_time: int, publish_time: int, sequence: int) -> None:
+    def _write_alone(self, channel: int, data: Buffer, log_time: int, publish_time: int, sequence: int) -> None:
         """One message as a chunk of its own, its data written as it is; the statistics as Writer.add_message keeps them."""
         stats = self._statistics
         stats.message_start_time = log_time if stats.message_count == 0 else min(log_time, stats.message_start_time)
@@ -434,8 +434,9 @@ class BagWriter:
                 self._fail(error)
             return topic
 
-    def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None, sequence: int = 0) -> None:
-        """Append one serialized message of a registered topic (times in ns)."""
+    def write(self, topic: str, data: Buffer, log_time: int, publish_time: int | None = None, sequence: int = 0) -> None:
+        """Append one serialized message of a registered topic (times in ns). `data` is done with on
+        return (written, or copied into the chunk being built): a view of a buffer reused next is fine."""
         with self._lock:
             if self.failure:
                 self.lost[topic] = self.lost.get(topic, 0) + 1
@@ -446,7 +447,7 @@ class BagWriter:
                 info = self._file.info
                 if self.max_bag_duration and info.message_count and log_time - info.starting_time > self.max_bag_duration:
                     self._split()
-                self._file.write(topic, bytes(data), int(log_time), int(log_time if publish_time is None else publish_time), sequence)
+                self._file.write(topic, data, int(log_time), int(log_time if publish_time is None else publish_time), sequence)
                 self.topics[topic].message_count += 1
                 if self.max_bag_size and self._file.size() >= self.max_bag_size:
                     self._split()
