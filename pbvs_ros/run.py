@@ -384,5 +384,7 @@ class GraphRun:
             self.processes.stop_all()
         self._spinning = False
         self._thread.join(2.0)
-        self._executor.remove_node(self.node)
+        # shutdown, not remove_node: the EventsExecutor only queues a removal for its next spin,
+        # which never comes, and the monitor's subscriptions would stay in the graph
+        self._executor.shutdown()
         self.node.destroy_node()

@@ -194,6 +194,23 @@ def test_metadata_yaml_has_every_v9_field_and_matches_the_mcap(demo):
         assert meta["type_description_hash"] == JAZZY.hash_rihs01(meta["type"])
 
 
+def test_a_buffer_of_wider_items_is_written_as_its_bytes(tmp_path):
+    """BagWriter.write takes any buffer without copying it where it can: an array of doubles, in a
+    chunk of its own (larger than chunk_size) and in a chunk with others, reads back byte for byte."""
+    import array
+
+    payload = array.array("d", [float(k) for k in range(1000)])  # 8000 bytes, 1000 items
+    with rosbag.BagWriter(tmp_path / "bag", chunk_size=1024) as writer:
+        writer.add_topic("/p", "std_msgs/msg/String")
+        writer.write("/p", serialize_message(String(data="x")), 1_000)
+        writer.write("/p", memoryview(payload), 2_000)  # alone: beyond chunk_size
+        writer.write("/p", memoryview(payload)[:100], 3_000)  # 800 bytes, in a chunk being built
+        writer.write("/p", np.arange(6.0)[::2], 4_000)  # not contiguous: copied
+    with open(next((tmp_path / "bag").glob("*.mcap")), "rb") as stream:
+        messages = [bytes(m.data) for _, _, m in make_reader(stream).iter_messages()]
+    assert messages[1:] == [payload.tobytes(), payload[:100].tobytes(), np.arange(6.0)[::2].tobytes()]
+
+
 def test_zstd_chunks_are_read_by_rosbags(tmp_path):
     written = write_demo_bag(tmp_path / "z", compression="zstd", chunk_size=4096)
     with open(tmp_path / "z" / "z_0.mcap", "rb") as stream:

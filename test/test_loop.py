@@ -96,6 +96,20 @@ def test_joint_velocity_output_converges(robot, case, tmp_path):
     assert_converged_within_limits(run, status)
 
 
+def test_a_finished_run_leaves_no_monitor_in_the_graph(tmp_path):
+    """The run's monitor node and its subscriptions leave the graph when the run ends (pbvs launch and
+    demo keep the run for its summary, and run the next one in the same process)."""
+    def monitored() -> tuple[bool, int]:
+        return graph.MONITOR_NODE in probe.node.get_node_names(), probe.node.count_subscribers(names.TRUE_POSE)
+
+    with listening(name="after_run_probe") as probe:
+        with GraphRun(graph.RunSpec(law="screw", overrides={"sim": {"max_frames": 3}}), tmp_path) as run:
+            assert run.wait_until(lambda: run.progress.frames >= 1, timeout=60)
+            assert probe.wait_for(lambda: monitored() == (True, 1), 10.0), monitored()
+        assert probe.wait_for(lambda: monitored() == (False, 0), 10.0), monitored()
+    assert run.summary()["law"] == "screw"
+
+
 def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
     with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
         pids = {name: p.pid for name, p in run.processes.running.items()}

@@ -51,14 +51,16 @@ def test_unknown_executor_is_refused_with_the_reason(monkeypatch):
     assert "Traceback" not in result.stderr
 
 
-def test_unknown_executor_is_refused_by_pbvs_launch_before_any_node_starts(tmp_path):
-    # the launcher's monitor spins the same executor as its nodes: its own check comes first
-    env = dict(os.environ, PBVS_EXECUTOR="multi")
-    result = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "launch", "--log-dir", str(tmp_path / "logs")],
-                            cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+@pytest.mark.parametrize("command", [["launch"], ["demo"], ["bench", "loop"], ["bench", "convergence"]],
+                         ids=["launch", "demo", "bench-loop", "bench-convergence"])
+def test_unknown_executor_is_refused_by_pbvs_commands_before_any_node_starts(tmp_path, command):
+    # a command's monitor spins the same executor as its nodes: its own check comes first
+    env = dict(os.environ, PBVS_EXECUTOR="multi", TMPDIR=str(tmp_path))  # the runs' log directories go there
+    result = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *command], cwd=ROOT, env=env, capture_output=True,
+                            text=True, timeout=60)
     assert result.returncode == 2, result.stderr
-    assert "pbvs launch: PBVS_EXECUTOR must be one of events, single_threaded, got 'multi'" in result.stderr
-    assert "Traceback" not in result.stderr and not list((tmp_path / "logs").glob("*.log"))
+    assert f"pbvs {command[0]}: PBVS_EXECUTOR must be one of events, single_threaded, got 'multi'" in result.stderr
+    assert "Traceback" not in result.stderr and not list(tmp_path.rglob("*.log"))
 
 
 @pytest.mark.dds
@@ -274,3 +276,32 @@ def test_a_borrowed_message_is_the_serialized_bytes_until_its_callback_returns(t
             with pytest.raises(ValueError, match="released"):
                 bytes(view)
         subscription.destroy()
+
+
+@pytest.mark.dds
+def test_a_borrowed_callback_that_destroys_its_subscription_still_reads_its_message(tmp_path):
+    """The take buffer outlives the view of a callback that destroys its own subscription (the
+    reentrant lock lets it): freed once the callback returns, never while it reads."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from pbvs_ros.nodes._attributed import AttributedSubscription
+
+    reliable = QoSProfile(depth=4, reliability=ReliabilityPolicy.RELIABLE)
+    seen, holder = [], {}
+
+    def on_message(data, info):
+        before = bytes(data)
+        holder["subscription"].destroy()
+        seen.append((before, bytes(data)))
+
+    message = Float64MultiArray(data=[float(k) for k in range(64)])
+    with listening(name="borrowed_destroy_host") as host, listening(name="borrowed_destroy_sender") as sender:
+        holder["subscription"] = AttributedSubscription(host.node, Float64MultiArray, "/borrowed_destroy", on_message,
+                                                        reliable, raw=True, borrowed=True)
+        publisher = sender.publisher("/borrowed_destroy", Float64MultiArray, reliable)
+        assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 10.0)
+        publisher.publish(message)
+        assert host.wait_for(lambda: len(seen) == 1, 20.0)
+    assert seen[0] == (serialize_message(message), serialize_message(message))
+    assert holder["subscription"].take() is None and holder["subscription"]._buffer.buffer_capacity == 0

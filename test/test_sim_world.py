@@ -10,7 +10,7 @@ from pbvs_ros.perception.camera import CameraIntrinsics, project
 from pbvs_ros.perception.target import TargetModel
 from pbvs_ros.robot.kinematics import RobotModel
 from pbvs_ros.sim.render import (
-    WINDOW_MARGIN, Distractors, LedScene, distractor_centres, draw_spots, expose, led_jitter, led_window, opengl_projection,
+    WINDOW_MARGIN, Distractors, LedScene, box_filter, distractor_centres, draw_spots, expose, led_jitter, led_window, opengl_projection,
 )
 from pbvs_ros.sim.world import World, WorldConfig, initial_placement
 
@@ -246,20 +246,41 @@ def test_two_worlds_with_same_seed_and_commands_are_identical():
 SMALL_CAMERA = CameraIntrinsics(fx=400.0, fy=400.0, cx=159.5, cy=119.5, width=320, height=240)
 
 
+@pytest.mark.parametrize("scale", range(1, 17))
+def test_box_filter_is_the_mean_of_each_block_to_the_bit(scale):
+    """Every count k of lit sub-pixels in a scale x scale block gives numpy's float32 mean k / scale^2,
+    also where 1 / scale^2 is not a power of two (OpenCV's area resampling alone is off there by an ulp)."""
+    counts = np.arange(scale * scale + 1)
+    fine = np.zeros((scale, scale * len(counts)), np.float32)
+    for j, count in enumerate(counts):
+        block = np.zeros(scale * scale, np.float32)
+        block[:count] = 1.0
+        fine[:, j * scale:(j + 1) * scale] = block.reshape(scale, scale)
+    filtered = box_filter(fine, scale)
+    assert filtered.dtype == np.float32
+    assert np.array_equal(filtered, fine.reshape(1, scale, len(counts), scale).mean(axis=(1, 3)))
+
+
 @pytest.mark.parametrize("points, radii, supersampling", [
     ([(0.0, 0.0, 0.5), (0.05, 0.02, 0.6), (-0.04, -0.03, 0.45), (0.01, -0.05, 0.7)], [0.008, 0.006, 0.004, 0.004], 4),
     ([(0.0, 0.0, 0.06), (0.3, 0.2, 0.5), (-0.3, -0.22, 0.5), (0.39, -0.29, 1.0)], [0.02, 0.01, 0.01, 0.008], 4),  # near; corners
     ([(0.41, 0.0, 1.0), (-0.4, 0.31, 1.0), (0.0, -0.305, 1.0), (0.2, 0.1, 0.03)], [0.01, 0.01, 0.01, 0.02], 3),  # on the borders
     ([(0.0013, -0.0007, 1.5), (0.7, 0.5, 0.9), (-0.6, 0.45, 0.9), (0.0, 0.0, 0.011 + 0.01)], [0.004, 0.05, 0.05, 0.01], 5),
 ], ids=["default_leds", "near_and_corners", "borders", "wide_angle"])
-def test_led_windows_are_byte_for_byte_the_full_supersampled_frame_and_tight(points, radii, supersampling):
-    """The windows' render equals one render of the whole frame at the same supersampling, box-filtered:
-    nothing of a sphere's image lies outside its window. A window inside the image is the sphere's
+def test_led_windows_hold_every_lit_pixel_of_the_full_supersampled_frame_and_are_tight(points, radii, supersampling):
+    """The windows' render is one render of the whole frame at the same supersampling, box-filtered:
+    no pixel it lights lies outside the windows, and each pixel is the same up to one sub-pixel sample
+    (the rasterizer rounds the same sphere a little differently through the two projections: in
+    random scenes one pixel in a few hundred scenes). A window inside the image is the sphere's
     exact image box: at most WINDOW_MARGIN + 1 pixels beyond its lit pixels on each side."""
     scene = LedScene(TargetModel(np.array(points, float), np.array(radii, float)), SMALL_CAMERA, supersampling)
     try:
         windowed, full = scene.render(np.eye(4)), scene.render_full(np.eye(4), supersampling)
-        assert full.max() == 1.0 and np.array_equal(windowed, full)
+        covered = np.zeros(full.shape, bool)
+        for window in scene.windows(np.eye(4)):
+            window.of(covered)[...] = True
+        assert full.max() == 1.0 and not np.any(full[~covered])
+        assert np.max(np.abs(windowed - full)) <= 1.0 / supersampling**2 + 1e-7
         for point, radius in zip(points, radii):
             alone = LedScene(TargetModel(np.array([point, *FAR_AWAY], float), np.array([radius, 1e-3, 1e-3, 1e-3])),
                              SMALL_CAMERA, supersampling)

@@ -35,6 +35,7 @@ import numpy as np
 
 from pbvs_ros import exit_status, graph, scenario
 
+from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import finite_float, positive_float, positive_int
 from pbvs_ros.control import laws, se3
 
@@ -163,6 +164,12 @@ def worst(runs: list[dict], law: str, setting: str) -> int | None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from pbvs_ros.nodes._ros import executor_choice
+
+    try:  # each run's process would refuse it with a traceback of its own
+        executor_choice()
+    except ValueError as error:
+        raise UsageError(str(error)) from None
     case = scenario.load(SCENARIO)
     thetas = args.theta_x or list(case.theta_x_deg)
     limits = laws.SpeedLimits()

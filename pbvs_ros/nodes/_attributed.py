@@ -100,8 +100,9 @@ class AttributedSubscription(Waitable):
     reception_sequence_number) and publisher_gid: what a recorder needs, without deserializing,
     and on the EventsExecutor, which refuses rclpy's own subscriptions that take a MessageInfo.
     `borrowed` (with raw): the serialized message is a memoryview of the take buffer instead of a
-    copy, released when the callback returns (a view kept beyond raises ValueError when used): for
-    a callback that is done with the bytes by then, as the recorder's writing is (an HD image is
+    copy, released when the callback returns (the view kept beyond raises ValueError when used;
+    a slice of it or a view made from it is not released, and must not be kept either): for a
+    callback that is done with the bytes by then, as the recorder's writing is (an HD image is
     then copied once less, 2 MB per frame).
     """
 
@@ -123,8 +124,10 @@ class AttributedSubscription(Waitable):
         self._destroyed = False
         # the buffer is taken into and freed under this lock: destroy() from another thread than
         # the executor's (a test's listener spins in a thread) never frees it during a take; reentrant,
-        # for a borrowed callback (run under it) that destroys its own subscription
+        # for a borrowed callback (run under it) that destroys its own subscription: the buffer is
+        # then freed once the callback has returned (_lending)
         self._buffer_lock = threading.RLock()
+        self._lending = False
         node.add_waitable(self)
 
     def _init_buffer(self) -> None:
@@ -179,11 +182,16 @@ class AttributedSubscription(Waitable):
                 return
             length = self._buffer.buffer_length
             view = memoryview(ctypes.cast(self._buffer.buffer, ctypes.POINTER(ctypes.c_ubyte * length)).contents).cast("B")
+            self._lending = True
             try:
                 self.callback(view, self._info_dict(bytes(self._info.publisher_gid.data)))
             finally:
+                self._lending = False
                 view.release()
-                self._release_grown_buffer()
+                if self._destroyed:  # by the callback itself: the buffer outlived the view
+                    _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
+                else:
+                    self._release_grown_buffer()
 
     def _info_dict(self, publisher: bytes) -> dict:
         """The message info of the last take, with the keys of rclpy's raw MessageInfo (raw mode)."""
@@ -206,7 +214,8 @@ class AttributedSubscription(Waitable):
             if self._destroyed:
                 return
             self._destroyed = True
-            _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
+            if not self._lending:  # else the borrowed callback calling this frees it when it returns
+                _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
         if self in self._node.waitables:
             self._node.remove_waitable(self)
         self.handle.destroy_when_not_in_use()  # deferred while an executor still holds it

@@ -106,6 +106,15 @@ class _RawRecord:
         stream.write(self.data)
 
 
+def as_bytes(data: Buffer) -> Buffer:
+    """`data` as a buffer whose len() is its size in bytes, without a copy where it can: a view of
+    wider items (array.array("d"), numpy) is cast to bytes, a non-contiguous one copied."""
+    if isinstance(data, (bytes, bytearray)):
+        return data
+    view = memoryview(data)
+    return view.cast("B") if view.c_contiguous else view.tobytes()
+
+
 class _PackedChunkIndexes:
     """The mcap Writer's list of ChunkIndex records, kept serialized and zlib-compressed in blocks
     of about PACKED_BLOCK_BYTES: the summary needs one per chunk until the file is closed, so a
@@ -437,6 +446,7 @@ class BagWriter:
     def write(self, topic: str, data: Buffer, log_time: int, publish_time: int | None = None, sequence: int = 0) -> None:
         """Append one serialized message of a registered topic (times in ns). `data` is done with on
         return (written, or copied into the chunk being built): a view of a buffer reused next is fine."""
+        data = as_bytes(data)
         with self._lock:
             if self.failure:
                 self.lost[topic] = self.lost.get(topic, 0) + 1

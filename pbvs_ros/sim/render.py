@@ -16,9 +16,11 @@ clears to white and has no background setting: the LEDs are drawn black and the 
 A real sensor integrates light over each pixel; TinyRenderer point-samples. So each LED is
 rendered in a small window around it, `supersampling` times finer, and box-filtered back to the
 pixel grid: the image is anti-aliased like a camera's, and a frame costs a few small renders
-instead of one full one. Windows cover the LED's whole bounding box, so the frame equals a full
-render of the same scene; where windows overlap they hold the same pixels (same grid), and the
-maximum composes them.
+instead of one full one. Each window covers its LED's whole image (`led_window`), so the frame is
+a full render of the same scene: nothing lit outside the windows, each pixel within one sub-pixel
+sample of it (the rasterizer rounds the sphere's edge a little differently through the two
+projections, in one pixel of a few hundred frames); where windows overlap they hold the same
+pixels (same grid), and the maximum composes them.
 
 Clutter, off by default (the sim's `distractors`, `point_noise_px`):
 - Distractors: bright spots (reflections) drawn into the radiance after the LEDs, composed by the
@@ -239,15 +241,20 @@ class LedScene:
 
 
 def box_filter(fine: np.ndarray, scale: int) -> np.ndarray:
-    """(H, W) float32: the mean of each `scale` x `scale` block of `fine` (H scale, W scale).
+    """(H, W) float32: the mean of each `scale` x `scale` block of the flat-shaded radiance `fine`
+    (H scale, W scale), whose sub-pixels are 0 or 1.
 
-    OpenCV's area resampling, which at an integer factor is exactly this box; the flat-shaded
-    radiance is 0 or 1, so each mean, a multiple of 1 / scale^2, is exact whatever the order of the sum.
+    OpenCV's area resampling, which at an integer factor is this box, but multiplies the block's
+    sum by a rounded 1 / scale^2: its result times scale^2, rounded, is the block's count of lit
+    sub-pixels exactly, and that count / scale^2 in float32 is the mean numpy gives (the sum of
+    0s and 1s is exact in any order).
     """
     if scale == 1:
         return fine
     height, width = fine.shape[0] // scale, fine.shape[1] // scale
-    return cv2.resize(fine, (width, height), interpolation=cv2.INTER_AREA)
+    area = np.float32(scale * scale)
+    counts = np.rint(cv2.resize(fine, (width, height), interpolation=cv2.INTER_AREA) * area)
+    return counts / area
 
 
 @dataclass(frozen=True)
