@@ -183,6 +183,9 @@ class McapFile:
         self.path = path
         self._stream = _DiskFile(path)
         self._compression = compression
+        # one compressor for the file's chunks: zstandard.compress makes and frees a context of a
+        # few MB per chunk, and the freed memory the node keeps (keep_freed_memory) grew with it
+        self._zstd = zstandard.ZstdCompressor() if compression == "zstd" else None
         self._chunk_size = chunk_size
         kind = CompressionType.ZSTD if compression == "zstd" else CompressionType.NONE
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=kind, enable_data_crcs=False)
@@ -264,7 +267,7 @@ class McapFile:
         for part in records:
             size, crc = size + len(part), crc32(part, crc)
         if self._compression == "zstd":
-            name, data = b"zstd", [zstandard.compress(b"".join(records))]
+            name, data = b"zstd", [self._zstd.compress(b"".join(records))]
             data_crc = crc32(data[0])
         else:
             name, data, data_crc = b"", records, crc
