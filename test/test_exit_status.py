@@ -1,6 +1,8 @@
 """Hostile command lines: each is a message naming the bad argument and a status of the one table.
 
-Every row runs a real `pbvs` process (`pbvs run NODE` execs the node itself). A row is
+Every row runs a real `pbvs` process (`pbvs run NODE` execs the node itself), forked from one
+that has imported the command modules (cli_forks.py: the start-up is the same for every row, and
+test_every_help_shows_the_exit_status_table starts one from scratch). A row is
 (id, argv, exit status, text the output must contain); `{tmp}` in an argument is the test's
 temporary folder, where FILES are written first. Add a row to test another input.
 """
@@ -9,7 +11,6 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import NamedTuple
 
@@ -18,6 +19,7 @@ import pytest
 from pbvs_ros import exit_status
 from pbvs_ros.cli import build_parser, command_names
 
+from cli_forks import run_cli
 from rosproc import ROOT, running_node
 
 USAGE, FAILURE, NOT_CONVERGED = exit_status.USAGE, exit_status.FAILURE, exit_status.NOT_CONVERGED
@@ -151,18 +153,13 @@ CONTROLLER_ROWS: list[Row] = [
 ]
 
 
-def run_row(r: Row, tmp: Path) -> subprocess.CompletedProcess:
-    argv = [a.replace("{tmp}", str(tmp)) for a in r.argv]
-    return subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *argv], cwd=ROOT, capture_output=True, text=True, timeout=120)
-
-
 def run_rows(rows: list[Row], tmp: Path, workers: int = 3) -> dict[str, subprocess.CompletedProcess]:
-    """Every row's process, a few at a time (each is mostly Python start-up)."""
+    """Every row's process, a few at a time."""
     for name, data in FILES.items():
         (tmp / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp / name).write_bytes(data)
-    with ThreadPoolExecutor(workers) as pool:
-        return dict(zip((r.id for r in rows), pool.map(lambda r: run_row(r, tmp), rows)))
+    argvs = [[a.replace("{tmp}", str(tmp)) for a in r.argv] for r in rows]
+    return dict(zip((r.id for r in rows), run_cli(argvs, cwd=ROOT, workers=workers)))
 
 
 def assert_row(r: Row, result: subprocess.CompletedProcess) -> None:
