@@ -6,7 +6,11 @@ STAMP := $(VENV)/.installed
 # Tests isolate DDS: localhost only; conftest.py picks a ROS_DOMAIN_ID per run.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export PYTHONDONTWRITEBYTECODE := 1
+# Bytecode in .venv/pycache, not beside the sources: the tree stays clean, and each of the many
+# Python processes a test run starts (nodes, pbvs commands) loads the modules compiled instead of
+# compiling them again (0.1-0.3 s of CPU each). Unexported: a caller's PYTHONDONTWRITEBYTECODE.
+unexport PYTHONDONTWRITEBYTECODE
+export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
 
 .PHONY: setup test test-all demo clean
 
