@@ -1,6 +1,9 @@
 """Test-run isolation: DDS traffic stays on this host and on a domain of its own."""
 import os
 import sys
+from pathlib import Path
+
+TEST_PROFILE = Path(__file__).with_name("fastdds_tests.xml")
 
 
 def domain_id() -> int:
@@ -20,6 +23,9 @@ def pytest_configure(config):
     os.environ["ROS_DOMAIN_ID"] = str(domain_id())
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    # writers' heartbeats every 100 ms, not 3 s: a stopping node's wait for its readers'
+    # acknowledgements ends at once (fastdds_tests.xml); a profile of the caller's own wins
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(TEST_PROFILE))
     # Hypothesis's per-example deadline (200 ms) is a timing assert: on a loaded 2-core machine a
     # pure test failed by it ("Unreliable test timings!"). Tests assert behaviour, not speed.
     from hypothesis import settings

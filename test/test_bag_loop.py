@@ -276,7 +276,7 @@ def test_bag_info_of_the_sample_prints_what_ros2_bag_info_does():
     assert fields["Service"] == ["0"]
 
 
-def test_a_recorder_frozen_as_the_run_ends_still_gets_the_sims_last_frames(tmp_path):
+def test_a_recorder_frozen_as_the_run_ends_still_gets_the_sims_last_frames(tmp_path, monkeypatch):
     """The recorder stops taking messages (SIGSTOP) for 1.5 s over the last frames and the sim's
     stop: the samples it missed are sent again only at the writers' next heartbeat, which the sim,
     waiting for its readers' acknowledgements before it exits, still makes."""
@@ -284,6 +284,8 @@ def test_a_recorder_frozen_as_the_run_ends_still_gets_the_sims_last_frames(tmp_p
     import signal
     import threading
 
+    # Fast DDS's own heartbeat period (3 s), not the test run's (conftest.py): the wait it is about
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
     out = tmp_path / "run"
     spec = graph.RunSpec(law="screw", theta_x_deg=15.0, record=str(out))
     with GraphRun(spec, tmp_path / "logs") as run:
