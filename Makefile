@@ -27,7 +27,8 @@ $(STAMP): requirements.txt setup.py setup.cfg $(wildcard pbvs_ros/nodes/*.py)
 # Most tests wait on processes and DDS, so two workers on two cores take about 2/3 of one's time.
 # PYTEST_WORKERS=0 runs them in this process, one after the other.
 PYTEST_WORKERS ?= 2
-PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
+# Files are handed out in conftest.py's order (the long ones first), not xdist's (most tests first).
+PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 
 test: setup
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)

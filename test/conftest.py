@@ -1,9 +1,20 @@
-"""Test-run isolation: DDS traffic stays on this host and on a domain of its own."""
+"""Test-run isolation (DDS on this host, on a domain of its own), the run's DDS profile, and the order
+in which `make test` hands the files to its workers."""
 import os
 import sys
 from pathlib import Path
 
 TEST_PROFILE = Path(__file__).with_name("fastdds_tests.xml")
+# Files of few but long tests (graph runs), the longest first: `make test` hands them to its
+# workers before the others (--dist loadfile --no-loadscope-reorder), so that none of them starts
+# last and keeps one worker busy while the other is idle. xdist's own order (most tests first)
+# gave them last. By `make test`'s durations per file (20 s and more); the others come after them,
+# short ones that fill the end.
+LONG_FILES = ("test_hosts.py", "test_loop.py", "test_following_target.py", "test_study.py", "test_following_plant.py",
+              "test_stopping.py", "test_recorder_faults.py", "test_bag_loop.py", "test_sim_node.py", "test_params.py",
+              "test_report_figures.py", "test_recorder_player.py", "test_controller_safety.py", "test_node_runtime.py",
+              "test_fuzz_nodes.py", "test_package.py", "test_bag_damage.py", "test_exit_status.py", "test_namespaces.py",
+              "test_bench_loop.py", "test_sim_scene.py", "test_closed_loop.py", "test_report_inputs.py", "test_soak.py")
 
 
 def domain_id() -> int:
@@ -42,3 +53,10 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.get_closest_marker("dds") is not None:
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=1))
+    # the long files first, then the others as xdist orders them (most tests first); a file's
+    # tests keep their order (a stable sort)
+    counts: dict[str, int] = {}
+    for item in items:
+        counts[item.path.name] = counts.get(item.path.name, 0) + 1
+    rank = {name: i for i, name in enumerate(LONG_FILES)}
+    items.sort(key=lambda item: (rank.get(item.path.name, len(rank)), -counts[item.path.name], item.path.name))
