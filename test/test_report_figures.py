@@ -56,7 +56,7 @@ def task_function_run(tmp_path_factory):
     base = tmp_path_factory.mktemp("task_function")
     launched = run_pbvs("launch", "--record", str(base / "bag"), "--json", "--log-dir", str(base / "logs"))
     assert launched.returncode == exit_status.OK, launched.stderr
-    reported = run_pbvs("report", str(base / "bag"), "-o", str(base / "report"), "--json")
+    reported = pbvs_here("report", str(base / "bag"), "-o", str(base / "report"), "--json")  # as the other reports here
     assert reported.returncode == exit_status.OK, reported.stderr
     return json.loads(launched.stdout), base / "report", base / "bag", json.loads(reported.stdout)
 
