@@ -12,8 +12,6 @@ import io
 import resource
 import shutil
 import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -29,6 +27,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from sensor_msgs.msg import Image
 
 import rosproc
+from cli_forks import run_cli
 from test_bag import T0, TOPICS, write_demo_bag
 from pbvs_ros import cli, rosbag
 from pbvs_ros.rosbag import integrity
@@ -344,12 +343,6 @@ def test_a_full_disk_closes_the_bag_with_every_whole_chunk_and_counts_the_rest_l
 # --- command lines: a message naming the argument, no traceback, the documented status -------------
 
 
-def run_cli(*args: str) -> tuple[int, str]:
-    """(exit status, stderr) of a real `pbvs ARGS` process: a node it runs initialises rclpy of its own."""
-    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    return done.returncode, done.stderr
-
-
 def bad_bags(tmp_path) -> dict[str, str]:
     """Bags broken in the ways a user meets: name -> path."""
     good = tmp_path / "good"
@@ -412,8 +405,9 @@ def test_bag_command_lines_with_bad_input_give_a_message_and_the_documented_stat
     paths = bad_bags(tmp_path)
     paths["missing"] = str(tmp_path / "no_such_bag")
     commands = [[a.format(fresh=str(tmp_path / f"fresh_{k}"), **paths) for a in argv] for k, (argv, _, _) in enumerate(CLI_ROWS)]
-    with ThreadPoolExecutor(3) as pool:  # each is mostly Python start-up
-        outcomes = list(pool.map(lambda args: run_cli(*args), commands))
+    # real `pbvs ARGS` processes (a node one runs initialises rclpy of its own), forked from one
+    # that has imported the command modules (cli_forks.py): (exit status, stderr)
+    outcomes = [(done.returncode, done.stderr) for done in run_cli(commands, cwd=ROOT)]
     failed = [(args, got, stderr[-400:]) for args, (_, status, text), (got, stderr) in zip(commands, CLI_ROWS, outcomes)
               if got != status or "Traceback" in stderr or text not in stderr]
     assert not failed, failed
