@@ -6,7 +6,11 @@ STAMP := $(VENV)/.installed
 # Tests isolate DDS: localhost only; conftest.py picks a ROS_DOMAIN_ID per run.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export PYTHONDONTWRITEBYTECODE := 1
+# Bytecode in .venv/pycache, not beside the sources: the tree stays clean, and each of the many
+# Python processes a test run starts (nodes, pbvs commands) loads the modules compiled instead of
+# compiling them again (0.1-0.3 s of CPU each). Unexported: a caller's PYTHONDONTWRITEBYTECODE.
+unexport PYTHONDONTWRITEBYTECODE
+export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
 
 .PHONY: setup test test-all demo clean
 
@@ -23,7 +27,8 @@ $(STAMP): requirements.txt setup.py setup.cfg $(wildcard pbvs_ros/nodes/*.py)
 # Most tests wait on processes and DDS, so two workers on two cores take about 2/3 of one's time.
 # PYTEST_WORKERS=0 runs them in this process, one after the other.
 PYTEST_WORKERS ?= 2
-PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile)
+# Files are handed out in conftest.py's order (the long ones first), not xdist's (most tests first).
+PYTEST_PARALLEL := $(if $(filter 0,$(PYTEST_WORKERS)),,-n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder)
 
 test: setup
 	$(PY) -m pytest -q -m "not slow" $(PYTEST_PARALLEL)
