@@ -115,14 +115,18 @@ def test_a_node_stopped_by_sigint_exits_130_and_0_under_ros2_launch(node, tmp_pa
         remaps = {"__node": f"{node}_{expected}"}
         processes[expected] = subprocess.Popen(node_command(node, params=params, remaps=remaps), cwd=ROOT,
                                                env={**os.environ, **extra}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    with listening(name="sigint_probe") as listener:  # both spinning, their signal handlers set
-        assert listener.wait_spinning([f"/{node}_{expected}" for expected in processes], 60.0)
-    for process in processes.values():
-        process.send_signal(signal.SIGINT)
-    for expected, process in processes.items():
-        out, _ = process.communicate(timeout=20)
-        assert process.returncode == expected, out
-        assert "Traceback" not in out
+    try:
+        with listening(name="sigint_probe") as listener:  # both spinning, their signal handlers set
+            assert listener.wait_spinning([f"/{node}_{expected}" for expected in processes], 60.0)
+        for process in processes.values():
+            process.send_signal(signal.SIGINT)
+        for expected, process in processes.items():
+            out, _ = process.communicate(timeout=20)
+            assert process.returncode == expected, out
+            assert "Traceback" not in out
+    finally:  # a failed attempt leaves no node on the worker's domain for the tests after it
+        for process in processes.values():
+            stop(process)
 
 
 PARAM_CLIENT_NODE = "pbvs_param_client"
