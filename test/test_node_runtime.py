@@ -264,18 +264,20 @@ def test_a_borrowed_message_is_the_serialized_bytes_until_its_callback_returns(t
             AttributedSubscription(host.node, Float64MultiArray, "/borrowed_probe", on_message, reliable, borrowed=True)
         subscription = AttributedSubscription(host.node, Float64MultiArray, "/borrowed_probe", on_message, reliable,
                                               raw=True, borrowed=True)
-        publisher = sender.publisher("/borrowed_probe", Float64MultiArray, reliable)
-        assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 10.0)
-        messages = [Float64MultiArray(data=[float(k)] * n) for k, n in ((1, 3), (2, 200_000), (3, 5))]  # 1.6 MB between
-        for count, message in enumerate(messages, 1):
-            publisher.publish(message)
-            assert host.wait_for(lambda: len(seen) == count, 20.0), len(seen)
-            assert seen[-1] == serialize_message(message)
-            assert subscription._buffer.buffer_capacity <= RETAINED_BUFFER_BYTES
-        for view in kept:
-            with pytest.raises(ValueError, match="released"):
-                bytes(view)
-        subscription.destroy()
+        try:  # destroyed whatever fails: a rerun's publisher must not match this one too
+            publisher = sender.publisher("/borrowed_probe", Float64MultiArray, reliable)
+            assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 30.0), publisher.get_subscription_count()
+            messages = [Float64MultiArray(data=[float(k)] * n) for k, n in ((1, 3), (2, 200_000), (3, 5))]  # 1.6 MB between
+            for count, message in enumerate(messages, 1):
+                publisher.publish(message)
+                assert host.wait_for(lambda: len(seen) == count, 20.0), len(seen)
+                assert seen[-1] == serialize_message(message)
+                assert subscription._buffer.buffer_capacity <= RETAINED_BUFFER_BYTES
+            for view in kept:
+                with pytest.raises(ValueError, match="released"):
+                    bytes(view)
+        finally:
+            subscription.destroy()
 
 
 @pytest.mark.dds
@@ -299,9 +301,12 @@ def test_a_borrowed_callback_that_destroys_its_subscription_still_reads_its_mess
     with listening(name="borrowed_destroy_host") as host, listening(name="borrowed_destroy_sender") as sender:
         holder["subscription"] = AttributedSubscription(host.node, Float64MultiArray, "/borrowed_destroy", on_message,
                                                         reliable, raw=True, borrowed=True)
-        publisher = sender.publisher("/borrowed_destroy", Float64MultiArray, reliable)
-        assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 10.0)
-        publisher.publish(message)
-        assert host.wait_for(lambda: len(seen) == 1, 20.0)
+        try:
+            publisher = sender.publisher("/borrowed_destroy", Float64MultiArray, reliable)
+            assert sender.wait_for(lambda: publisher.get_subscription_count() == 1, 30.0), publisher.get_subscription_count()
+            publisher.publish(message)
+            assert host.wait_for(lambda: len(seen) == 1, 20.0)
+        finally:
+            holder["subscription"].destroy()  # a no-op after the callback's own
     assert seen[0] == (serialize_message(message), serialize_message(message))
     assert holder["subscription"].take() is None and holder["subscription"]._buffer.buffer_capacity == 0
