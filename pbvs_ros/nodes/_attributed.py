@@ -87,9 +87,8 @@ _rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Se
 
 # callback(message, publisher gid, arrival [ns]: the middleware's reception stamp, system clock)
 AttributedCallback = Callable[[Any, bytes, int], None]
-# raw: callback(serialized bytes, info) with the keys of rclpy's raw MessageInfo dict (recorder);
-# borrowed: the bytes as a memoryview of the take buffer, valid until the callback returns
-RawCallback = Callable[[bytes | memoryview, dict], None]
+# raw: callback(serialized bytes, info) with the keys of rclpy's raw MessageInfo dict (recorder)
+RawCallback = Callable[[bytes, dict], None]
 
 
 class AttributedSubscription(Waitable):
@@ -99,20 +98,13 @@ class AttributedSubscription(Waitable):
     MessageInfo (source_timestamp, received_timestamp, publication_sequence_number,
     reception_sequence_number) and publisher_gid: what a recorder needs, without deserializing,
     and on the EventsExecutor, which refuses rclpy's own subscriptions that take a MessageInfo.
-    `borrowed` (with raw): the serialized message is a memoryview of the take buffer instead of a
-    copy, released when the callback returns (the view kept beyond raises ValueError when used;
-    a slice of it or a view made from it is not released, and must not be kept either): for a
-    callback that is done with the bytes by then, as the recorder's writing is (an HD image is
-    then copied once less, 2 MB per frame).
     """
 
     def __init__(self, node: Node, msg_type: type, topic: str, callback: AttributedCallback | RawCallback, qos: QoSProfile,
-                 raw: bool = False, retained_bytes: int = RETAINED_BUFFER_BYTES, borrowed: bool = False) -> None:
-        if borrowed and not raw:
-            raise ValueError("a borrowed message is a raw one: borrowed needs raw")
+                 raw: bool = False, retained_bytes: int = RETAINED_BUFFER_BYTES) -> None:
         super().__init__(node.default_callback_group)
         check_is_valid_msg_type(msg_type)  # imports the type support the rcl subscription needs
-        self.msg_type, self.callback, self._node, self.raw, self.borrowed = msg_type, callback, node, raw, borrowed
+        self.msg_type, self.callback, self._node, self.raw = msg_type, callback, node, raw
         self.retained_bytes = retained_bytes  # a take buffer grown beyond this is freed after its message
         with node.handle:
             self.handle = _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
@@ -123,11 +115,8 @@ class AttributedSubscription(Waitable):
         self._index: int | None = None
         self._destroyed = False
         # the buffer is taken into and freed under this lock: destroy() from another thread than
-        # the executor's (a test's listener spins in a thread) never frees it during a take; reentrant,
-        # for a borrowed callback (run under it) that destroys its own subscription: the buffer is
-        # then freed once the callback has returned (_lending)
-        self._buffer_lock = threading.RLock()
-        self._lending = False
+        # the executor's (a test's listener spins in a thread) never frees it during a take
+        self._buffer_lock = threading.Lock()
         node.add_waitable(self)
 
     def _init_buffer(self) -> None:
@@ -143,55 +132,23 @@ class AttributedSubscription(Waitable):
         """The next (message, publisher gid, arrival ns) from rcl ((serialized bytes, info) when raw),
         or None if there is none (or it is destroyed)."""
         with self._buffer_lock:
-            if not self._take_serialized():
+            if self._destroyed:
                 return None
+            with self.handle:
+                ret = _rcl.rcl_take_serialized_message(self.handle.pointer, ctypes.byref(self._buffer), ctypes.byref(self._info), None)
+            if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                return None
+            if ret != RCL_RET_OK:
+                raise RuntimeError(f"rcl_take_serialized_message on {self.topic} failed with {ret}")
             data = ctypes.string_at(self._buffer.buffer, self._buffer.buffer_length)
             publisher, arrival = bytes(self._info.publisher_gid.data), self._info.received_timestamp
             info = self._info_dict(publisher) if self.raw else None
-            self._release_grown_buffer()
+            if self._buffer.buffer_capacity > self.retained_bytes:
+                _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
+                self._init_buffer()
         if info is not None:
             return data, info
         return deserialize_message(data, self.msg_type), publisher, arrival
-
-    def _take_serialized(self) -> bool:
-        """rcl_take_serialized_message into the buffer and the info struct (under the buffer lock):
-        whether a message was taken."""
-        if self._destroyed:
-            return False
-        with self.handle:
-            ret = _rcl.rcl_take_serialized_message(self.handle.pointer, ctypes.byref(self._buffer), ctypes.byref(self._info), None)
-        if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-            return False
-        if ret != RCL_RET_OK:
-            raise RuntimeError(f"rcl_take_serialized_message on {self.topic} failed with {ret}")
-        return True
-
-    def _release_grown_buffer(self) -> None:
-        """Free the buffer if a message grew it beyond retained_bytes (under the buffer lock)."""
-        if self._buffer.buffer_capacity > self.retained_bytes:
-            _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
-            self._init_buffer()
-
-    def _take_borrowed(self) -> None:
-        """Take a message and run the callback on a view of the buffer, released when it returns.
-
-        Under the buffer lock, so that destroy() from another thread waits for the callback.
-        """
-        with self._buffer_lock:
-            if not self._take_serialized():
-                return
-            length = self._buffer.buffer_length
-            view = memoryview(ctypes.cast(self._buffer.buffer, ctypes.POINTER(ctypes.c_ubyte * length)).contents).cast("B")
-            self._lending = True
-            try:
-                self.callback(view, self._info_dict(bytes(self._info.publisher_gid.data)))
-            finally:
-                self._lending = False
-                view.release()
-                if self._destroyed:  # by the callback itself: the buffer outlived the view
-                    _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
-                else:
-                    self._release_grown_buffer()
 
     def _info_dict(self, publisher: bytes) -> dict:
         """The message info of the last take, with the keys of rclpy's raw MessageInfo (raw mode)."""
@@ -214,8 +171,7 @@ class AttributedSubscription(Waitable):
             if self._destroyed:
                 return
             self._destroyed = True
-            if not self._lending:  # else the borrowed callback calling this frees it when it returns
-                _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
+            _rcutils.rcutils_uint8_array_fini(ctypes.byref(self._buffer))
         if self in self._node.waitables:
             self._node.remove_waitable(self)
         self.handle.destroy_when_not_in_use()  # deferred while an executor still holds it
@@ -244,9 +200,6 @@ class AttributedSubscription(Waitable):
         EventsExecutor's spin_once returns in between); running the callback at take time saves
         that turn on every message (docs/benchmarks.md).
         """
-        if self.borrowed:
-            self._take_borrowed()
-            return
         taken = self.take()
         if taken is not None:
             self.callback(*taken)

@@ -216,9 +216,8 @@ class Recorder(GuardedNode):
         callback = functools.partial(self._on_message, topic)
         qos = request_for_offers(offers, self.p["qos_depth"])
         # raw, with its MessageInfo, on the EventsExecutor (nodes/_attributed.py): about 2.4 times less
-        # CPU per small message than rclpy's raw subscription on the SingleThreadedExecutor; borrowed:
-        # the writer is done with the bytes when _on_message returns (written, or copied into the chunk)
-        self.subscribed[topic] = self.create_attributed_subscription(msg_type, topic, callback, qos, raw=True, borrowed=True,
+        # CPU per small message than rclpy's raw subscription on the SingleThreadedExecutor
+        self.subscribed[topic] = self.create_attributed_subscription(msg_type, topic, callback, qos, raw=True,
                                                                      retained_bytes=RETAINED_IMAGE_BUFFER_BYTES)
         self.delivery.subscribed(topic, len(publishers), qos.durability == DurabilityPolicy.VOLATILE)
         self.get_logger().info(f"subscribed to {topic} [{type_name}]")
@@ -261,7 +260,7 @@ class Recorder(GuardedNode):
         elif taken:
             self.get_logger().info(f"took {taken} messages received before the stop")
 
-    def _on_message(self, topic: str, data: memoryview, info: dict[str, Any]) -> None:
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         if self._stopped_at is not None:
             received = int(info.get("received_timestamp") or 0)
             if topic in self._done_topics or not 0 < received <= self._stopped_at:
