@@ -7,6 +7,7 @@ from pbvs_ros.sim.schedule import (
     Lockstep,
     ReaderSpec,
     Settling,
+    answer_timeout,
     free_run_deadline,
     missing_before_frame0,
     parse_readers,
@@ -157,3 +158,11 @@ def test_free_run_frames_are_due_at_the_rate_and_run_late_rather_than_in_bursts(
     # the schedule restarts from now: this frame is due at once, the next one a period later
     assert due == pytest.approx(101.0) and start == pytest.approx(100.8)
     assert free_run_deadline(start, frame=5, rate_hz=25.0, now=101.001)[1] == pytest.approx(101.04)
+
+
+def test_frame_0_waits_for_its_answer_at_least_the_startup_timeout_when_a_command_publisher_is_matched():
+    assert answer_timeout(0, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=1) == 10.0
+    assert answer_timeout(0, lockstep_timeout=20.0, startup_timeout=10.0, command_publishers=1) == 20.0
+    # nothing can answer: no longer than any other frame
+    assert answer_timeout(0, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=0) == 1.0
+    assert answer_timeout(1, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=1) == 1.0

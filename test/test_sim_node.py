@@ -147,6 +147,45 @@ def test_lockstep_frames_advance_by_the_answered_twist_and_repeat_exactly(tmp_pa
         assert pose_to_matrix(a.pose).tolist() == pose_to_matrix(b.pose).tolist()
 
 
+def test_lockstep_frame_0_waits_for_a_late_answer_up_to_the_startup_timeout_later_frames_do_not(tmp_path):
+    """A pipeline whose first callbacks come late (a loaded machine): frame 0's answer, 1.5 s after
+    the frame, still answers it with lockstep_timeout 0.5 s; frame 1's, 1 s late, no longer does."""
+    c_T = np.array([0.05, -0.02, 0.25, 0.0, 0.1, 0.05])
+    frames, log = 5, tmp_path / "sim.log"
+    params = {"lockstep": True, "lockstep_timeout": 0.5, "max_frames": frames}
+    delays = {0: 1.5, 1: 1.0}  # [s] after the frame's image
+    with listening(name="late_controller") as listener:
+        listen(listener)
+        publisher = listener.publisher(names.CMD_TWIST, TwistStamped, RELIABLE)
+        with running_node("sim", params=params, log_path=str(log)) as process:
+            answered, seen_at = 0, {}
+            deadline = time.monotonic() + 60.0
+            while answered < frames and time.monotonic() < deadline and process.poll() is None:
+                images = listener.received(names.IMAGE)
+                for k in range(len(seen_at), len(images)):
+                    seen_at[k] = time.monotonic()
+                if answered in seen_at and time.monotonic() >= seen_at[answered] + delays.get(answered, 0.0):
+                    msg = TwistStamped()
+                    msg.header.stamp, msg.header.frame_id = images[answered].header.stamp, "camera_optical_frame"
+                    msg.twist = array_to_twist(-c_T if answered == 1 else c_T)  # frame 1's, if executed, would turn back
+                    publisher.publish(msg)
+                    answered += 1
+                time.sleep(0.002)
+            listener.wait_for_count(names.TRUE_POSE, frames, timeout=10.0)
+            process.wait(30.0)
+        truths = [pose_to_matrix(t.pose) for t in listener.received(names.TRUE_POSE)]
+    assert len(truths) == frames
+    # frame 0's late twist was executed, frame 1's was not (frame 0's stays in force for
+    # command_timeout, 0.2 s of sim time): every frame moved on by the same twist
+    for k, c_M_o in enumerate(truths):
+        translation, rotation = se3.pose_error(c_M_o, se3.inverse(se3.se3_exp(c_T * 0.04 * k)) @ truths[0])
+        assert translation < 1e-6 and rotation < 1e-6, k
+    text = log.read_text()
+    assert "no command answered frame 0" not in text
+    assert "lockstep: no command answered frame 1 within 0.5 s" in text
+    assert "/cmd_twist stamped 0.040000000 answers no pending frame: ignored" in text
+
+
 def test_bad_length_nan_or_wrong_frame_commands_are_refused_and_robot_holds_still(tmp_path):
     log = tmp_path / "sim.log"
     with listening(name="joint_commander") as listener:

@@ -25,10 +25,11 @@ no command for `command_timeout` of sim time stops the robot. The plant (`robot_
 ignored (with a warning naming it) until the followed one has been silent for `command_timeout`
 of sim time and of arrival time; in lockstep a twist that answers no frame is not heard.
 
-`lockstep: true`: after publishing frame k, wait (wall time, at most `lockstep_timeout`) for its
-answer - a /cmd_twist whose header stamp equals t_k, or any joint command received after frame k
-was published - then execute the command for one period and render frame k + 1. Twists stamped
-otherwise do not answer and are ignored in lockstep (so runs are reproducible). `lockstep: false`:
+`lockstep: true`: after publishing frame k, wait (wall time, at most `lockstep_timeout`; frame 0,
+with a command publisher matched, at least `startup_timeout`) for its answer - a /cmd_twist whose
+header stamp equals t_k, or any joint command received after frame k was published - then execute
+the command for one period and render frame k + 1. Twists stamped otherwise do not answer and are
+ignored in lockstep (so runs are reproducible). `lockstep: false`:
 frames at `rate_hz` of wall time, every command applied as it arrives. Before frame 0, both wait
 (at most `startup_timeout`) for an image subscriber - in lockstep also a command publisher - and
 `startup_readers`, then for discovery to settle, so that no reader misses frame 0. The rules are
@@ -90,7 +91,7 @@ PARAMS = [
     Param("rate_hz", 25.0, "camera frame rate [Hz]; one frame = one command period", 0.1, 1000.0, read_only=True, per_run=True),
     Param("physics_substeps", 10, "physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz", 1, 2400, read_only=True),
     Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True, per_run=True),
-    Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time]", 0.0, 3600.0),
+    Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time] (frame 0's: at least startup_timeout)", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
     Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), relative names in the sim's namespace, e.g. sim/target_pose_true@pbvs_launch_monitor", read_only=True, per_run=True),
     Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
@@ -417,7 +418,9 @@ class SimNode(GuardedNode):
         while running(self) and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
             if self.lockstep:
-                timeout = float(self.get_parameter("lockstep_timeout").value)
+                timeout = schedule.answer_timeout(self.world.frame, float(self.get_parameter("lockstep_timeout").value),
+                                                  float(self.values["startup_timeout"]),
+                                                  sum(sub.get_publisher_count() for sub in self.command_subs))
                 self.spin_until(executor, time.monotonic() + timeout, lambda: self.schedule.answered)
                 if not self.schedule.answered and running(self):
                     self.get_logger().warn(
