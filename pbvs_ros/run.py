@@ -201,6 +201,9 @@ class GraphRun:
         if self.record and not self.wait_until(self.recorder_subscribed, timeout=RECORDER_TIMEOUT) and not self.interrupted():
             self.warn(f"the recorder has not subscribed to {', '.join(self.unrecorded())} yet; "
                       "their first messages may be missing from the bag")
+        if not self.wait_until(self.monitor_matched, timeout=RECORDER_TIMEOUT) and not self.interrupted():
+            self.warn(f"the monitor's readers of {', '.join(self.monitor_unmatched())} have not matched a publisher yet; "
+                      "they may miss the first frames' messages")
         if self.before_sim is not None and not self.wait_until(self.before_sim, timeout=RECORDER_TIMEOUT) and not self.interrupted():
             self.warn("starting the sim before the caller's condition held")
         if not self.interrupted():
@@ -233,6 +236,24 @@ class GraphRun:
 
     def recorder_subscribed(self) -> bool:
         return not self.unrecorded()
+
+    def monitor_unmatched(self) -> list[str]:
+        """Topics of the pipeline (graph.PIPELINE_TOPICS) that a subscription of the monitor (`on_node`'s)
+        reads without a matched publisher yet.
+
+        Their publishers, the pipeline nodes, exist before the sim, which waits for the readers of
+        its own topics only: a reader discovered late missed the first frames' statuses of a
+        lockstep run (72 of 300 in one run, all of them in another, on a loaded machine).
+        """
+        from pbvs_ros.nodes._attributed import AttributedSubscription
+
+        topics = {names.resolve(t, self.namespace) for t in graph.PIPELINE_TOPICS}
+        readers = [(sub.topic_name, sub) for sub in self.node.subscriptions]
+        readers += [(sub.topic, sub) for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
+        return sorted({topic for topic, reader in readers if topic in topics and reader.get_publisher_count() == 0})
+
+    def monitor_matched(self) -> bool:
+        return not self.monitor_unmatched()
 
     def start_node(self, name: str, run_params: Path | None = None) -> None:
         """(Re)start one node of the graph with the run's parameters."""

@@ -110,6 +110,41 @@ def test_a_finished_run_leaves_no_monitor_in_the_graph(tmp_path):
     assert run.summary()["law"] == "screw"
 
 
+class SimStartSpy(GraphRun):
+    """A GraphRun that notes, as it starts the sim, which of its monitor's pipeline readers are unmatched."""
+
+    def start_node(self, name: str, run_params=None) -> None:
+        if name == "sim":
+            self.unmatched_at_sim_start = self.monitor_unmatched()
+            self.publishers_at_sim_start = [count() for count in self.counts]
+        super().start_node(name, run_params)
+
+
+def test_the_sim_starts_once_the_monitors_readers_of_the_pipeline_have_matched_and_they_hear_frame_0(tmp_path):
+    """A caller's readers of the pipeline's topics (on_node: a typed one and a raw one) hear frame 0's
+    status and points: the pipeline's publishers exist before the sim, which waits for readers of
+    its own topics only, so GraphRun starts the sim once these have matched."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from pbvs_ros.msgconv import header_stamp_ns
+    from pbvs_ros.nodes._attributed import AttributedSubscription
+
+    statuses, points = [], []
+
+    def subscribe(node) -> None:
+        status = node.create_subscription(DiagnosticStatus, names.CONTROLLER_STATUS,
+                                          lambda msg: statuses.append({kv.key: kv.value for kv in msg.values}), RELIABLE)
+        raw = AttributedSubscription(node, PolygonStamped, names.LED_POINTS, lambda data, info: points.append(header_stamp_ns(data)),
+                                     RELIABLE, raw=True)
+        run.counts = (status.get_publisher_count, raw.get_publisher_count)
+
+    run = SimStartSpy(graph.RunSpec(law="screw", overrides={"sim": {"max_frames": 5}}), tmp_path, on_node=subscribe)
+    with run:
+        assert run.wait_until(lambda: len(points) >= 5 and len(statuses) >= 5, timeout=60), (points, statuses)
+    assert run.unmatched_at_sim_start == [] and run.publishers_at_sim_start == [1, 1]
+    assert points[0] == 0 and statuses[0]["stamp"] == "0.000000000"
+
+
 def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
     with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
         pids = {name: p.pid for name, p in run.processes.running.items()}

@@ -141,7 +141,6 @@ def run(args: argparse.Namespace) -> dict:
     # stamp key -> the publisher's DDS source timestamp [ns] (its write time, this host's clock)
     published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-    subscriptions = []
 
     def recorder(name: str):
         return lambda data, info: published[name].setdefault(header_stamp_ns(data), info["source_timestamp"])
@@ -152,20 +151,9 @@ def run(args: argparse.Namespace) -> dict:
         topics = [(Image, names.IMAGE, "image"), (TwistStamped, names.CMD_TWIST, "command")]
         if args.stages:
             topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
+        # GraphRun starts the sim once those of the pipeline's topics have matched their publishers
         for msg_type, topic, name in topics:
-            subscription = AttributedSubscription(node, msg_type, topic, recorder(name), qos, raw=True)
-            if name != "image":  # its publisher, the sim, starts once the others have matched
-                subscriptions.append(subscription)
-
-    def pipeline_matched() -> bool:
-        """Whether each subscription here to the pipeline's topics has matched its publisher.
-
-        The sim waits before frame 0 for this process's subscriptions to be in the graph, which
-        says nothing of the pipeline's publishers having discovered them: a participant discovered
-        late (the next announcement comes seconds later) lost the commands of the first hundreds of
-        frames to the bench. So the sim starts only once these readers see their writers.
-        """
-        return all(subscription.get_publisher_count() > 0 for subscription in subscriptions)
+            AttributedSubscription(node, msg_type, topic, recorder(name), qos, raw=True)
 
     # frame 0 also waits for this process's own image and command subscriptions
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
@@ -176,7 +164,7 @@ def run(args: argparse.Namespace) -> dict:
     except ValueError as error:
         raise UsageError(str(error)) from None
     warmup = WARMUP_FRAMES
-    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe, before_sim=pipeline_matched) as run:
+    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
         assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}

@@ -125,19 +125,12 @@ def run(args: argparse.Namespace) -> dict:
     commands: dict[int, int] = {}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
-    subscriptions = []
-
     def subscribe(node) -> None:
-        # raw: only the stamps are read, no message deserialized (the monitor's share of the two cores)
+        # raw: only the stamps are read, no message deserialized (the monitor's share of the two cores);
+        # GraphRun starts the sim once the command reader has matched its publisher
         for msg_type, topic, stamps in ((Image, names.IMAGE, images), (TwistStamped, names.CMD_TWIST, commands)):
-            subscriptions.append(AttributedSubscription(node, msg_type, topic, lambda data, info, stamps=stamps: stamps.setdefault(
-                header_stamp_ns(data), info["source_timestamp"]), qos, raw=True))
-
-    def controller_matched() -> bool:
-        """The controller's command publisher has matched this process's reader (as in pbvs bench loop):
-        the sim's wait for its readers says nothing of that, and a reader the controller discovered
-        late missed the commands of the first frames, counted lost (37 of 60 in one short soak)."""
-        return subscriptions[1].get_publisher_count() > 0
+            AttributedSubscription(node, msg_type, topic, lambda data, info, stamps=stamps: stamps.setdefault(
+                header_stamp_ns(data), info["source_timestamp"]), qos, raw=True)
 
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     with tempfile.TemporaryDirectory(prefix="pbvs-bench-soak-") as directory:
@@ -145,7 +138,7 @@ def run(args: argparse.Namespace) -> dict:
         spec = graph.RunSpec(law=args.law, extra_readers=monitor, record=record, record_compression=args.record_compression)
         timeout = 120.0 + args.frames / 10.0  # a stalled graph ends the soak; 10 Hz is well below any lockstep rate seen
         logs = Path(tempfile.mkdtemp(prefix="pbvs-bench-soak-logs-"))  # kept: the nodes' logs say why a frame was lost
-        with GraphRun(spec, logs, on_node=subscribe, before_sim=controller_matched) as graph_run:
+        with GraphRun(spec, logs, on_node=subscribe) as graph_run:
             started = time.monotonic()
             pids = {name: p.pid for name, p in graph_run.processes.running.items()}
             if not graph_run.wait_until(lambda: graph_run.progress.frames >= args.baseline_frames, timeout=timeout):
