@@ -6,7 +6,6 @@ import os
 import subprocess
 import sys
 
-import numpy as np
 import pytest
 
 from pbvs_ros.bench import soak
@@ -14,18 +13,41 @@ from pbvs_ros.bench import soak
 from rosproc import ROOT
 
 
-def statm_resident_bytes() -> int:
-    """This process's resident set from /proc/self/statm (pages), a second account of VmRSS."""
-    return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def statm_resident_bytes(pid: int) -> int:
+    """A process's resident set from /proc/PID/statm (pages), a second account of VmRSS."""
+    return int(open(f"/proc/{pid}/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+# a process of its own, as the soak reads the nodes': in a pytest worker an earlier GraphRun has
+# set keep_freed_memory's thresholds (no trimming), and the image-sized blocks its tests freed
+# stay on the heap, which then serves the 64 MiB without a page fault (RSS +0, seen in a fresh
+# clone); each line on stdin touches 64 MiB more
+TOUCHER = """
+import sys
+import numpy as np
+blocks = []
+print("ready", flush=True)
+for _ in sys.stdin:
+    blocks.append(np.ones(64 * 2**20, np.uint8))
+    print("touched", flush=True)
+"""
 
 
 def test_vm_rss_is_the_resident_set_and_follows_touched_memory():
-    before = soak.vm_rss_bytes(os.getpid())
-    assert abs(before - statm_resident_bytes()) < 2**20
-    block = np.ones(64 * 2**20, np.uint8)  # 64 MiB, every page touched
-    grown = soak.vm_rss_bytes(os.getpid()) - before
-    assert 63 * 2**20 < grown < 70 * 2**20
-    del block
+    child = subprocess.Popen([sys.executable, "-c", TOUCHER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "ready\n"
+        before = soak.vm_rss_bytes(child.pid)
+        assert abs(before - statm_resident_bytes(child.pid)) < 2**20
+        child.stdin.write("touch\n")
+        child.stdin.flush()
+        assert child.stdout.readline() == "touched\n"
+        grown = soak.vm_rss_bytes(child.pid) - before
+        assert 63 * 2**20 < grown < 70 * 2**20
+        assert abs(soak.vm_rss_bytes(child.pid) - statm_resident_bytes(child.pid)) < 2**20
+    finally:
+        child.kill()
+        child.wait()
 
 
 def test_rss_growth_is_end_minus_baseline_per_node_in_mb():
