@@ -12,9 +12,9 @@
   ros__parameters:
     # Read-only, applied when the node starts: every parameter but lockstep_timeout, command_timeout.
     physics_substeps: 10          # physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz; range [1, 2400]
-    lockstep_timeout: 1.0         # lockstep: longest wait for a frame's command [s, wall time] (frame 0's: at least startup_timeout); range [0, 3600]
+    lockstep_timeout: 1.0         # lockstep: longest wait for a frame's command [s, wall time] (frame 0's: up to startup_timeout if longer); range [0, 3600]
     command_timeout: 0.2          # no command for this long [s, sim time] -> the robot stops; range [0.001, 3600]
-    startup_timeout: 10.0         # before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait; range [0, 3600]
+    startup_timeout: 10.0         # before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher, then for frame 0's command); 0 = no wait; range [0, 3600]
     max_frames: 0                 # stop after this many frames [frames]; 0 = unlimited; range [0, 2147483647]
     camera.fx: 800.0              # focal length fx [px]; range [1, 100000]
     camera.fy: 800.0              # focal length fy [px]; range [1, 100000]

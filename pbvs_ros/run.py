@@ -201,9 +201,9 @@ class GraphRun:
         if self.record and not self.wait_until(self.recorder_subscribed, timeout=RECORDER_TIMEOUT) and not self.interrupted():
             self.warn(f"the recorder has not subscribed to {', '.join(self.unrecorded())} yet; "
                       "their first messages may be missing from the bag")
-        if not self.wait_until(self.monitor_matched, timeout=RECORDER_TIMEOUT) and not self.interrupted():
-            self.warn(f"the monitor's readers of {', '.join(self.monitor_unmatched())} have not matched a publisher yet; "
-                      "they may miss the first frames' messages")
+        if not self.wait_until(self.monitor_matched, timeout=RECORDER_TIMEOUT) and not self.interrupted() and not self.processes.dead():
+            self.warn(f"the monitor's readers of {self.describe_unmatched()} have not matched a publisher in "
+                      f"{RECORDER_TIMEOUT:g} s; they may miss the first frames' messages")
         if self.before_sim is not None and not self.wait_until(self.before_sim, timeout=RECORDER_TIMEOUT) and not self.interrupted():
             self.warn("starting the sim before the caller's condition held")
         if not self.interrupted():
@@ -254,6 +254,15 @@ class GraphRun:
 
     def monitor_matched(self) -> bool:
         return not self.monitor_unmatched()
+
+    def describe_unmatched(self) -> str:
+        """monitor_unmatched's topics, each said to be without a publisher in the graph or with one
+        whose QoS may not match the reader's (a transient-local reader of a volatile writer, say)."""
+        return ", ".join(
+            f"{topic} (a publisher is in the graph: its QoS may not match the reader's)"
+            if self.node.get_publishers_info_by_topic(topic) else f"{topic} (no publisher in the graph)"
+            for topic in self.monitor_unmatched()
+        )
 
     def start_node(self, name: str, run_params: Path | None = None) -> None:
         """(Re)start one node of the graph with the run's parameters."""

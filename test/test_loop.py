@@ -145,6 +145,33 @@ def test_the_sim_starts_once_the_monitors_readers_of_the_pipeline_have_matched_a
     assert points[0] == 0 and statuses[0]["stamp"] == "0.000000000"
 
 
+def test_a_monitor_reader_that_cannot_match_is_named_with_its_qos_and_the_run_goes_on(tmp_path, monkeypatch):
+    """A transient-local reader of the controller's volatile status never matches: once the wait
+    is over the run warns and starts the sim all the same; with the controller's publisher in the
+    graph, the topic is named with its QoS."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.qos import DurabilityPolicy
+
+    from pbvs_ros import run as run_module
+
+    monkeypatch.setattr(run_module, "RECORDER_TIMEOUT", 0.5)  # the wait gives up before the pipeline is up
+    warnings = []
+    latched = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    def subscribe(node) -> None:
+        node.create_subscription(DiagnosticStatus, names.CONTROLLER_STATUS, lambda msg: None, latched)
+
+    spec = graph.RunSpec(law="screw", overrides={"sim": {"max_frames": 3}})
+    with GraphRun(spec, tmp_path, on_node=subscribe, warn=warnings.append) as run:
+        assert run.wait_until(lambda: run.progress.frames >= 3, timeout=60)
+        assert run.node.get_publishers_info_by_topic("/controller/status")  # the frames were answered
+        assert not run.monitor_matched()
+        described = run.describe_unmatched()
+    assert len(warnings) == 1 and warnings[0].startswith("the monitor's readers of /controller/status (") \
+        and warnings[0].endswith("have not matched a publisher in 0.5 s; they may miss the first frames' messages"), warnings
+    assert described == "/controller/status (a publisher is in the graph: its QoS may not match the reader's)"
+
+
 def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
     with GraphRun(graph.RunSpec(law="task_function"), tmp_path) as run:
         pids = {name: p.pid for name, p in run.processes.running.items()}

@@ -160,9 +160,12 @@ def test_free_run_frames_are_due_at_the_rate_and_run_late_rather_than_in_bursts(
     assert free_run_deadline(start, frame=5, rate_hz=25.0, now=101.001)[1] == pytest.approx(101.04)
 
 
-def test_frame_0_waits_for_its_answer_at_least_the_startup_timeout_when_a_command_publisher_is_matched():
+def test_frame_0_waits_for_its_answer_up_to_the_startup_timeout_when_a_command_publisher_is_matched():
     assert answer_timeout(0, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=1) == 10.0
     assert answer_timeout(0, lockstep_timeout=20.0, startup_timeout=10.0, command_publishers=1) == 20.0
     # nothing can answer: no longer than any other frame
     assert answer_timeout(0, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=0) == 1.0
     assert answer_timeout(1, lockstep_timeout=1.0, startup_timeout=10.0, command_publishers=1) == 1.0
+    # lockstep_timeout 0 waits for no answer, frame 0's included; startup_timeout 0 adds no wait
+    assert answer_timeout(0, lockstep_timeout=0.0, startup_timeout=10.0, command_publishers=1) == 0.0
+    assert answer_timeout(0, lockstep_timeout=1.0, startup_timeout=0.0, command_publishers=1) == 1.0

@@ -3,6 +3,7 @@ accounting on hand-made stamps, and a short soak of the whole graph with its rec
 import csv
 import json
 import os
+import select
 import subprocess
 import sys
 
@@ -33,15 +34,21 @@ for _ in sys.stdin:
 """
 
 
+def line_of(child: subprocess.Popen, timeout: float = 30.0) -> str:
+    """The child's next line on stdout, or "" if none comes within `timeout` [s]."""
+    ready, _, _ = select.select([child.stdout], [], [], timeout)
+    return child.stdout.readline() if ready else ""
+
+
 def test_vm_rss_is_the_resident_set_and_follows_touched_memory():
     child = subprocess.Popen([sys.executable, "-c", TOUCHER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
-        assert child.stdout.readline() == "ready\n"
+        assert line_of(child) == "ready\n"
         before = soak.vm_rss_bytes(child.pid)
         assert abs(before - statm_resident_bytes(child.pid)) < 2**20
         child.stdin.write("touch\n")
         child.stdin.flush()
-        assert child.stdout.readline() == "touched\n"
+        assert line_of(child) == "touched\n"
         grown = soak.vm_rss_bytes(child.pid) - before
         assert 63 * 2**20 < grown < 70 * 2**20
         assert abs(soak.vm_rss_bytes(child.pid) - statm_resident_bytes(child.pid)) < 2**20

@@ -26,7 +26,7 @@ ignored (with a warning naming it) until the followed one has been silent for `c
 of sim time and of arrival time; in lockstep a twist that answers no frame is not heard.
 
 `lockstep: true`: after publishing frame k, wait (wall time, at most `lockstep_timeout`; frame 0,
-with a command publisher matched, at least `startup_timeout`) for its answer - a /cmd_twist whose
+with a command publisher matched, max(lockstep_timeout, startup_timeout)) for its answer - a /cmd_twist whose
 header stamp equals t_k, or any joint command received after frame k was published - then execute
 the command for one period and render frame k + 1. Twists stamped otherwise do not answer and are
 ignored in lockstep (so runs are reproducible). `lockstep: false`:
@@ -91,10 +91,10 @@ PARAMS = [
     Param("rate_hz", 25.0, "camera frame rate [Hz]; one frame = one command period", 0.1, 1000.0, read_only=True, per_run=True),
     Param("physics_substeps", 10, "physics substeps per frame [-]; rate_hz * physics_substeps >= 240 Hz", 1, 2400, read_only=True),
     Param("lockstep", False, "true: wait for the command answering each frame; false: free-run at rate_hz", read_only=True, per_run=True),
-    Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time] (frame 0's: at least startup_timeout)", 0.0, 3600.0),
+    Param("lockstep_timeout", 1.0, "lockstep: longest wait for a frame's command [s, wall time] (frame 0's: up to startup_timeout if longer)", 0.0, 3600.0),
     Param("command_timeout", 0.2, "no command for this long [s, sim time] -> the robot stops", 1e-3, 3600.0),
     Param("startup_readers", [""], "before frame 0, also wait for these readers: TOPIC@NODE (a subscription of node NODE), TOPIC (one subscriber) or TOPIC=N (N subscribers), relative names in the sim's namespace, e.g. sim/target_pose_true@pbvs_launch_monitor", read_only=True, per_run=True),
-    Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher); 0 = no wait", 0.0, 3600.0, read_only=True),
+    Param("startup_timeout", 10.0, "before frame 0, wait this long [s, wall time] for an image subscriber (and, in lockstep, a command publisher, then for frame 0's command); 0 = no wait", 0.0, 3600.0, read_only=True),
     Param("max_frames", 0, "stop after this many frames [frames]; 0 = unlimited", 0, 2**31 - 1, read_only=True),
     Param("camera.fx", 800.0, "focal length fx [px]", 1.0, 1e5, read_only=True),
     Param("camera.fy", 800.0, "focal length fy [px]", 1.0, 1e5, read_only=True),

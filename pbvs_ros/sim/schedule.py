@@ -12,8 +12,9 @@ sim's namespace, as the sim's own topics do (pbvs_ros.names); `/x` is absolute.
 
 Lockstep (`Lockstep`): after frame k (stamp t_k) is published, a /cmd_twist stamped t_k answers
 it, and so does any joint command received after it; the sim waits for that answer at most
-`lockstep_timeout` of wall time (`answer_timeout`: frame 0, with a command publisher matched, at
-least `startup_timeout`). A twist stamped otherwise answers nothing and is not heard.
+`lockstep_timeout` of wall time (`answer_timeout`: frame 0, with a command publisher matched, up
+to max(lockstep_timeout, startup_timeout)). A twist stamped otherwise answers nothing and is
+not heard.
 """
 from __future__ import annotations
 
@@ -165,14 +166,16 @@ class Lockstep:
 
 
 def answer_timeout(frame: int, lockstep_timeout: float, startup_timeout: float, command_publishers: int) -> float:
-    """The longest wait [s, wall] for frame `frame`'s answer in lockstep.
+    """The longest wait [s, wall] for frame `frame`'s answer in lockstep (it ends at the answer).
 
-    `lockstep_timeout`; for frame 0 with a command publisher matched, at least `startup_timeout`:
-    the pipeline's nodes are in the graph, but on a loaded machine their first callbacks can come
-    a second or more later, and an answer after the timeout answers no frame, so the run would
-    differ from an unhurried one. Without a command publisher nothing can answer frame 0.
+    `lockstep_timeout`; for frame 0 with a command publisher matched, max(lockstep_timeout,
+    startup_timeout): the pipeline's nodes are in the graph, but on a loaded machine their first
+    callbacks can come a second or more later, and an answer after the timeout answers no frame,
+    so the run would differ from an unhurried one. Without a command publisher nothing can answer
+    frame 0, and `lockstep_timeout` 0 (no wait for any answer) holds for frame 0 too. A frame 0
+    that nothing answers (no pose in it, say) costs the longer wait once.
     """
-    if frame == 0 and command_publishers > 0:
+    if frame == 0 and command_publishers > 0 and lockstep_timeout > 0:
         return max(lockstep_timeout, startup_timeout)
     return lockstep_timeout
 
