@@ -1,6 +1,7 @@
 """Test-run isolation (DDS on this host, on a domain of its own), the run's DDS profile, and the order
 in which `make test` hands the files to its workers."""
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -37,6 +38,12 @@ def pytest_configure(config):
     # writers' heartbeats every 100 ms, not 3 s: a stopping node's wait for its readers'
     # acknowledgements ends at once (fastdds_tests.xml); a profile of the caller's own wins
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(TEST_PROFILE))
+    # a background job of a non-interactive shell (a CI runner's script, `cmd &`) starts with SIGINT
+    # ignored, and every process the tests start inherits that, unless some rclpy context of the
+    # worker happens to have its handler installed: the tests that Ctrl-C a child (test_stopping)
+    # then failed by the order of the files in the worker. The tests run with SIGINT at its default.
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     # Hypothesis's per-example deadline (200 ms) is a timing assert: on a loaded 2-core machine a
     # pure test failed by it ("Unreliable test timings!"). Tests assert behaviour, not speed.
     from hypothesis import settings
