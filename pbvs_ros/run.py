@@ -243,7 +243,7 @@ class GraphRun:
 
         Their publishers, the pipeline nodes, exist before the sim, which waits for the readers of
         its own topics only: a reader discovered late missed the first frames' statuses of a
-        lockstep run (72 of 300 in one run, all of them in another, on a loaded machine).
+        lockstep run (72 of 300 in one run; all 20 of a short run on a loaded machine).
         """
         from pbvs_ros.nodes._attributed import AttributedSubscription
 

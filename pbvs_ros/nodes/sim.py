@@ -26,10 +26,10 @@ ignored (with a warning naming it) until the followed one has been silent for `c
 of sim time and of arrival time; in lockstep a twist that answers no frame is not heard.
 
 `lockstep: true`: after publishing frame k, wait (wall time, at most `lockstep_timeout`; frame 0,
-with a command publisher matched, max(lockstep_timeout, startup_timeout)) for its answer - a /cmd_twist whose
-header stamp equals t_k, or any joint command received after frame k was published - then execute
-the command for one period and render frame k + 1. Twists stamped otherwise do not answer and are
-ignored in lockstep (so runs are reproducible). `lockstep: false`:
+with a command publisher matched, max(lockstep_timeout, startup_timeout)) for its answer - a
+/cmd_twist whose header stamp equals t_k, or any joint command received after frame k was
+published - then execute the command for one period and render frame k + 1. Twists stamped
+otherwise do not answer and are ignored in lockstep (so runs are reproducible). `lockstep: false`:
 frames at `rate_hz` of wall time, every command applied as it arrives. Before frame 0, both wait
 (at most `startup_timeout`) for an image subscriber - in lockstep also a command publisher - and
 `startup_readers`, then for discovery to settle, so that no reader misses frame 0. The rules are
@@ -418,9 +418,10 @@ class SimNode(GuardedNode):
         while running(self) and (max_frames == 0 or self.world.frame < max_frames):
             self.publish_frame()
             if self.lockstep:
+                # the command publishers count for frame 0's wait only: not asked of rmw every frame
+                publishers = sum(sub.get_publisher_count() for sub in self.command_subs) if self.world.frame == 0 else 0
                 timeout = schedule.answer_timeout(self.world.frame, float(self.get_parameter("lockstep_timeout").value),
-                                                  float(self.values["startup_timeout"]),
-                                                  sum(sub.get_publisher_count() for sub in self.command_subs))
+                                                  float(self.values["startup_timeout"]), publishers)
                 self.spin_until(executor, time.monotonic() + timeout, lambda: self.schedule.answered)
                 if not self.schedule.answered and running(self):
                     self.get_logger().warn(
