@@ -22,10 +22,11 @@ from rosgraph_msgs.msg import Clock
 
 from pbvs_ros import exit_status, names
 
-from rosproc import ROOT, listening, running_node, stop, wait_until
+from rosproc import ROOT, Listener, listening, running_node, stop, wait_until
 
 RELIABLE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 PROBE = "namespace_probe"  # this test's graph-introspection node, at the root
+RELEASE = "namespace_release"  # its node whose subscription lets both sims start, at the root
 ROBOTS = {"robot1": "task_function", "robot2": "screw"}
 RECORDED = "robot2"  # its recorder records its own graph's topics, not the other's
 # lockstep iterations of the default scenario (paper-exp) alone, without a namespace (test_loop,
@@ -157,14 +158,18 @@ def test_a_nested_namespace_is_appended_to_the_pushed_one_unless_absolute():
 @pytest.mark.dds
 def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
     launches = {}
+    release = None
     with listening(name=PROBE) as probe:
         node = probe.node
         try:
             for ns, law in ROBOTS.items():
-                # frame 0 of each waits for the probe, which subscribes once both graphs are up:
-                # both then run at the same time
+                # frame 0 of each waits for the probe and then for RELEASE, which subscribes once
+                # the probe has seen both whole graphs: a run of a few hundred frames can end
+                # within a second of frame 0, before the graph could be looked at; both graphs
+                # then run at the same time
                 argv = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--namespace", ns, "--law", law, "--json",
-                        "--log-dir", str(tmp_path / ns), "--wait-for", f"sim/target_pose_true@/{PROBE}"]
+                        "--log-dir", str(tmp_path / ns), "--wait-for", f"sim/target_pose_true@/{PROBE}",
+                        "--wait-for", f"sim/target_pose_true@/{RELEASE}"]
                 if ns == RECORDED:
                     argv += ["--record", str(tmp_path / "bag")]
                 launches[ns] = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -174,8 +179,7 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
             for ns in ROBOTS:
                 probe.subscribe(f"/{ns}/sim/target_pose_true", PoseStamped, RELIABLE)
                 probe.subscribe(f"/{ns}/clock", Clock, RELIABLE)
-            # both sims are past frame 0: every node of both graphs is in the graph
-            assert probe.wait_for(lambda: all(probe.received(f"/{ns}/clock") for ns in ROBOTS), 60.0)
+            # every node of both graphs is in the graph, each sim waiting for RELEASE before frame 0
             expected = expected_graph()
             seen = {}
 
@@ -185,6 +189,10 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
 
             probe.wait_for(as_expected, 10.0)
             topics = set(dict(node.get_topic_names_and_types()))
+            release = Listener(RELEASE)
+            for ns in ROBOTS:
+                release.subscribe(f"/{ns}/sim/target_pose_true", PoseStamped, RELIABLE)
+            assert probe.wait_for(lambda: all(probe.received(f"/{ns}/clock") for ns in ROBOTS), 60.0)
             # each topic has exactly its own graph's publishers and subscribers
             for topic in expected:
                 assert seen[topic] == expected[topic], topic
@@ -200,6 +208,8 @@ def test_two_namespaced_graphs_share_a_domain_without_crossing(tmp_path):
         finally:
             for process in launches.values():
                 stop(process)
+            if release is not None:
+                release.close()
         # each sim's clock is its own: frame k at k * 40 ms on its own topic, from 0, once per frame
         for ns in ROBOTS:
             stamps = [c.clock.sec * 1_000_000_000 + c.clock.nanosec for c in probe.received(f"/{ns}/clock")]
