@@ -22,7 +22,7 @@ def test_bench_loop_matches_the_image_and_command_of_every_measured_frame():
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr
     figures = json.loads(done.stdout)
-    assert figures["frames_measured"] >= frames - 10  # the first 10 are not measured
+    assert figures["frames_measured"] == frames - 10, done.stderr  # frames 10 to 39, by their stamps, on any machine
     assert figures["latency_samples"] == figures["frames_measured"], done.stderr
     assert all(math.isfinite(value) for value in figures.values()), figures
     for stage in ("image_to_points", "points_to_pose", "pose_to_command", "command_to_image"):

@@ -312,7 +312,7 @@ def test_bench_hosts_compares_the_split_graph_with_one_host_in_the_same_run():
     figures = json.loads(done.stdout)
     assert figures["converged"] and figures["iterations"] == figures["iterations_one_host"]
     assert figures["messages_lost"] == 0
-    assert figures["latency_samples"] == figures["frames_measured"] == 30
+    assert figures["latency_samples"] == figures["frames_measured"] == 30, done.stderr[-3000:]
     assert figures["latency_over_one_host"] == pytest.approx(figures["latency_ms_p50"] / figures["latency_ms_p50_one_host"])
     assert figures["lockstep_hz"] > 0 and figures["lockstep_hz_one_host"] > 0
 

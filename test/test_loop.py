@@ -173,9 +173,10 @@ def test_a_monitor_reader_that_cannot_match_is_named_with_its_qos_and_the_run_go
 
 
 def test_law_swap_mid_run_takes_effect_and_converges(tmp_path):
-    # free-running at 25 Hz, as a user swaps the law while the robot moves: in lockstep the run
-    # went from frame 50 to the task function's convergence (frame 110) in under 0.5 s on a fast
-    # host, and a parameter set that took longer than that swapped nothing
+    # free-running at 25 Hz, as a user swaps the law while the robot moves. In lockstep at ~150 Hz
+    # the run outpaced the test: the client's discovery of the controller's six parameter services
+    # (rclpy polls each every 0.25 s) took 2.5-3.8 s, by when the run was past frame 50 or had
+    # converged; the set itself took 4 ms
     with GraphRun(graph.RunSpec(law="task_function", lockstep=False), tmp_path) as run:
         pids = {name: p.pid for name, p in run.processes.running.items()}
         client = AsyncParameterClient(run.node, "/controller")

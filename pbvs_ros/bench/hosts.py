@@ -47,17 +47,22 @@ def environment() -> dict[str, str]:
 
 
 def pbvs_json(network: netns.HostNetwork, host: str, args: list[str]) -> dict:
-    """`pbvs ARGS` on `host`: its JSON output; SystemExit saying what failed if there is none."""
+    """`pbvs ARGS` on `host`: its JSON output, its own warnings passed on to stderr; SystemExit saying
+    what failed if there is no output."""
     argv = network.argv(host, [sys.executable, "-m", "pbvs_ros.cli", *args])
     try:
         done = subprocess.run(argv, env=environment(), capture_output=True, text=True, timeout=RUN_TIMEOUT)
     except subprocess.TimeoutExpired:
         raise SystemExit(f"pbvs bench hosts: `pbvs {' '.join(args[:2])}` on host {host} took over {RUN_TIMEOUT:g} s") from None
     try:
-        return json.loads(done.stdout)
+        figures = json.loads(done.stdout)
     except json.JSONDecodeError:
         tail = "\n".join(done.stderr.strip().splitlines()[-5:])
         raise SystemExit(f"pbvs bench hosts: `pbvs {' '.join(args[:2])}` on host {host} exited {done.returncode}:\n{tail}") from None
+    for line in done.stderr.splitlines():  # its own warnings (frames it missed, ...), not its nodes' logs
+        if line.startswith("pbvs "):
+            print(f"pbvs bench hosts: on host {host}: {line}", file=sys.stderr)
+    return figures
 
 
 def run(args: argparse.Namespace) -> dict:

@@ -8,11 +8,14 @@ time, so the image's publication stands for its stamp. Baselines in the same run
 between two Python nodes, and the sim's render time per frame (the lockstep period cannot go
 below it).
 
-The latency covers exactly the frames measured (`latency_samples` = `frames_measured`): the sim
+The frames measured are frames 10 to FRAMES - 1 by their stamps, FRAMES - 10 of them whatever the
+timing, and the latency covers exactly those (`latency_samples` = `frames_measured`): the sim
 starts only once this process's readers have matched the pipeline's publishers, and stops once
-the last measured frame is answered. `--stages` splits each frame's latency at the publications
-of /leds/points and /target/pose, and adds the sim's part, frame k's command to frame k + 1's
-image. CPU is per node process from /proc over the measured frames (`monitor`: this process).
+the last measured frame is answered. `lockstep_hz` is from the images' write times: FRAMES - 10
+periods between the images of frame 10 and frame FRAMES. `--stages` splits each frame's latency
+at the publications of /leds/points and /target/pose, and adds the sim's part, frame k's command
+to frame k + 1's image. CPU is per node process from /proc, read when frame 10 and frame FRAMES
+come in, per frame between the two readings (`monitor`: this process).
 """
 from __future__ import annotations
 
@@ -169,23 +172,30 @@ def run(args: argparse.Namespace) -> dict:
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
         cpu_start["monitor"] = cpu_seconds(os.getpid())
-        wall_start, frames_start = time.perf_counter(), run.progress.frames
-        # at least one frame past frames_start: progress runs in another thread and may be past --frames already
-        target = max(args.frames, frames_start + 1)
-        assert run.wait_until(lambda: run.progress.frames >= target, timeout=600), "the graph stalled"
-        wall, frames_end = time.perf_counter() - wall_start, run.progress.frames
+        wall_start, cpu_frames_start = time.perf_counter(), run.progress.frames
+        # frame FRAMES's truth (the sim is past the last measured frame, its image ends the last period),
+        # and at least one frame past the first reading: progress runs in another thread
+        target = max(args.frames, cpu_frames_start)
+        assert run.wait_until(lambda: run.progress.frames > target, timeout=600), "the graph stalled"
+        wall, cpu_frames = time.perf_counter() - wall_start, run.progress.frames - cpu_frames_start
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
-        # the measured frames, by their stamps: those whose truth came within the measured time
-        stamps = [round(stamp * 1e9) for stamp, _ in run.progress.history[frames_start:frames_end]]
-        # the sim publishes a frame's truth before its image: it is stopped once the last measured
-        # frame is answered, not between the two
-        run.wait_until(lambda: stamps[-1] in published["command"], timeout=10)
+        # the measured frames by their stamps, from the truth the sim publishes before each image
+        stamps = [round(stamp * 1e9) for stamp, _ in run.progress.history[warmup:args.frames + 1]]
+        end = stamps.pop()
+        # stopped once the last measured frame is answered and the next image is out, not before
+        run.wait_until(lambda: stamps[-1] in published["command"] and end in published["image"], timeout=10)
         run.processes.stop("sim")  # the graph idles while the baseline is measured
         hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
-    frames = frames_end - frames_start
+    frames = len(stamps)
     images, commands = published["image"], published["command"]
+    if stamps[0] in images and end in images:
+        lockstep_hz = frames / ((images[end] - images[stamps[0]]) * 1e-9)
+    else:
+        print(f"pbvs bench loop: the image of frame {warmup} or {args.frames} did not come here: "
+              "lockstep_hz is from this process's clock", file=sys.stderr)
+        lockstep_hz = cpu_frames / wall
     answered = [s for s in stamps if s in images and s in commands]
     if not answered:
         raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
@@ -197,7 +207,7 @@ def run(args: argparse.Namespace) -> dict:
     figures = {
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
         "latency_ms_p99": float(np.percentile(latency_ms, 99)),
-        "lockstep_hz": frames / wall,
+        "lockstep_hz": lockstep_hz,
         "frames_measured": frames,
         "latency_samples": int(len(latency_ms)),
         "baseline_render_ms_median": render_ms_median(),
@@ -213,7 +223,7 @@ def run(args: argparse.Namespace) -> dict:
         period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])
         next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
         figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
-    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / frames for name, value in cpu.items() if name in pids})
-    figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / frames for name, value in cpu.items()})
-    figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * cpu[name] / frames for name in graph.PIPELINE_NODES if name in cpu)
+    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / cpu_frames for name, value in cpu.items() if name in pids})
+    figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / cpu_frames for name, value in cpu.items()})
+    figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * cpu[name] / cpu_frames for name in graph.PIPELINE_NODES if name in cpu)
     return figures
