@@ -144,14 +144,15 @@ def test_a_full_disk_fails_the_launch_and_closes_the_bag_with_what_was_written(s
 def test_the_standalone_recorder_subscribes_to_every_topic_of_a_graph_started_after_it(tmp_path):
     """DDS discovery shows the publishers of processes started together up to seconds late (1.6 s
     measured for 3 of 5, about 3 s at worst: Fast DDS's announcement period): a run of 120 frames
-    that never converges (tolerances of 1e-9) outlasts that, and every topic must be recorded."""
+    at 25 Hz of wall time (4.8 s) that never converges (tolerances of 1e-9) outlasts that, and
+    every topic must be recorded. Not in lockstep, where 120 frames can take under a second."""
     out = tmp_path / "all"
     record = [sys.executable, "-m", "pbvs_ros.cli", "bag", "record", "-a", "-o", str(out), "-x", "/rosout|/parameter_events"]
     recorder = subprocess.Popen(record, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         with rosproc.listening(name="recorder_probe") as probe:  # spinning, on a graph with none of the run's topics
             assert probe.wait_spinning(["/recorder"], 60.0)
-        launch = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--max-iterations", "120", "--json",
+        launch = [sys.executable, "-m", "pbvs_ros.cli", "launch", "--realtime", "--max-iterations", "120", "--json",
                   "--translation-tolerance", "1e-9", "--rotation-tolerance-deg", "1e-9"]
         done = subprocess.run(launch, cwd=ROOT, capture_output=True, text=True, timeout=180)
         assert json.loads(done.stdout.strip().splitlines()[-1])["iterations"] >= 120, done.stderr[-2000:]
