@@ -5,8 +5,9 @@ the publishers' own write times, DDS source timestamps (one host clock), read by
 subscriber, so the monitor's own scheduling does not enter. It spans the image's transport,
 detection, pose estimation, the law and the two hops between them. In lockstep the stamps are sim
 time, so the image's publication stands for its stamp. Baselines in the same run: a DDS hop
-between two Python nodes, and the sim's render time per frame (the lockstep period cannot go
-below it).
+between two Python nodes, and the sim's render time per frame at the true poses of the frames
+measured, most of them at the goal, where the LEDs' images are largest (the lockstep period cannot
+go below it).
 
 The frames measured are frames 10 to FRAMES - 1 by their stamps, FRAMES - 10 of them whatever the
 timing, and the latency covers exactly those (`latency_samples` = `frames_measured`): the sim
@@ -32,7 +33,7 @@ from pbvs_ros import graph, names
 
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import int_at_least
-from pbvs_ros.control import laws
+from pbvs_ros.control import laws, se3
 from pbvs_ros.stopping import child_environment
 
 WARMUP_FRAMES = 10  # not measured: discovery and first allocations
@@ -98,22 +99,28 @@ def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
         stop_process(echo)
 
 
-def render_ms_median(frames: int = 50) -> float:
-    """Baseline: the sim world's render time per 640x480 frame, in this process."""
-    from pbvs_ros import scenario
-    from pbvs_ros.sim.world import World, WorldConfig
+def render_ms_median(c_M_os: list[np.ndarray], renders: int = 100) -> float:
+    """Baseline: the sim's render time per 640x480 frame [ms] in this process, the median over up to
+    `renders` of the true poses c_M_o (4, 4) the camera had, spread evenly over them: the LEDs'
+    windows, which grow as the camera nears the target, drawn and exposed as the sim does."""
+    from pbvs_ros.sim.render import LedScene, expose_windows
+    from pbvs_ros.sim.world import WorldConfig
 
-    world = World(WorldConfig(), scenario.load("paper-exp"))
+    config = WorldConfig()
+    K = config.intrinsics
+    scene = LedScene(config.target, K, config.supersampling)  # the target at the world's origin
     try:
-        world.render()
+        chosen = [c_M_os[round(i)] for i in np.linspace(0, len(c_M_os) - 1, min(renders, len(c_M_os)))]
+        w_M_cs = [se3.inverse(c_M_o) for c_M_o in chosen]
+        expose_windows(scene.windows(w_M_cs[0]), K.height, K.width)  # the first render's set-up, not timed
         times = []
-        for _ in range(frames):
+        for w_M_c in w_M_cs:
             start = time.perf_counter()
-            world.render()
+            expose_windows(scene.windows(w_M_c), K.height, K.width)
             times.append(time.perf_counter() - start)
         return float(np.median(times) * 1e3)
     finally:
-        world.close()
+        scene.close()
 
 
 STAGES = (("image", "points"), ("points", "pose"), ("pose", "command"))  # the pipeline's three stages, in order
@@ -181,7 +188,9 @@ def run(args: argparse.Namespace) -> dict:
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
         # the measured frames by their stamps, from the truth the sim publishes before each image
-        stamps = [round(stamp * 1e9) for stamp, _ in run.progress.history[warmup:args.frames + 1]]
+        measured = run.progress.history[warmup:args.frames + 1]
+        stamps = [round(stamp * 1e9) for stamp, _ in measured]
+        poses = [c_M_o for _, c_M_o in measured[:-1]]
         end = stamps.pop()
         # stopped once the last measured frame is answered and the next image is out, not before
         run.wait_until(lambda: stamps[-1] in published["command"] and end in published["image"], timeout=10)
@@ -210,7 +219,7 @@ def run(args: argparse.Namespace) -> dict:
         "lockstep_hz": lockstep_hz,
         "frames_measured": frames,
         "latency_samples": int(len(latency_ms)),
-        "baseline_render_ms_median": render_ms_median(),
+        "baseline_render_ms_median": render_ms_median(poses),
     }
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
     # image -> points -> pose -> command is three hops plus the three nodes' work
