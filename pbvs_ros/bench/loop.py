@@ -9,14 +9,16 @@ between two Python nodes, and the sim's render time per frame at the true poses 
 measured, most of them at the goal, where the LEDs' images are largest (the lockstep period cannot
 go below it).
 
-The frames measured are frames 10 to FRAMES - 1 by their stamps, FRAMES - 10 of them whatever the
-timing, and the latency covers exactly those (`latency_samples` = `frames_measured`): the sim
-starts only once this process's readers have matched the pipeline's publishers, and stops once
-the last measured frame is answered. `lockstep_hz` is from the images' write times: FRAMES - 10
-periods between the images of frame 10 and frame FRAMES. `--stages` splits each frame's latency
-at the publications of /leds/points and /target/pose, and adds the sim's part, frame k's command
-to frame k + 1's image. CPU is per node process from /proc, read when frame 10 and frame FRAMES
-come in, per frame between the two readings (`monitor`: this process).
+The frames measured are frames 10 to FRAMES - 1 by their stamps (sim time k / rate_hz),
+FRAMES - 10 of them whatever the timing, and the latency covers exactly those (`latency_samples` =
+`frames_measured` unless this process missed a frame's image or command, which it then says):
+the sim starts only once this process's readers have matched the pipeline's publishers, and stops
+once frame FRAMES's image is out and the last measured frame is answered. `lockstep_hz` is from
+the images' write times: FRAMES - 10 periods between the images of frame 10 and frame FRAMES.
+`--stages` splits each frame's latency at the publications of /leds/points and /target/pose, and
+adds the sim's part, frame k's command to frame k + 1's image. CPU is per node process from /proc,
+read once frame 10's image has come in and again once frame FRAMES's has, per frame whose image
+was written between the two readings (`monitor`: this process).
 """
 from __future__ import annotations
 
@@ -152,8 +154,14 @@ def run(args: argparse.Namespace) -> dict:
     published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
+    latest_image_ns = [0]  # the latest write time of an image received
+
     def recorder(name: str):
         return lambda data, info: published[name].setdefault(header_stamp_ns(data), info["source_timestamp"])
+
+    def image_recorder(data, info) -> None:
+        published["image"].setdefault(header_stamp_ns(data), info["source_timestamp"])
+        latest_image_ns[0] = max(latest_image_ns[0], info["source_timestamp"])
 
     def subscribe(node) -> None:
         # raw, on the monitor's EventsExecutor: only the stamps are read, no message deserialized
@@ -163,7 +171,7 @@ def run(args: argparse.Namespace) -> dict:
             topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
         # GraphRun starts the sim once those of the pipeline's topics have matched their publishers
         for msg_type, topic, name in topics:
-            AttributedSubscription(node, msg_type, topic, recorder(name), qos, raw=True)
+            AttributedSubscription(node, msg_type, topic, image_recorder if name == "image" else recorder(name), qos, raw=True)
 
     # frame 0 also waits for this process's own image and command subscriptions
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
@@ -174,37 +182,36 @@ def run(args: argparse.Namespace) -> dict:
     except ValueError as error:
         raise UsageError(str(error)) from None
     warmup = WARMUP_FRAMES
+    period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])  # the sim's stamps are k period_ns
+    stamps = [k * period_ns for k in range(warmup, args.frames)]  # the frames measured: 10 to FRAMES - 1
+    end = args.frames * period_ns  # frame FRAMES, whose image ends the last measured period
+    images, commands = published["image"], published["command"]
     with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
-        assert run.wait_until(lambda: run.progress.frames >= warmup, timeout=60), "the graph did not start"
+        if not run.wait_until(lambda: stamps[0] in images, timeout=60):
+            raise SystemExit(f"pbvs bench loop: the graph did not start (no image of frame {warmup} within 60 s)")
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
         cpu_start["monitor"] = cpu_seconds(os.getpid())
-        wall_start, cpu_frames_start = time.perf_counter(), run.progress.frames
-        # frame FRAMES's truth (the sim is past the last measured frame, its image ends the last period),
-        # and at least one frame past the first reading: progress runs in another thread
-        target = max(args.frames, cpu_frames_start)
-        assert run.wait_until(lambda: run.progress.frames > target, timeout=600), "the graph stalled"
-        wall, cpu_frames = time.perf_counter() - wall_start, run.progress.frames - cpu_frames_start
+        cpu_from_ns = time.time_ns()  # the clock of the DDS source timestamps
+        # and an image written since the first reading, so that at least one frame lies between the two
+        if not run.wait_until(lambda: end in images and latest_image_ns[0] > cpu_from_ns, timeout=600):
+            raise SystemExit(f"pbvs bench loop: the graph stalled (no image of frame {args.frames} within 600 s)")
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
-        # the measured frames by their stamps, from the truth the sim publishes before each image
-        measured = run.progress.history[warmup:args.frames + 1]
-        stamps = [round(stamp * 1e9) for stamp, _ in measured]
-        poses = [c_M_o for _, c_M_o in measured[:-1]]
-        end = stamps.pop()
-        # stopped once the last measured frame is answered and the next image is out, not before
-        run.wait_until(lambda: stamps[-1] in published["command"] and end in published["image"], timeout=10)
+        cpu_to_ns = time.time_ns()
+        # stopped once the last measured frame is answered, not before
+        run.wait_until(lambda: stamps[-1] in commands, timeout=10)
+        truth = {round(stamp * 1e9): c_M_o for stamp, c_M_o in run.progress.history}
         run.processes.stop("sim")  # the graph idles while the baseline is measured
         hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
     frames = len(stamps)
-    images, commands = published["image"], published["command"]
-    if stamps[0] in images and end in images:
-        lockstep_hz = frames / ((images[end] - images[stamps[0]]) * 1e-9)
-    else:
-        print(f"pbvs bench loop: the image of frame {warmup} or {args.frames} did not come here: "
-              "lockstep_hz is from this process's clock", file=sys.stderr)
-        lockstep_hz = cpu_frames / wall
+    lockstep_hz = frames / ((images[end] - images[stamps[0]]) * 1e-9)
+    # CPU per frame over the frames whose images were written between the two readings of /proc
+    cpu_frames = sum(cpu_from_ns <= written < cpu_to_ns for written in images.values())
+    poses = [truth[s] for s in stamps if s in truth]
+    if not poses:
+        raise SystemExit(f"pbvs bench loop: no true pose of the {frames} frames measured came ({len(truth)} of other frames)")
     answered = [s for s in stamps if s in images and s in commands]
     if not answered:
         raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
@@ -229,7 +236,6 @@ def run(args: argparse.Namespace) -> dict:
         for first, then in STAGES:
             figures.update(percentiles(f"stage_{first}_to_{then}", frame_delays_ms(published[first], published[then], answered)))
         # the sim's part: frame k's command to frame k + 1's image (a hop, the step, the render, the other topics)
-        period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])
         next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
         figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
     figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / cpu_frames for name, value in cpu.items() if name in pids})
