@@ -13,8 +13,9 @@ The frames measured are frames 10 to FRAMES - 1 by their stamps (sim time k / ra
 FRAMES - 10 of them whatever the timing, and the latency covers exactly those (`latency_samples` =
 `frames_measured` unless this process missed a frame's image or command, which it then says):
 the sim starts only once this process's readers have matched the pipeline's publishers, and stops
-once frame FRAMES's image is out and the last measured frame is answered. `lockstep_hz` is from
-the images' write times: FRAMES - 10 periods between the images of frame 10 and frame FRAMES.
+once frame FRAMES's image is out, the last measured frame is answered and the true poses are in.
+`lockstep_hz` is from the images' write times: FRAMES - 10 periods between the images of frame 10
+and frame FRAMES.
 `--stages` splits each frame's latency at the publications of /leds/points and /target/pose, and
 adds the sim's part, frame k's command to frame k + 1's image. CPU is per node process from /proc,
 read once frame 10's image has come in and again once frame FRAMES's has, per frame whose image
@@ -199,8 +200,9 @@ def run(args: argparse.Namespace) -> dict:
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
         cpu_to_ns = time.time_ns()
-        # stopped once the last measured frame is answered, not before
-        run.wait_until(lambda: stamps[-1] in commands, timeout=10)
+        # stopped once the last measured frame is answered and the true poses of frames 0 to FRAMES - 1
+        # have come in (the monitor takes them typed, behind the raw images on a loaded machine)
+        run.wait_until(lambda: stamps[-1] in commands and run.progress.frames >= args.frames, timeout=10)
         truth = {round(stamp * 1e9): c_M_o for stamp, c_M_o in run.progress.history}
         run.processes.stop("sim")  # the graph idles while the baseline is measured
         hops = dds_hop_ms(run.node)
@@ -217,8 +219,12 @@ def run(args: argparse.Namespace) -> dict:
         raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
     missed = frames - len(answered)
     if missed:
-        print(f"pbvs bench loop: {missed} of the {frames} frames measured lack their image ({sum(s not in images for s in stamps)}) "
-              f"or command ({sum(s not in commands for s in stamps)}) here", file=sys.stderr)
+        lacking = {kind: [s // period_ns for s in stamps if s not in seen] for kind, seen in (("image", images), ("command", commands))}
+        named = "; ".join(f"{kind} of frame{'s' * (len(ks) > 1)} {', '.join(map(str, ks[:8]))}{', ...' if len(ks) > 8 else ''}"
+                          for kind, ks in lacking.items() if ks)
+        print(f"pbvs bench loop: {missed} of the {frames} frames measured lack their image ({len(lacking['image'])}) "
+              f"or command ({len(lacking['command'])}) here: {named}. A reliable writer keeps its last 10 samples, "
+              "so this process was that far behind (a loaded machine), or it matched the writer late", file=sys.stderr)
     latency_ms = frame_delays_ms(images, commands, answered)
     figures = {
         "latency_ms_p50": float(np.percentile(latency_ms, 50)),
