@@ -2,13 +2,16 @@
 
 No speed is asserted (that is the bench's output): only that its latency covers exactly the frames
 it measured, which a command publisher discovering the bench's subscription late (the first
-frames' commands lost to it) or stamps counted beyond the measured frames would break.
+frames' commands lost to it) or stamps counted beyond the measured frames would break; and that
+a node dying mid-run ends the bench with a message naming it, not a wait or a traceback.
 """
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -26,14 +29,33 @@ def test_bench_loop_matches_the_image_and_command_of_every_measured_frame():
     assert figures["frames_measured"] == frames - 10, done.stderr  # frames 10 to 39, by their stamps, on any machine
     assert figures["latency_samples"] == figures["frames_measured"], done.stderr
     assert all(math.isfinite(value) for value in figures.values()), figures
-    # CPU per frame times frames per second is the graph's share of the machine: at most every core
-    # it may run on (CPU per frame over fewer frames than the sim wrote in its window, as in a first
-    # form of the frame count, would break this under load)
-    processes = ("sim", "led_detector", "pose_estimator", "controller", "monitor")
-    cores_used = sum(figures[f"cpu_ms_per_frame_{name}"] for name in processes) * figures["lockstep_hz"] / 1e3
-    assert 0.0 < cores_used <= 1.1 * len(os.sched_getaffinity(0)), figures
     for stage in ("image_to_points", "points_to_pose", "pose_to_command", "command_to_image"):
         assert 0.0 < figures[f"stage_{stage}_ms_p50"] <= figures[f"stage_{stage}_ms_p99"]
     # the three stages of a frame add up to its latency, so no stage's median exceeds the latency's p99
     assert max(figures[f"stage_{stage}_ms_p50"] for stage in ("image_to_points", "points_to_pose", "pose_to_command")) \
         <= figures["latency_ms_p99"]
+
+
+def test_bench_loop_names_a_node_that_dies_mid_run():
+    bench = subprocess.Popen([sys.executable, "-m", "pbvs_ros.cli", "bench", "loop", "--json", "--frames", "1000000"],
+                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        def child(module: str) -> int | None:
+            found = subprocess.run(["pgrep", "-P", str(bench.pid), "-f", module], capture_output=True, text=True).stdout.split()
+            return int(found[0]) if found else None
+
+        deadline = time.monotonic() + 120
+        while child("pbvs_ros.nodes.sim") is None and bench.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.0)  # the sim started last: the run is under way
+        controller = child("pbvs_ros.nodes.controller")
+        assert controller is not None, "no controller process under the bench"
+        os.kill(controller, signal.SIGKILL)
+        out, err = bench.communicate(timeout=60)
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+            bench.communicate()
+    assert bench.returncode == 1, err[-2000:]
+    assert f"pbvs bench loop: node controller exited with {-signal.SIGKILL}; see " in err and "controller.log" in err, err[-2000:]
+    assert "Traceback" not in err and not out

@@ -15,11 +15,13 @@ FRAMES - 10 of them whatever the timing, and the latency covers exactly those (`
 the sim starts only once this process's readers have matched the pipeline's publishers, and stops
 once frame FRAMES's image is out, the last measured frame is answered and the true poses are in.
 `lockstep_hz` is from the images' write times: FRAMES - 10 periods between the images of frame 10
-and frame FRAMES.
+and frame FRAMES (or of the first frames after them whose images came in). A node that dies, or
+30 s without a new image, ends the bench with a message.
 `--stages` splits each frame's latency at the publications of /leds/points and /target/pose, and
 adds the sim's part, frame k's command to frame k + 1's image. CPU is per node process from /proc,
-read once frame 10's image has come in and again once frame FRAMES's has, per frame whose image
-was written between the two readings (`monitor`: this process).
+read once frame 10's image has come in and again once frame FRAMES's has, per frame written
+between the two readings, counted by the stamps of the images written then (`monitor`: this
+process).
 """
 from __future__ import annotations
 
@@ -40,6 +42,7 @@ from pbvs_ros.control import laws, se3
 from pbvs_ros.stopping import child_environment
 
 WARMUP_FRAMES = 10  # not measured: discovery and first allocations
+STALL_TIMEOUT = 30.0  # [s, wall] without a new image before the bench gives up (frame 0 may wait 10 s)
 
 HELP = "end-to-end latency image -> command (--stages: per stage), lockstep iterations per second, CPU per node per frame"
 
@@ -102,28 +105,63 @@ def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
         stop_process(echo)
 
 
-def render_ms_median(c_M_os: list[np.ndarray], renders: int = 100) -> float:
-    """Baseline: the sim's render time per 640x480 frame [ms] in this process, the median over up to
-    `renders` of the true poses c_M_o (4, 4) the camera had, spread evenly over them: the LEDs'
-    windows, which grow as the camera nears the target, drawn and exposed as the sim does."""
-    from pbvs_ros.sim.render import LedScene, expose_windows
-    from pbvs_ros.sim.world import WorldConfig
+def lockstep_rate(written: dict[int, int], start_ns: int, end_ns: int, period_ns: int) -> float | None:
+    """Frames per second [Hz] from the images' write times `written` (stamp -> write time, [ns]): the
+    periods between the first image received of frame start_ns or later and the first of end_ns or
+    later, so that a lost image moves an end of the span instead of miscounting it; None if the two
+    are one image or either is missing."""
+    first = min((s for s in written if s >= start_ns), default=None)
+    last = min((s for s in written if s >= end_ns), default=None)
+    if first is None or last is None or last <= first:
+        return None
+    return (last - first) / period_ns / ((written[last] - written[first]) * 1e-9)
 
-    config = WorldConfig()
-    K = config.intrinsics
-    scene = LedScene(config.target, K, config.supersampling)  # the target at the world's origin
+
+def frames_written(written: dict[int, int], from_ns: int, to_ns: int, period_ns: int) -> int:
+    """The frames the sim wrote between from_ns and to_ns (write times, [ns]), counted by the stamps of
+    the images received that were written then, so that an image lost inside the window still counts."""
+    within = [s for s, t in written.items() if from_ns <= t < to_ns]
+    return (max(within) - min(within)) // period_ns + 1 if within else 0
+
+
+def render_ms_median(sim_values: dict, c_M_os: list[np.ndarray], renders: int = 100) -> float:
+    """Baseline: the sim's render time per frame [ms] in this process, the median over up to `renders`
+    of the true poses c_M_o (4, 4) the camera had, spread evenly over them. The world is the sim's
+    (its parameter values `sim_values`, its target placement), so the LEDs' windows, which grow as
+    the camera nears the target, are drawn and exposed as the sim drew them."""
+    from pbvs_ros import scenario
+    from pbvs_ros.nodes.sim import world_config
+    from pbvs_ros.sim.render import expose_windows
+    from pbvs_ros.sim.world import World
+
+    world = World(world_config(sim_values), scenario.load(sim_values["scenario"]))
+    K = world.config.intrinsics
     try:
         chosen = [c_M_os[round(i)] for i in np.linspace(0, len(c_M_os) - 1, min(renders, len(c_M_os)))]
-        w_M_cs = [se3.inverse(c_M_o) for c_M_o in chosen]
-        expose_windows(scene.windows(w_M_cs[0]), K.height, K.width)  # the first render's set-up, not timed
+        w_M_cs = [world.w_M_o0 @ se3.inverse(c_M_o) for c_M_o in chosen]
+        expose_windows(world.scene.windows(w_M_cs[0]), K.height, K.width)  # the first render's set-up, not timed
         times = []
         for w_M_c in w_M_cs:
             start = time.perf_counter()
-            expose_windows(scene.windows(w_M_c), K.height, K.width)
+            expose_windows(world.scene.windows(w_M_c), K.height, K.width)
             times.append(time.perf_counter() - start)
         return float(np.median(times) * 1e3)
     finally:
-        scene.close()
+        world.close()
+
+
+def sim_values(spec) -> dict:
+    """The sim's parameter values in the run `spec`: its defaults, config/pbvs.yaml's, the run's."""
+    import yaml
+
+    from pbvs_ros.nodes import sim
+    from pbvs_ros.nodes._start_checks import config_values
+
+    values = {p.name: p.default for p in sim.PARAMS}
+    with open(graph.params_file()) as stream:
+        values.update(config_values(yaml.safe_load(stream), "sim"))
+    values.update(graph.node_parameters(spec)["sim"])
+    return values
 
 
 STAGES = (("image", "points"), ("points", "pose"), ("pose", "command"))  # the pipeline's three stages, in order
@@ -155,14 +193,15 @@ def run(args: argparse.Namespace) -> dict:
     published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
-    latest_image_ns = [0]  # the latest write time of an image received
+    latest = {"stamp": -1, "written": 0}  # of the images received: the latest stamp, the latest write time
 
     def recorder(name: str):
         return lambda data, info: published[name].setdefault(header_stamp_ns(data), info["source_timestamp"])
 
     def image_recorder(data, info) -> None:
-        published["image"].setdefault(header_stamp_ns(data), info["source_timestamp"])
-        latest_image_ns[0] = max(latest_image_ns[0], info["source_timestamp"])
+        stamp = header_stamp_ns(data)
+        published["image"].setdefault(stamp, info["source_timestamp"])
+        latest["stamp"], latest["written"] = max(latest["stamp"], stamp), max(latest["written"], info["source_timestamp"])
 
     def subscribe(node) -> None:
         # raw, on the monitor's EventsExecutor: only the stamps are read, no message deserialized
@@ -183,20 +222,37 @@ def run(args: argparse.Namespace) -> dict:
     except ValueError as error:
         raise UsageError(str(error)) from None
     warmup = WARMUP_FRAMES
-    period_ns = round(1e9 / graph.node_parameters(spec)["sim"]["rate_hz"])  # the sim's stamps are k period_ns
+    values = sim_values(spec)
+    period_ns = round(1e9 / values["rate_hz"])  # the sim's stamps are k period_ns
     stamps = [k * period_ns for k in range(warmup, args.frames)]  # the frames measured: 10 to FRAMES - 1
     end = args.frames * period_ns  # frame FRAMES, whose image ends the last measured period
     images, commands = published["image"], published["command"]
-    with GraphRun(spec, Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-")), on_node=subscribe) as run:
-        if not run.wait_until(lambda: stamps[0] in images, timeout=60):
-            raise SystemExit(f"pbvs bench loop: the graph did not start (no image of frame {warmup} within 60 s)")
+    log_dir = Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-"))
+    with GraphRun(spec, log_dir, on_node=subscribe) as run:
+
+        def wait_for_image(stamp_ns: int, written_after_ns: int = 0) -> None:
+            """Until an image of frame stamp_ns or later, written after written_after_ns, has come in;
+            SystemExit if a node dies or STALL_TIMEOUT passes without a new image."""
+            count, since = len(images), time.monotonic()
+            while not (latest["stamp"] >= stamp_ns and latest["written"] > written_after_ns):
+                dead = run.processes.dead()
+                if dead:
+                    name, code = next(iter(dead.items()))
+                    raise SystemExit(f"pbvs bench loop: node {name} exited with {code}; see {log_dir / (name + '.log')}")
+                if len(images) != count:
+                    count, since = len(images), time.monotonic()
+                elif time.monotonic() - since > STALL_TIMEOUT:
+                    raise SystemExit(f"pbvs bench loop: no new image for {STALL_TIMEOUT:g} s, {len(images)} received, "
+                                     f"before frame {stamp_ns // period_ns}'s; the nodes' logs are in {log_dir}")
+                time.sleep(0.01)
+
+        wait_for_image(stamps[0])
         pids = {name: p.pid for name, p in run.processes.running.items()}
         cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
         cpu_start["monitor"] = cpu_seconds(os.getpid())
         cpu_from_ns = time.time_ns()  # the clock of the DDS source timestamps
         # and an image written since the first reading, so that at least one frame lies between the two
-        if not run.wait_until(lambda: end in images and latest_image_ns[0] > cpu_from_ns, timeout=600):
-            raise SystemExit(f"pbvs bench loop: the graph stalled (no image of frame {args.frames} within 600 s)")
+        wait_for_image(end, cpu_from_ns)
         cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
         cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
         cpu_to_ns = time.time_ns()
@@ -208,9 +264,12 @@ def run(args: argparse.Namespace) -> dict:
         hops = dds_hop_ms(run.node)
     rclpy.try_shutdown()
     frames = len(stamps)
-    lockstep_hz = frames / ((images[end] - images[stamps[0]]) * 1e-9)
-    # CPU per frame over the frames whose images were written between the two readings of /proc
-    cpu_frames = sum(cpu_from_ns <= written < cpu_to_ns for written in images.values())
+    lockstep_hz = lockstep_rate(images, stamps[0], end, period_ns)
+    if lockstep_hz is None:
+        raise SystemExit(f"pbvs bench loop: no image of frames {warmup} to {args.frames - 1} came here")
+    cpu_frames = frames_written(images, cpu_from_ns, cpu_to_ns, period_ns)
+    if not cpu_frames:  # the wait for frame FRAMES's image saw one written between the readings
+        raise SystemExit("pbvs bench loop: no image written between the two readings of CPU time came here (did the clock step?)")
     poses = [truth[s] for s in stamps if s in truth]
     if not poses:
         raise SystemExit(f"pbvs bench loop: no true pose of the {frames} frames measured came ({len(truth)} of other frames)")
@@ -232,7 +291,7 @@ def run(args: argparse.Namespace) -> dict:
         "lockstep_hz": lockstep_hz,
         "frames_measured": frames,
         "latency_samples": int(len(latency_ms)),
-        "baseline_render_ms_median": render_ms_median(poses),
+        "baseline_render_ms_median": render_ms_median(values, poses),
     }
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
     # image -> points -> pose -> command is three hops plus the three nodes' work
