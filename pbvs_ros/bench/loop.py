@@ -155,13 +155,10 @@ def sim_values(spec) -> dict:
     import yaml
 
     from pbvs_ros.nodes import sim
-    from pbvs_ros.nodes._start_checks import config_values
+    from pbvs_ros.nodes._start_checks import node_values
 
-    values = {p.name: p.default for p in sim.PARAMS}
     with open(graph.params_file()) as stream:
-        values.update(config_values(yaml.safe_load(stream), "sim"))
-    values.update(graph.node_parameters(spec)["sim"])
-    return values
+        return node_values(sim.PARAMS, yaml.safe_load(stream), "sim", graph.node_parameters(spec)["sim"])
 
 
 STAGES = (("image", "points"), ("points", "pose"), ("pose", "command"))  # the pipeline's three stages, in order

@@ -102,6 +102,14 @@ def config_values(config: dict, node: str, namespace: str = "/") -> dict[str, An
     return values
 
 
+def node_values(params: Sequence[Param], config: dict, node: str, run: dict[str, Any], namespace: str = "/") -> dict[str, Any]:
+    """Every parameter value a node starts with: its defaults, then `config`'s section, then the run's."""
+    values = {p.name: p.default for p in params}
+    values.update(config_values(config, node, namespace))
+    values.update(run)
+    return values
+
+
 def node_checks() -> dict[str, tuple[Sequence[Param], Callable[[dict[str, Any]], Any] | None]]:
     """Per node of a run: its declared parameters and the check its constructor makes of them."""
     from pbvs_ros import rosbag, scenario
@@ -144,9 +152,7 @@ def check_run_parameters(run: dict[str, dict[str, Any]], config_file: str, names
         params, construct = checks[node]
         checked[node] = checked_values(node, params, values)
         if construct is not None:
-            full = {p.name: p.default for p in params}
-            full.update(config_values(config, node, namespace))
-            full.update(checked[node])
+            full = node_values(params, config, node, checked[node], namespace)
             try:
                 construct(full)
             except (ValueError, KeyError, TypeError, FileNotFoundError) as error:
