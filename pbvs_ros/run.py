@@ -281,6 +281,14 @@ class GraphRun:
         except ExternalShutdownException:  # rclpy was shut down under the monitor: it stops
             pass
 
+    def death(self) -> str | None:
+        """"node NAME exited with CODE; see LOG" of a node of the run that exited, None while all run."""
+        dead = self.processes.dead()
+        if not dead:
+            return None
+        name, code = next(iter(dead.items()))
+        return f"node {name} exited with {code}; see {self.log_dir / (name + '.log')}"
+
     def wait(self, max_iterations: int, timeout: float, on_progress: Callable[[Progress], None] | None = None) -> int:
         """Block until converged (0), a node died (1), the iteration or wall-time limit (3), or a
         SIGINT / SIGTERM of the launcher (130 / 143); `on_progress` is called every 50 ms meanwhile."""
@@ -288,10 +296,9 @@ class GraphRun:
         while True:
             if self.interrupted():
                 return self.stop_signals.status()
-            dead = self.processes.dead()
-            if dead:
-                name, code = next(iter(dead.items()))
-                self.warn(f"node {name} exited with {code}; see {self.log_dir / (name + '.log')}")
+            death = self.death()
+            if death is not None:
+                self.warn(death)
                 return EXIT_NODE_DIED
             if self.progress.converged_at is not None:
                 return EXIT_CONVERGED

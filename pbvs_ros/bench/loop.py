@@ -232,10 +232,9 @@ def run(args: argparse.Namespace) -> dict:
             SystemExit if a node dies or STALL_TIMEOUT passes without a new image."""
             count, since = len(images), time.monotonic()
             while not (latest["stamp"] >= stamp_ns and latest["written"] > written_after_ns):
-                dead = run.processes.dead()
-                if dead:
-                    name, code = next(iter(dead.items()))
-                    raise SystemExit(f"pbvs bench loop: node {name} exited with {code}; see {log_dir / (name + '.log')}")
+                death = run.death()
+                if death is not None:
+                    raise SystemExit(f"pbvs bench loop: {death}")
                 if len(images) != count:
                     count, since = len(images), time.monotonic()
                 elif time.monotonic() - since > STALL_TIMEOUT:
