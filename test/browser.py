@@ -236,6 +236,22 @@ def load(path: str | os.PathLike, timeout: float = 30.0, full_page: bool = False
         return browser.load(path, timeout, full_page)
 
 
+def group_members(pgid: int) -> list[int]:
+    """The live processes of process group pgid (a zombie is dead: here PID 1 may never reap
+    the helpers that outlived the browser's main process by a moment)."""
+    members = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            state, _, group = stat.rsplit(")", 1)[1].split()[:3]
+            if int(group) == pgid and state != "Z":
+                members.append(int(entry))
+    return members
+
+
 class Chromium:
     """One headless Chromium process driven over its DevTools pipe; each load() opens the page
     in a browser context of its own (no cache, storage or events shared between pages).
@@ -328,6 +344,10 @@ class Chromium:
             except ProcessLookupError:
                 pass
             os.waitpid(self.pid, 0)
+            # the helpers die on their own schedule: SIGKILLed, one may not have run yet on a loaded machine
+            deadline = time.monotonic() + 10.0
+            while group_members(self.pid) and time.monotonic() < deadline:
+                time.sleep(0.01)
             self.pid = None
         for fd in (self.to_browser, self.from_browser):
             if fd >= 0:

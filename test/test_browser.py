@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import base64
 import http.server
-import os
 import threading
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import numpy as np
 import pytest
 
 import browser
-from browser import BrowserError, BrowserMissing, Chromium, load
+from browser import BrowserError, BrowserMissing, Chromium, group_members, load
 
 RED = (255, 0, 0)
 RADIUS = 60
@@ -228,22 +227,6 @@ def test_an_image_far_below_the_window_and_lazy_is_checked_too(chromium, tmp_pat
     full = chromium.load(check.url.removeprefix("file://"), full_page=True)
     assert full.screenshot.shape[0] > 6000
     assert red_pixels(full.screenshot) == pytest.approx(np.pi * RADIUS**2, rel=0.05)
-
-
-def group_members(pgid: int) -> list[int]:
-    """The live processes of process group pgid (a zombie is dead: here PID 1 may never reap
-    the helpers that outlived the browser's main process by a moment)."""
-    members = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                stat = Path(f"/proc/{entry}/stat").read_text()
-            except OSError:
-                continue
-            state, _, group = stat.rsplit(")", 1)[1].split()[:3]
-            if int(group) == pgid and state != "Z":
-                members.append(int(entry))
-    return members
 
 
 def test_a_page_that_never_finishes_loading_times_out_and_the_browser_is_killed(tmp_path):
