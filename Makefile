@@ -16,7 +16,7 @@ export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt setup.py setup.cfg $(wildcard pbvs_ros/nodes/*.py)
+$(STAMP): requirements.txt setup.py setup.cfg $(wildcard pbvs_ros/nodes/*.py) $(wildcard pbvs_ros/*/*.c)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
@@ -42,6 +42,7 @@ demo: setup
 
 clean:
 	rm -rf $(VENV) build install log .pytest_cache .hypothesis
+	find pbvs_ros -name "*.so" -delete
 
 # the sample bag of the replay tests (bags/README.md): the demo's task-function run (theta_x = 15 deg)
 # recorded by `pbvs launch --record`, zstd chunks

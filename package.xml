@@ -9,6 +9,10 @@
   <maintainer email="pbvs_ros@example.org">pbvs_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- POSIT's C extension (setup.py, optional: without them it installs and runs in Python) -->
+  <build_depend>python3-dev</build_depend>
+  <build_depend>python3-setuptools</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

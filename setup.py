@@ -2,11 +2,15 @@
 from glob import glob
 from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "pbvs_ros"
 # Every public module in pbvs_ros/nodes/ is a node executable of the same name (docs/design.md, Executables).
 NODES = sorted(p.stem for p in Path(PACKAGE, "nodes").glob("*.py") if not p.stem.startswith("_"))
+
+# POSIT compiled (pbvs_ros/perception/posit.py says why); optional: without a C compiler the
+# package installs without it and POSIT runs its Python steps.
+POSIT = Extension(f"{PACKAGE}.perception._posit", [f"{PACKAGE}/perception/_posit.c"], optional=True)
 
 setup(
     name=PACKAGE,
@@ -21,8 +25,9 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
         (f"share/{PACKAGE}/urdf", glob("urdf/*")),
     ],
+    ext_modules=[POSIT],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="pbvs_ros developers",
     maintainer_email="pbvs_ros@example.org",
     description="Position-based visual servoing (Martinet et al.) as a ROS 2 node graph",

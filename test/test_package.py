@@ -17,7 +17,7 @@ NODES = sorted(p.stem for p in (ROOT / "pbvs_ros" / "nodes").glob("*.py") if not
 def colcon_install(tmp_path_factory) -> Path:
     workspace = tmp_path_factory.mktemp("ws")
     source = workspace / "src" / "pbvs_ros"
-    ignore = shutil.ignore_patterns(".venv", ".git", "build", "install", "log", "__pycache__", "*.egg-info", "bags")
+    ignore = shutil.ignore_patterns(".venv", ".git", "build", "install", "log", "__pycache__", "*.egg-info", "bags", "*.so")
     shutil.copytree(ROOT, source, ignore=ignore)
     colcon = Path(sys.executable).with_name("colcon")
     result = subprocess.run(
@@ -50,6 +50,18 @@ def test_installed_pbvs_command_runs(colcon_install: Path):
     )
     assert result.returncode == 0, result.stderr
     assert "kinematic" in result.stdout
+
+
+def test_colcon_compiles_posit_and_the_installed_package_runs_it(colcon_install: Path):
+    site = next((colcon_install / "lib").glob("python3*/site-packages"))
+    assert list((site / "pbvs_ros" / "perception").glob("_posit*.so"))
+    probe = ("import pbvs_ros.perception.posit as p, pbvs_ros.perception.target as t; "
+             "print(p._posit.__file__, p.Posit(t.regular_tetrahedron()).compiled)")
+    result = subprocess.run([sys.executable, "-c", probe], env=dict(os.environ, PYTHONPATH=str(site)),
+                            cwd=site, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    module, compiled = result.stdout.split()
+    assert Path(module).is_relative_to(site) and compiled == "True"
 
 
 def test_launch_file_parses_and_takes_its_parameters_from_the_graph_module():

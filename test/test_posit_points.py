@@ -1,5 +1,5 @@
 """POSIT (pbvs_ros/perception/posit.py) on models of 4 to 32 points: the true pose, OpenCV's, and
-its numpy path for many points against its plain-float path."""
+its numpy path for many points against its plain-float path, compiled and in Python."""
 import warnings
 
 import cv2
@@ -21,13 +21,14 @@ def _model_and_pose(rng, points):
     return model, c_M_o, reprojection(c_M_o, model, CAMERA)[0]
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("points", [4, 8, 16, 32])
-def test_posit_finds_the_true_pose_and_opencvs_for_any_number_of_points(points):
+def test_posit_finds_the_true_pose_and_opencvs_for_any_number_of_points(points, compiled):
     rng = np.random.default_rng(points)
     agree = 0
     for _ in range(40):
         model, c_M_o, uv = _model_and_pose(rng, points)
-        estimate = Posit(model).estimate(uv, CAMERA)
+        estimate = Posit(model, compiled=compiled).estimate(uv, CAMERA)
         assert estimate.converged
         translation, rotation = se3.pose_error(c_M_o, estimate.c_M_o)
         assert rotation < 1e-6 and translation < 1e-6 * np.linalg.norm(c_M_o[:3, 3])
@@ -39,7 +40,8 @@ def test_posit_finds_the_true_pose_and_opencvs_for_any_number_of_points(points):
 
 
 def _both_paths(model):
-    floats, vectorised = Posit(model), Posit(model)
+    """The Python steps' two reprojection paths (the compiled steps have one: test_posit_compiled.py)."""
+    floats, vectorised = Posit(model, compiled=False), Posit(model, compiled=False)
     floats._vectorised, vectorised._vectorised = False, True
     return floats, vectorised
 
@@ -137,8 +139,9 @@ def _reference_posit(model, uv, camera, tolerance=1e-8, max_iterations=100):
     return se3.transform(R, Z0 * np.array([x[0], y[0], 1.0]) - R @ model[0]), iteration, done
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("points", [4, 8, 16, 32])
-def test_the_pixel_unit_iteration_follows_the_papers_iteration(points):
+def test_the_pixel_unit_iteration_follows_the_papers_iteration(points, compiled):
     rng = np.random.default_rng(300 + points)
     same_count = 0
     for trial in range(30):
@@ -147,7 +150,7 @@ def test_the_pixel_unit_iteration_follows_the_papers_iteration(points):
         c_M_o = random_visible_pose(rng, TargetModel(model, np.full(points, 0.004)), camera)
         uv = reprojection(c_M_o, model, camera)[0] + rng.normal(0.0, 0.5, (points, 2))
         expected, iterations, converged = _reference_posit(model, uv, camera)
-        estimate = Posit(model).estimate(uv, camera)
+        estimate = Posit(model, compiled=compiled).estimate(uv, camera)
         assert estimate.converged == converged
         same_count += estimate.iterations == iterations
         assert np.allclose(estimate.c_M_o, expected, rtol=0, atol=1e-9)
@@ -156,10 +159,10 @@ def test_the_pixel_unit_iteration_follows_the_papers_iteration(points):
 
 @pytest.mark.parametrize("points", [4, 32])
 @pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
-def test_every_non_finite_image_point_is_refused_on_both_paths_without_a_warning(points, bad):
+def test_every_non_finite_image_point_is_refused_on_every_path_without_a_warning(points, bad):
     rng = np.random.default_rng(400 + points)
     model, _, uv = _model_and_pose(rng, points)
-    for path in _both_paths(model):
+    for path in (*_both_paths(model), Posit(model, compiled=True)):
         for index in (0, points - 1):
             broken = uv.copy()
             broken[index, index % 2] = bad

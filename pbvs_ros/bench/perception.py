@@ -12,15 +12,18 @@ same inputs, interleaved so that machine load affects every method alike:
   `detect_ms_per_megapixel` is the slope of the least-squares line through the three
   (megapixels, median ms) points: the cost that grows with the image, without the fixed part;
 - pose: each method on the same noise-free 4-point images of random poses (SQPnP: the bare
-  cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`); POSIT's time split
-  into its parts (set-up per image: one product of the pixels with the model's W; the float iteration; pose +
-  reprojection RMS), to show
-  where the time goes on four points (per-call overhead, not arithmetic);
+  cv2.solvePnP call, its wrong poses counted in `sqpnp_failures`). POSIT is timed as the pose
+  estimator runs it (`posit_us_median`: compiled where `_posit.c` was built, `posit_compiled`)
+  and in its Python steps (`posit_python_us_median`), whose time is split into its parts (set-up
+  per image: one product of the pixels with the model's W; the float iteration; pose +
+  reprojection RMS), to show where the time goes on four points (per-call overhead, not
+  arithmetic);
 - pose against the model's size: POSIT (`Posit.estimate`, as the pose estimator calls it,
-  validation and reprojection RMS included) and the bare SQPnP call on random non-coplanar
-  models of N = 4, 8, 16, 32 points (uniform in a 0.1 m cube) at random visible poses,
-  noise-free: `posit_us_median_N`, `sqpnp_us_median_N`, their ratio `posit_over_sqpnp_N` and the
-  worst ratio `posit_over_sqpnp_max`;
+  validation and reprojection RMS included), its Python steps and the bare SQPnP call on random
+  non-coplanar models of N = 4, 8, 16, 32 points (uniform in a 0.1 m cube) at random visible
+  poses, noise-free: `posit_us_median_N`, `sqpnp_us_median_N`, their ratio `posit_over_sqpnp_N`
+  and the worst ratio `posit_over_sqpnp_max`; the same for the Python steps
+  (`posit_python_us_median_N`, `posit_python_over_sqpnp_N`, `posit_python_over_sqpnp_max`);
 - labelling: one tracked frame, and one acquisition (24 assignments fitted) from the size cue.
 """
 from __future__ import annotations
@@ -39,7 +42,7 @@ from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics
 from pbvs_ros.perception.labelling import LabellingConfig, LedLabeller
 from pbvs_ros.perception.leds import detect_image
-from pbvs_ros.perception.posit import PoseError, PoseEstimator, reprojection, sqpnp
+from pbvs_ros.perception.posit import Posit, PoseError, PoseEstimator, reprojection, sqpnp
 from pbvs_ros.perception.target import TargetModel
 
 HELP = "LED detection, POSIT, posit_lm and OpenCV SQPnP timings (medians)"
@@ -115,6 +118,7 @@ def run(args: argparse.Namespace) -> dict:
     model = TargetModel.default()
     estimator = PoseEstimator(model.points)
     posit = estimator.posit
+    python = Posit(model.points, compiled=False)
     poses = [random_visible_pose(rng, model, camera) for _ in range(args.poses)]
     K = camera.K
 
@@ -129,25 +133,29 @@ def run(args: argparse.Namespace) -> dict:
     detect_ms = {size: 1e3 * float(np.median(values)) for size, values in detect_s.items()}
     megapixels = [w * h / 1e6 for w, h in DETECT_SIZES]
 
-    by_points: dict[str, list[float]] = {f"{method}_{n}": [] for n in MODEL_SIZES for method in ("posit", "sqpnp")}
+    methods = ("posit", "posit_python", "sqpnp")
+    by_points: dict[str, list[float]] = {f"{method}_{n}": [] for n in MODEL_SIZES for method in methods}
     for _ in range(max(args.poses // 4, 1)):
         for n in MODEL_SIZES:
             points = random_model(rng, n)
             shaped = TargetModel(points, np.full(n, 0.004))
-            n_posit = PoseEstimator(points).posit
+            n_posit, n_python = PoseEstimator(points).posit, Posit(points, compiled=False)
             n_uv, _ = reprojection(random_visible_pose(rng, shaped, camera), points, camera)
             by_points[f"posit_{n}"] += time_call(lambda: n_posit.estimate(n_uv, camera), args.repeats)
+            by_points[f"posit_python_{n}"] += time_call(lambda: n_python.estimate(n_uv, camera), args.repeats)
             by_points[f"sqpnp_{n}"] += time_call(
                 lambda: cv2.solvePnP(points, n_uv, K, None, flags=cv2.SOLVEPNP_SQPNP), args.repeats)
     n_us = {key: 1e6 * float(np.median(values)) for key, values in by_points.items()}
-    ratios = {n: n_us[f"posit_{n}"] / n_us[f"sqpnp_{n}"] for n in MODEL_SIZES}
+    ratios = {f"{method}_{n}": n_us[f"{method}_{n}"] / n_us[f"sqpnp_{n}"] for n in MODEL_SIZES
+              for method in ("posit", "posit_python")}
 
-    times: dict[str, list[float]] = {k: [] for k in ("posit", "posit_lm", "sqpnp", "setup", "iterate", "finish")}
+    times: dict[str, list[float]] = {k: [] for k in ("posit", "posit_python", "posit_lm", "sqpnp", "setup", "iterate", "finish")}
     iterations = []
     sqpnp_failures = 0
     for c_M_o in poses:
         uv, _ = reprojection(c_M_o, model.points, camera)
         times["posit"] += time_call(lambda: posit.estimate(uv, camera), args.repeats)
+        times["posit_python"] += time_call(lambda: python.estimate(uv, camera), args.repeats)
         times["posit_lm"] += time_call(lambda: estimator.estimate(uv, camera, "posit_lm"), args.repeats)
         # the bare OpenCV call (no reprojection RMS, which POSIT's time includes)
         times["sqpnp"] += time_call(lambda: cv2.solvePnP(model.points, uv, K, None, flags=cv2.SOLVEPNP_SQPNP), args.repeats)
@@ -156,7 +164,7 @@ def run(args: argparse.Namespace) -> dict:
         except PoseError:
             sqpnp_failures += 1
         iterations.append(posit.estimate(uv, camera).iterations)
-        parts = _posit_parts(posit, uv, camera, args.repeats)
+        parts = _posit_parts(python, uv, camera, args.repeats)
         for key, values in parts.items():
             times[key] += values
 
@@ -192,7 +200,9 @@ def run(args: argparse.Namespace) -> dict:
         "detect_ms_median": detect_ms[DETECT_SIZES[0]],
         **{f"detect_ms_median_{w}x{h}": detect_ms[(w, h)] for w, h in DETECT_SIZES},
         "detect_ms_per_megapixel": least_squares_slope(megapixels, [detect_ms[size] for size in DETECT_SIZES]),
+        "posit_compiled": posit.compiled,
         "posit_us_median": us["posit"],
+        "posit_python_us_median": us["posit_python"],
         "posit_iterations_median": float(np.median(iterations)),
         "posit_setup_us_median": us["setup"],
         "posit_iterate_us_median": us["iterate"],
@@ -206,15 +216,18 @@ def run(args: argparse.Namespace) -> dict:
         "label_acquire_6_blobs_ms_median": 1e3 * float(np.median(acquire_more_s[6])),
         **{f"posit_us_median_{n}": n_us[f"posit_{n}"] for n in MODEL_SIZES},
         **{f"sqpnp_us_median_{n}": n_us[f"sqpnp_{n}"] for n in MODEL_SIZES},
-        **{f"posit_over_sqpnp_{n}": ratios[n] for n in MODEL_SIZES},
-        "posit_over_sqpnp_max": max(ratios.values()),
+        **{f"posit_python_us_median_{n}": n_us[f"posit_python_{n}"] for n in MODEL_SIZES},
+        **{f"posit_over_sqpnp_{n}": ratios[f"posit_{n}"] for n in MODEL_SIZES},
+        **{f"posit_python_over_sqpnp_{n}": ratios[f"posit_python_{n}"] for n in MODEL_SIZES},
+        "posit_over_sqpnp_max": max(ratios[f"posit_{n}"] for n in MODEL_SIZES),
+        "posit_python_over_sqpnp_max": max(ratios[f"posit_python_{n}"] for n in MODEL_SIZES),
         "sqpnp_failures": sqpnp_failures,
         "poses": args.poses,
     }
 
 
 def _posit_parts(posit, uv: np.ndarray, camera: CameraIntrinsics, repeats: int) -> dict[str, list[float]]:
-    """POSIT's own steps timed apart (Posit._setup, _iterate, _finish, as in Posit.estimate)."""
+    """POSIT's Python steps timed apart (Posit._setup, _iterate, _finish, as in Posit.estimate)."""
     terms = posit._setup(uv, camera)
     result = posit._iterate(terms)
     return {

@@ -21,6 +21,12 @@ the number of points and has no numpy per-call overhead (see `pbvs bench percept
 reprojection RMS, the one step that depends on N, runs on plain floats for small models and on
 numpy arrays from `Posit.VECTOR_POINTS` points on.
 
+The same steps also run compiled (`_posit.c`, a C extension that setup.py builds where a
+compiler is found; `Posit(compiled=None)` takes it when it is there): the same operations in the
+same order, so the two give the same pose to round-off and the same iterations (tested). This
+module stays the algorithm's text and the fallback; the C file follows it step by step. Compiled,
+POSIT costs a few microseconds a pose, well under OpenCV's SQPnP (`pbvs bench perception`).
+
 `posit_lm` refines POSIT on the reprojection error (cv2.solvePnPRefineLM); `sqpnp` is OpenCV's
 cv2.solvePnP(SOLVEPNP_SQPNP), the baseline. All return a `PoseEstimate` with c_M_o (det +1).
 """
@@ -34,6 +40,11 @@ import numpy as np
 
 from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics, project
+
+try:
+    from pbvs_ros.perception import _posit
+except ImportError:  # built without a C compiler: the Python steps below do the same
+    _posit = None
 
 METHODS = ("posit", "posit_lm", "sqpnp")
 
@@ -143,6 +154,11 @@ def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points:
 
 
 _BEHIND = "pose puts model points behind the camera (z <= 0)"
+_NOT_FINITE = "image points must be finite"
+_NO_SCALED_ROTATION = "degenerate image points: POS found no scaled rotation (points coincide or collinear)"
+_PARALLEL = "degenerate image points: i and j are parallel"
+# _posit.c's status codes 1-4, in its order
+COMPILED_ERRORS = (None, _NOT_FINITE, _NO_SCALED_ROTATION, _PARALLEL, _BEHIND)
 
 
 def _pixel_rows(R: list, t: list, intrinsics: CameraIntrinsics) -> tuple[list, list, list]:
@@ -208,12 +224,18 @@ class Posit:
     iteration's cost does not depend on N, and the reprojection RMS runs on plain floats below
     VECTOR_POINTS points and on numpy arrays from there on, where a Python loop over the points
     would cost more than numpy's per-call overhead.
+
+    `compiled`: True runs `_posit.c` (PoseError if it was not built), False the Python steps,
+    None (the default) the compiled ones where they were built.
     """
 
     VECTOR_POINTS = 16  # the two paths cost about the same from 16 to 20 points (CPU time)
 
     def __init__(self, object_points: np.ndarray, tolerance: float = DEFAULT_TOLERANCE,
-                 max_iterations: int = DEFAULT_MAX_ITERATIONS) -> None:
+                 max_iterations: int = DEFAULT_MAX_ITERATIONS, compiled: bool | None = None) -> None:
+        if compiled and _posit is None:
+            raise PoseError("compiled POSIT was not built (no C compiler at install time): use compiled=False")
+        self.compiled = _posit is not None if compiled is None else bool(compiled)
         self.object_points = np.array(object_points, dtype=float)
         if self.object_points.ndim != 2 or self.object_points.shape[1] != 3:
             raise PoseError(f"model points must have shape (N, 3), got {self.object_points.shape}")
@@ -240,9 +262,17 @@ class Posit:
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics) -> PoseEstimate:
         """POSIT pose from image points (N, 2) [px], in the model's point order."""
-        uv = np.asarray(image_points, dtype=float)
+        uv = np.ascontiguousarray(image_points, dtype=float)
         if uv.shape != self._shape:
             validate_image_points(uv, len(self._model))
+        if self.compiled:
+            c_M_o = np.empty((4, 4))
+            status, iterations, converged, rms = _posit.posit(
+                self.W, uv, self.object_points, c_M_o, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
+                (self.tolerance / self._radius) ** 2, self.max_iterations)
+            if status:
+                raise PoseError(COMPILED_ERRORS[status])
+            return PoseEstimate(c_M_o, iterations, converged, rms, "posit")
         terms = self._setup(uv, intrinsics)
         result = self._iterate(terms)
         c_M_o, rms = self._finish(result, terms, uv, intrinsics)
@@ -257,7 +287,7 @@ class Posit:
         """
         gu, gv = np.dot(uv.T, self.W).tolist()
         if not math.isfinite(sum(gu) + sum(gv)):
-            raise PoseError("image points must be finite")
+            raise PoseError(_NOT_FINITE)
         cx, cy = intrinsics.cx, intrinsics.cy
         gu[0] -= cx
         gu[4] -= cx
@@ -295,14 +325,14 @@ class Posit:
             nI = mI * sx
             nJ = mJ * sy
             if nI < 1e-12 or nJ < 1e-12:
-                raise PoseError("degenerate image points: POS found no scaled rotation (points coincide or collinear)")
+                raise PoseError(_NO_SCALED_ROTATION)
             # k = i x j (unit), Z0 = f / s with s = (|I| + |J|) / 2, then q = k / Z0 = k s
             k0 = I1 * J2 - I2 * J1
             k1 = I2 * J0 - I0 * J2
             k2 = I0 * J1 - I1 * J0
             nk = hypot(k0, k1, k2)
             if nk < 1e-9 * mI * mJ:
-                raise PoseError("degenerate image points: i and j are parallel")
+                raise PoseError(_PARALLEL)
             scale = 0.5 * (nI + nJ) / nk
             p0, p1, p2 = k0 * scale, k1 * scale, k2 * scale
             e0, e1, e2 = p0 - q0, p1 - q1, p2 - q2
@@ -379,8 +409,8 @@ class PoseEstimator:
     """
 
     def __init__(self, object_points: np.ndarray, tolerance: float = DEFAULT_TOLERANCE,
-                 max_iterations: int = DEFAULT_MAX_ITERATIONS) -> None:
-        self.posit = Posit(object_points, tolerance=tolerance, max_iterations=max_iterations)
+                 max_iterations: int = DEFAULT_MAX_ITERATIONS, compiled: bool | None = None) -> None:
+        self.posit = Posit(object_points, tolerance=tolerance, max_iterations=max_iterations, compiled=compiled)
         self.object_points = self.posit.object_points
 
     def estimate(self, image_points: np.ndarray, intrinsics: CameraIntrinsics, method: str = "posit") -> PoseEstimate:
