@@ -9,10 +9,13 @@ import pytest
 from pbvs_ros.bench.perception import random_model, random_visible_pose
 from pbvs_ros.control import se3
 from pbvs_ros.perception.camera import CameraIntrinsics
+from pbvs_ros.perception import posit as posit_module
 from pbvs_ros.perception.posit import Posit, PoseError, _reprojection_rms_array, reprojection, reprojection_rms
 from pbvs_ros.perception.target import TargetModel, regular_tetrahedron
 
 CAMERA = CameraIntrinsics()
+# the compiled steps where setup.py built them (test_posit_compiled.py), the Python ones always
+COMPILED = [True, False] if posit_module._posit is not None else [False]
 
 
 def _model_and_pose(rng, points):
@@ -21,7 +24,7 @@ def _model_and_pose(rng, points):
     return model, c_M_o, reprojection(c_M_o, model, CAMERA)[0]
 
 
-@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("compiled", COMPILED)
 @pytest.mark.parametrize("points", [4, 8, 16, 32])
 def test_posit_finds_the_true_pose_and_opencvs_for_any_number_of_points(points, compiled):
     rng = np.random.default_rng(points)
@@ -139,7 +142,7 @@ def _reference_posit(model, uv, camera, tolerance=1e-8, max_iterations=100):
     return se3.transform(R, Z0 * np.array([x[0], y[0], 1.0]) - R @ model[0]), iteration, done
 
 
-@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("compiled", COMPILED)
 @pytest.mark.parametrize("points", [4, 8, 16, 32])
 def test_the_pixel_unit_iteration_follows_the_papers_iteration(points, compiled):
     rng = np.random.default_rng(300 + points)
@@ -162,7 +165,7 @@ def test_the_pixel_unit_iteration_follows_the_papers_iteration(points, compiled)
 def test_every_non_finite_image_point_is_refused_on_every_path_without_a_warning(points, bad):
     rng = np.random.default_rng(400 + points)
     model, _, uv = _model_and_pose(rng, points)
-    for path in (*_both_paths(model), Posit(model, compiled=True)):
+    for path in (*_both_paths(model), *(Posit(model, compiled=True) for _ in COMPILED[:-1])):
         for index in (0, points - 1):
             broken = uv.copy()
             broken[index, index % 2] = bad

@@ -1,6 +1,8 @@
-/* POSIT compiled: the same steps as pbvs_ros/perception/posit.py's Posit._setup, _iterate and
- * _finish, in the same order and with the same floating-point operations, so that the two give
- * the same pose to round-off (test/test_posit_compiled.py holds them together).
+/* POSIT compiled: the steps of pbvs_ros/perception/posit.py's Posit._setup, _iterate and _finish,
+ * one for one. The arithmetic differs only where numpy's or Python's does in its own way (the
+ * product [u; v] W, which numpy hands to BLAS, and math.hypot of three numbers), so the two give
+ * the same pose to round-off; a stop or refusal test that lands within round-off of its threshold
+ * can go either way (test/test_posit_compiled.py holds them together).
  *
  * posit(W, uv, model, out, fx, fy, cx, cy, limit, max_iterations) -> (status, iterations, converged, rms)
  *   W      (N, 13) float64, C order: pos_terms_matrix with no zero entry (Posit.W)
@@ -8,16 +10,20 @@
  *   model  (N, 3)  float64, C order: the model points [m]
  *   out    (4, 4)  float64, C order, writable: c_M_o on success
  *   limit  (tolerance / radius)^2, the stop on |delta q|^2
- * status 0 is a pose; 1-4 are posit.py's PoseError messages (COMPILED_ERRORS there).
+ * status 0 is a pose; 1-4 are posit.py's PoseError messages (COMPILED_ERRORS there). Image
+ * points beyond MAX_PIXEL (posit.py's too) are refused with the non-finite ones: below it nothing
+ * overflows, and both steps refuse the same images.
  * Only plain doubles and the buffer protocol: no numpy C API, so it builds against any numpy.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 
 enum { POSE = 0, NOT_FINITE = 1, NO_SCALED_ROTATION = 2, PARALLEL = 3, BEHIND = 4 };
 
 static const double SQRT_HALF = 0.70710678118654757; /* math.sqrt(0.5) */
+static const double MAX_PIXEL = 1e9;                  /* posit.py's MAX_PIXEL [px] */
 
 static double norm3(double a, double b, double c)
 {
@@ -27,6 +33,9 @@ static double norm3(double a, double b, double c)
 /* Posit._setup: G_u, G_v = [u; v] W, then cx (cy) off C's diagonal. */
 static int setup(const double *W, const double *uv, Py_ssize_t n, double cx, double cy, double gu[13], double gv[13])
 {
+    for (Py_ssize_t i = 0; i < 2 * n; i++)
+        if (!(fabs(uv[i]) <= MAX_PIXEL)) /* NaN too */
+            return NOT_FINITE;
     double total = 0.0;
     for (int c = 0; c < 13; c++) {
         double su = 0.0, sv = 0.0;
@@ -38,7 +47,7 @@ static int setup(const double *W, const double *uv, Py_ssize_t n, double cx, dou
         gv[c] = sv;
         total += su + sv;
     }
-    if (!isfinite(total))
+    if (!isfinite(total)) /* a model so small that W overflows */
         return NOT_FINITE;
     gu[0] -= cx; gu[4] -= cx; gu[8] -= cx;
     gv[0] -= cy; gv[4] -= cy; gv[8] -= cy;
@@ -150,7 +159,7 @@ static int get_doubles(PyObject *obj, Py_buffer *view, Py_ssize_t count, int wri
     if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
         return -1;
     if (view->itemsize != 8 || view->format == NULL || strcmp(view->format, "d") != 0 || view->len != count * 8) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd float64 values in C order", name, count);
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd aligned native float64 values in C order", name, count);
         PyBuffer_Release(view);
         return -1;
     }
@@ -164,19 +173,27 @@ static PyObject *posit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_SetString(PyExc_TypeError, "posit takes 10 arguments");
         return NULL;
     }
-    double fx = PyFloat_AsDouble(args[4]), fy = PyFloat_AsDouble(args[5]);
-    double cx = PyFloat_AsDouble(args[6]), cy = PyFloat_AsDouble(args[7]);
-    double limit = PyFloat_AsDouble(args[8]);
+    double numbers[5];
+    for (int k = 0; k < 5; k++) {
+        numbers[k] = PyFloat_AsDouble(args[4 + k]);
+        if (numbers[k] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    double fx = numbers[0], fy = numbers[1], cx = numbers[2], cy = numbers[3], limit = numbers[4];
     long max_iterations = PyLong_AsLong(args[9]);
-    if (PyErr_Occurred())
+    if (max_iterations == -1 && PyErr_Occurred())
         return NULL;
+    if (max_iterations < 1 || !(fx > 0.0) || !(fy > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "max_iterations must be >= 1 and fx, fy > 0");
+        return NULL;
+    }
     Py_buffer uv_view, w_view, model_view, out_view;
     if (PyObject_GetBuffer(args[1], &uv_view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
         return NULL;
     Py_ssize_t n = uv_view.len / 16;
     if (uv_view.itemsize != 8 || uv_view.format == NULL || strcmp(uv_view.format, "d") != 0 ||
         uv_view.len != n * 16 || n < 4) {
-        PyErr_SetString(PyExc_ValueError, "uv: expected (N, 2) float64 values in C order, N >= 4");
+        PyErr_SetString(PyExc_ValueError, "uv: expected (N, 2) aligned native float64 values in C order, N >= 4");
         PyBuffer_Release(&uv_view);
         return NULL;
     }

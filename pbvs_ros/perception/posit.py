@@ -22,10 +22,13 @@ reprojection RMS, the one step that depends on N, runs on plain floats for small
 numpy arrays from `Posit.VECTOR_POINTS` points on.
 
 The same steps also run compiled (`_posit.c`, a C extension that setup.py builds where a
-compiler is found; `Posit(compiled=None)` takes it when it is there): the same operations in the
-same order, so the two give the same pose to round-off and the same iterations (tested). This
-module stays the algorithm's text and the fallback; the C file follows it step by step. Compiled,
-POSIT costs a few microseconds a pose, well under OpenCV's SQPnP (`pbvs bench perception`).
+compiler is found; `Posit(compiled=None)` takes it when it is there). The C file follows this
+module step for step; its arithmetic differs only where numpy's or Python's is its own (the
+product with W, which numpy hands to BLAS, and math.hypot), so the two give the same pose to
+round-off, and the same iterations and refusals except where a test lands within round-off of
+its threshold (a tolerance near 1e-15, say; tested). This module stays the algorithm's text and
+the fallback. Compiled, POSIT costs a few microseconds a pose, well under OpenCV's SQPnP (`pbvs
+bench perception`).
 
 `posit_lm` refines POSIT on the reprojection error (cv2.solvePnPRefineLM); `sqpnp` is OpenCV's
 cv2.solvePnP(SOLVEPNP_SQPNP), the baseline. All return a `PoseEstimate` with c_M_o (det +1).
@@ -53,6 +56,9 @@ METHODS = ("posit", "posit_lm", "sqpnp")
 # poses of the default target it leaves rotation errors below 1e-7 rad in about 10 iterations.
 DEFAULT_TOLERANCE = 1e-8
 DEFAULT_MAX_ITERATIONS = 100
+# image points beyond this [px] are refused with the non-finite ones: no camera has such pixels,
+# and below it none of POSIT's sums overflows (_posit.c refuses the same)
+MAX_PIXEL = 1e9
 
 
 class PoseError(ValueError):
@@ -154,7 +160,7 @@ def reprojection_rms(c_M_o: np.ndarray, object_points: np.ndarray, image_points:
 
 
 _BEHIND = "pose puts model points behind the camera (z <= 0)"
-_NOT_FINITE = "image points must be finite"
+_NOT_FINITE = f"image points must be finite and within {MAX_PIXEL:g} px"
 _NO_SCALED_ROTATION = "degenerate image points: POS found no scaled rotation (points coincide or collinear)"
 _PARALLEL = "degenerate image points: i and j are parallel"
 # _posit.c's status codes 1-4, in its order
@@ -235,8 +241,10 @@ class Posit:
                  max_iterations: int = DEFAULT_MAX_ITERATIONS, compiled: bool | None = None) -> None:
         if compiled and _posit is None:
             raise PoseError("compiled POSIT was not built (no C compiler at install time): use compiled=False")
+        if max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         self.compiled = _posit is not None if compiled is None else bool(compiled)
-        self.object_points = np.array(object_points, dtype=float)
+        self.object_points = np.array(object_points, dtype=float, order="C")  # C order: _posit.c reads it
         if self.object_points.ndim != 2 or self.object_points.shape[1] != 3:
             raise PoseError(f"model points must have shape (N, 3), got {self.object_points.shape}")
         if not np.all(np.isfinite(self.object_points)):
@@ -265,7 +273,11 @@ class Posit:
         uv = np.ascontiguousarray(image_points, dtype=float)
         if uv.shape != self._shape:
             validate_image_points(uv, len(self._model))
+        if not (intrinsics.fx > 0.0 and intrinsics.fy > 0.0):
+            raise PoseError(f"focal lengths must be positive, got fx={intrinsics.fx}, fy={intrinsics.fy}")
         if self.compiled:
+            if not uv.flags.aligned:  # a view into a packed record, say: the C steps read aligned doubles
+                uv = uv.copy()
             c_M_o = np.empty((4, 4))
             status, iterations, converged, rms = _posit.posit(
                 self.W, uv, self.object_points, c_M_o, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
@@ -283,10 +295,12 @@ class Posit:
 
         G_u = (fx C_x + cx I, fx a_x, u0) (see pos_terms_matrix): subtracting cx from C's diagonal
         leaves (I', J') = fx (I, J), fy (I, J)'s J part likewise, as affine functions of q.
-        Returns (G_u, G_v, 1/fx, 1/fy). A non-finite image point makes every term non-finite.
+        Returns (G_u, G_v, 1/fx, 1/fy). PoseError for a point non-finite or beyond MAX_PIXEL.
         """
+        if not np.abs(uv).max() <= MAX_PIXEL:  # NaN too
+            raise PoseError(_NOT_FINITE)
         gu, gv = np.dot(uv.T, self.W).tolist()
-        if not math.isfinite(sum(gu) + sum(gv)):
+        if not math.isfinite(sum(gu) + sum(gv)):  # a model so small that W overflows
             raise PoseError(_NOT_FINITE)
         cx, cy = intrinsics.cx, intrinsics.cy
         gu[0] -= cx
