@@ -8,6 +8,17 @@ length. Frame-step figures: World.step_frame under a twist held over the frame, 
 disabled (the 10 RK4 substeps it replaces), timed alternately on two worlds. `--clock cpu` times
 every figure but the free run's with this thread's CPU time instead of wall time, for figures
 that other processes' load does not inflate.
+
+Supersampling (`camera.supersampling`, 4 by default) against what it buys: for each level of
+SUPERSAMPLING_LEVELS, the noise-free render of the LED windows at 640x480
+(`render_ms_median_supersampling_N`) and the distance from each LED's detected barycenter
+(leds.detect) to the pinhole projection of its sphere's centre, the truth
+(`barycenter_error_px_p95_supersampling_N`, `barycenter_error_px_max_supersampling_N`), over
+`--frames` views: half about the paper's initial pose, half about its goal (1.5 and 0.75 m), each
+moved by a few millimetres and degrees, rendered at every level in turn. At the goal views, where
+the convergence criterion (1 mm, 0.1 deg on the truth) applies, POSIT's pose from those
+barycenters against the true pose: `goal_pose_error_mm_max_supersampling_N`,
+`goal_pose_error_deg_max_supersampling_N`.
 """
 from __future__ import annotations
 
@@ -27,6 +38,7 @@ from pbvs_ros.stopping import child_environment
 CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 # the extra render sizes (width, height) of the scaling figures
 RENDER_SIZES = ((1280, 960), (1920, 1080))
+SUPERSAMPLING_LEVELS = (1, 2, 3, 4, 6)
 
 HELP = "simulator speed: render time per frame at 640x480 to 1920x1080, physics and frame step times, free-run images/s"
 
@@ -96,6 +108,55 @@ def _frame_step_figures(robot: str, frames: int, clock) -> dict:
             world.close()
 
 
+def _supersampling_figures(frames: int, clock) -> dict:
+    """Render time and barycenter error against the truth at each supersampling (module docstring)."""
+    from pbvs_ros import scenario
+    from pbvs_ros.control import se3
+    from pbvs_ros.perception.camera import CameraIntrinsics, project
+    from pbvs_ros.perception.leds import detect
+    from pbvs_ros.perception.posit import Posit
+    from pbvs_ros.perception.target import TargetModel
+    from pbvs_ros.sim.render import LedScene, expose_windows
+
+    camera, model, paper = CameraIntrinsics(), TargetModel.default(), scenario.load("paper-exp")
+    rng = np.random.default_rng(0)
+    views = []
+    for k in range(frames):
+        moved = rng.normal(0.0, [0.005, 0.005, 0.01, 0.02, 0.02, 0.02])
+        views.append((paper.c_M_o if k % 2 else paper.cd_M_o) @ se3.transform(se3.so3_exp(moved[3:]), moved[:3]))
+    scenes = {level: LedScene(model, camera, level) for level in SUPERSAMPLING_LEVELS}
+    posit = Posit(model.points)
+    times: dict[int, list[float]] = {level: [] for level in SUPERSAMPLING_LEVELS}
+    errors: dict[int, list[float]] = {level: [] for level in SUPERSAMPLING_LEVELS}
+    pose_errors: dict[int, list[tuple[float, float]]] = {level: [] for level in SUPERSAMPLING_LEVELS}
+    try:
+        for k, c_M_o in enumerate(views):
+            truth = project(camera, model.points @ c_M_o[:3, :3].T + c_M_o[:3, 3])
+            w_M_c = se3.inverse(c_M_o)  # the target frame is the world's
+            for level, scene in scenes.items():
+                start = clock()
+                image = expose_windows(scene.windows(w_M_c), camera.height, camera.width)
+                times[level].append(clock() - start)
+                found = np.array([[blob.u, blob.v] for blob in detect(image)]).reshape(-1, 2)
+                nearest = [np.linalg.norm(found - p, axis=1) for p in truth]
+                errors[level] += [float(d.min(initial=np.inf)) for d in nearest]
+                if k % 2 == 0 and all(len(d) for d in nearest):  # at the goal: POSIT on the LEDs' blobs
+                    estimate = posit.estimate(found[[int(d.argmin()) for d in nearest]], camera)
+                    pose_errors[level].append(se3.pose_error(c_M_o, estimate.c_M_o))
+    finally:
+        for scene in scenes.values():
+            scene.close()
+    figures = {}
+    for level in SUPERSAMPLING_LEVELS:
+        translation, rotation = np.array(pose_errors[level] or [(np.nan, np.nan)]).T
+        figures[f"render_ms_median_supersampling_{level}"] = _median_ms(times[level])
+        figures[f"barycenter_error_px_p95_supersampling_{level}"] = float(np.percentile(errors[level], 95))
+        figures[f"barycenter_error_px_max_supersampling_{level}"] = float(np.max(errors[level]))
+        figures[f"goal_pose_error_mm_max_supersampling_{level}"] = 1e3 * float(translation.max())
+        figures[f"goal_pose_error_deg_max_supersampling_{level}"] = float(np.degrees(rotation.max()))
+    return figures
+
+
 def _world_figures(args: argparse.Namespace) -> dict:
     from pbvs_ros import scenario
     from pbvs_ros.sim.world import World, WorldConfig
@@ -146,6 +207,7 @@ def _world_figures(args: argparse.Namespace) -> dict:
     for size in RENDER_SIZES:
         figures[f"render_ms_median_{size[0]}x{size[1]}"] = _render_ms_median(args.robot, *size, args.frames, clock)
     figures.update(_frame_step_figures(args.robot, args.frames, clock))
+    figures.update(_supersampling_figures(args.frames, clock))
     return figures
 
 
