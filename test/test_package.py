@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from c_compiler import c_compiler_works
+
 ROOT = Path(__file__).resolve().parents[1]
 NODES = sorted(p.stem for p in (ROOT / "pbvs_ros" / "nodes").glob("*.py") if not p.stem.startswith("_"))
 
@@ -54,14 +56,15 @@ def test_installed_pbvs_command_runs(colcon_install: Path):
 
 def test_colcon_compiles_posit_and_the_installed_package_runs_it(colcon_install: Path):
     site = next((colcon_install / "lib").glob("python3*/site-packages"))
-    assert list((site / "pbvs_ros" / "perception").glob("_posit*.so"))
+    built = bool(list((site / "pbvs_ros" / "perception").glob("_posit*.so")))
+    assert built == c_compiler_works()  # optional: without a compiler colcon installs the Python steps
     probe = ("import pbvs_ros.perception.posit as p, pbvs_ros.perception.target as t; "
-             "print(p._posit.__file__, p.Posit(t.regular_tetrahedron()).compiled)")
+             "print(getattr(p._posit, '__file__', None), p.Posit(t.regular_tetrahedron()).compiled)")
     result = subprocess.run([sys.executable, "-c", probe], env=dict(os.environ, PYTHONPATH=str(site)),
                             cwd=site, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     module, compiled = result.stdout.split()
-    assert Path(module).is_relative_to(site) and compiled == "True"
+    assert compiled == str(built) and (not built or Path(module).is_relative_to(site))
 
 
 def test_launch_file_parses_and_takes_its_parameters_from_the_graph_module():

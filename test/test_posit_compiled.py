@@ -1,9 +1,6 @@
 """POSIT's compiled steps (pbvs_ros/perception/_posit.c) against its Python steps (posit.py): the
 same pose, iterations and RMS to round-off, the same refusals, and no crash on a bad buffer."""
 import os
-import shlex
-import shutil
-import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -14,19 +11,15 @@ from hypothesis import strategies as st
 from pbvs_ros.bench.perception import random_model, random_visible_pose
 from pbvs_ros.perception import posit as posit_module
 from pbvs_ros.perception.camera import CameraIntrinsics
-from pbvs_ros.perception.posit import Posit, PoseError, reprojection
+from pbvs_ros.perception.posit import Posit, PoseError, PoseEstimator, reprojection
 from pbvs_ros.perception.target import TargetModel, regular_tetrahedron
+from c_compiler import c_compiler_works
 
 CAMERA = CameraIntrinsics()
 ANISOTROPIC = CameraIntrinsics(fx=700.0, fy=760.0, cx=330.0, cy=250.0)
 _posit = posit_module._posit
 # on a host without a C compiler the package installs without _posit (setup.py): nothing to compare
 needs_compiled = pytest.mark.skipif(_posit is None, reason="POSIT's C extension is not built here")
-
-
-def _c_compiler() -> str | None:
-    command = shlex.split(sysconfig.get_config_var("CC") or "cc")
-    return shutil.which(os.environ.get("CC", command[0] if command else "cc"))
 
 
 def _pair(model, **options):
@@ -42,18 +35,22 @@ def _outcome(posit, uv, camera):
     return estimate.c_M_o, estimate.iterations, estimate.converged, estimate.reprojection_rms_px
 
 
-def _assert_same(compiled, python):
+def _assert_same(compiled, python, atol=1e-12):
+    """The same refusal, or the same iterations and stop, and where both converged the same pose and
+    RMS: an iteration that does not converge amplifies their round-off from step to step."""
     if isinstance(python, str) or isinstance(compiled, str):
         assert compiled == python
         return
-    assert np.allclose(compiled[0], python[0], rtol=1e-12, atol=1e-12)
     assert compiled[1:3] == python[1:3]
-    assert compiled[3] == pytest.approx(python[3], rel=1e-9, abs=1e-12)
+    assert np.all(np.isfinite(compiled[0])) and np.all(np.isfinite(python[0]))
+    if python[2]:
+        assert np.allclose(compiled[0], python[0], rtol=0, atol=atol)
+        assert compiled[3] == pytest.approx(python[3], rel=1e-9, abs=atol)
 
 
-def test_posit_is_compiled_wherever_a_c_compiler_is_found():
-    if _c_compiler() is None:
-        pytest.skip("no C compiler: the package runs POSIT's Python steps")
+def test_posit_is_compiled_wherever_a_c_compiler_works():
+    if not c_compiler_works():
+        pytest.skip("no working C compiler: the package runs POSIT's Python steps")
     # make setup builds it where it can: a missing module would leave the compiled steps untested
     assert posit_module._posit is not None and Posit(regular_tetrahedron()).compiled
 
@@ -88,8 +85,10 @@ def test_the_compiled_steps_give_the_python_steps_pose_to_round_off_at_any_toler
     if isinstance(expected, str) or isinstance(actual, str):
         assert actual == expected
     else:
-        assert np.allclose(actual[0], expected[0], rtol=0, atol=1e-9)
-        assert actual[3] == pytest.approx(expected[3], rel=1e-6, abs=1e-9)
+        assert np.all(np.isfinite(actual[0])) and np.isfinite(actual[3])
+        if actual[2] and expected[2]:
+            assert np.allclose(actual[0], expected[0], rtol=0, atol=1e-9)
+            assert actual[3] == pytest.approx(expected[3], rel=1e-6, abs=1e-9)
 
 
 @needs_compiled
@@ -112,6 +111,9 @@ def _degenerate_images(uv):
     yield "coincident", np.full(uv.shape, 100.0)
     yield "collinear", collinear
     yield "one coordinate", np.column_stack([uv[:, 0], np.full(len(uv), 240.0)])
+    rng = np.random.default_rng(len(uv))
+    for k in range(20):  # where the sums of a path without the bound overflow, each its own way
+        yield f"huge {k}", rng.choice([-1.0, 1.0], uv.shape) * 10.0 ** rng.uniform(303, 308, uv.shape)
     limit = posit_module.MAX_PIXEL
     for bad in (np.nan, np.inf, -np.inf, 1e300, -1e300, 1e-300, limit, -limit, np.nextafter(limit, np.inf), 1e12):
         for index in (0, len(uv) - 1):
@@ -211,7 +213,7 @@ def test_a_model_or_image_in_any_memory_layout_gives_the_same_pose():
     packed = np.frombuffer(b"\0" + uv.tobytes(), dtype=float, count=uv.size, offset=1).reshape(uv.shape)
     assert not packed.flags.aligned
     layouts = [(np.asfortranarray(model), uv), (model, packed), (model, np.asfortranarray(uv)),
-               (model, uv.astype(">f8")), (model, uv[:, ::-1][:, ::-1])]
+               (model, uv.astype(">f8")), (model, np.hstack([uv, uv])[:, :2])]
     for compiled in (True, False):
         for layout_model, layout_uv in layouts:
             pose = Posit(layout_model, compiled=compiled).estimate(layout_uv, camera).c_M_o
@@ -220,13 +222,14 @@ def test_a_model_or_image_in_any_memory_layout_gives_the_same_pose():
 
 def test_no_iteration_or_focal_length_that_cannot_give_a_pose_is_taken():
     model = regular_tetrahedron()
-    with pytest.raises(ValueError, match="max_iterations must be >= 1"):
-        Posit(model, max_iterations=0)
+    for max_iterations in (0, -1, 2**31, 2**63):
+        with pytest.raises(ValueError, match="max_iterations must be in"):
+            Posit(model, max_iterations=max_iterations)
     uv = reprojection(random_visible_pose(np.random.default_rng(5), TargetModel(model, np.full(4, 0.004)), CAMERA),
                       model, CAMERA)[0]
     for compiled in (True, False) if _posit is not None else (False,):
-        for fx, fy in ((0.0, 800.0), (800.0, -1.0), (np.nan, 800.0)):
-            with pytest.raises(PoseError, match="focal lengths must be positive"):
+        for fx, fy in ((0.0, 800.0), (800.0, -1.0), (np.nan, 800.0), (1e-310, 1e-310), (800.0, np.inf), (1e13, 800.0)):
+            with pytest.raises(PoseError, match="focal lengths must be in"):
                 Posit(model, compiled=compiled).estimate(uv, CameraIntrinsics(fx=fx, fy=fy))
 
 
@@ -237,10 +240,10 @@ class _Refuses:
 
 @needs_compiled
 def test_the_compiled_call_refuses_what_cannot_give_a_pose_and_passes_on_an_argument_s_own_error():
-    for index, value in ((9, 0), (9, -1), (4, 0.0), (5, -800.0), (4, float("nan"))):
+    for index, value in ((9, 0), (9, -1), (4, 0.0), (5, -800.0), (4, float("nan")), (4, 1e-310), (5, 1e13)):
         arguments = _arguments()
         arguments[index] = value
-        with pytest.raises(ValueError, match="max_iterations must be >= 1 and fx, fy > 0"):
+        with pytest.raises(ValueError, match=r"max_iterations must be >= 1 and fx, fy in \[1e-6, 1e12\]"):
             _posit.posit(*arguments)
     arguments = _arguments()
     arguments[4], arguments[5] = "800", _Refuses()
@@ -249,3 +252,25 @@ def test_the_compiled_call_refuses_what_cannot_give_a_pose_and_passes_on_an_argu
     arguments[4] = 800.0
     with pytest.raises(RuntimeError, match="no float here"):
         _posit.posit(*arguments)
+
+
+@pytest.mark.parametrize("points", [8, 32])  # the Python steps' plain-float and numpy paths
+def test_an_image_point_beyond_max_pixel_is_refused_by_every_method_and_one_at_it_is_not(points):
+    rng = np.random.default_rng(6)
+    model, uv, camera = _case(rng, points, 0.0, False)
+    limit = posit_module.MAX_PIXEL
+    estimators = [PoseEstimator(model, compiled=compiled) for compiled in (True, False) if compiled is False or _posit]
+    for value in (limit, -limit, np.nextafter(limit, np.inf), -np.nextafter(limit, np.inf), 1e12):
+        image = uv.copy()
+        image[3, 1] = value
+        for estimator in estimators:
+            for method in ("posit", "posit_lm", "sqpnp"):
+                try:
+                    estimator.estimate(image, camera, method)
+                    refused = None
+                except PoseError as error:
+                    refused = str(error)
+                if abs(value) > limit:
+                    assert refused == posit_module._NOT_FINITE, (value, method)
+                else:
+                    assert refused != posit_module._NOT_FINITE, (value, method)

@@ -24,6 +24,7 @@ enum { POSE = 0, NOT_FINITE = 1, NO_SCALED_ROTATION = 2, PARALLEL = 3, BEHIND = 
 
 static const double SQRT_HALF = 0.70710678118654757; /* math.sqrt(0.5) */
 static const double MAX_PIXEL = 1e9;                  /* posit.py's MAX_PIXEL [px] */
+static const double MIN_FOCAL = 1e-6, MAX_FOCAL = 1e12; /* posit.py's FOCAL_RANGE [px] */
 
 static double norm3(double a, double b, double c)
 {
@@ -183,8 +184,8 @@ static PyObject *posit(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     long max_iterations = PyLong_AsLong(args[9]);
     if (max_iterations == -1 && PyErr_Occurred())
         return NULL;
-    if (max_iterations < 1 || !(fx > 0.0) || !(fy > 0.0)) {
-        PyErr_SetString(PyExc_ValueError, "max_iterations must be >= 1 and fx, fy > 0");
+    if (max_iterations < 1 || !(fx >= MIN_FOCAL && fx <= MAX_FOCAL) || !(fy >= MIN_FOCAL && fy <= MAX_FOCAL)) {
+        PyErr_SetString(PyExc_ValueError, "max_iterations must be >= 1 and fx, fy in [1e-6, 1e12]");
         return NULL;
     }
     Py_buffer uv_view, w_view, model_view, out_view;

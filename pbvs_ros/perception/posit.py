@@ -24,9 +24,10 @@ numpy arrays from `Posit.VECTOR_POINTS` points on.
 The same steps also run compiled (`_posit.c`, a C extension that setup.py builds where a
 compiler is found; `Posit(compiled=None)` takes it when it is there). The C file follows this
 module step for step; its arithmetic differs only where numpy's or Python's is its own (the
-product with W, which numpy hands to BLAS, and math.hypot), so the two give the same pose to
-round-off, and the same iterations and refusals except where a test lands within round-off of
-its threshold (a tolerance near 1e-15, say; tested). This module stays the algorithm's text and
+product with W, which numpy hands to BLAS, math.hypot, and numpy's reprojection RMS from
+VECTOR_POINTS on), so the two give the same pose to round-off where the iteration converges,
+and the same iterations and refusals except where a test lands within round-off of its
+threshold (a tolerance near 1e-15, say; tested). This module stays the algorithm's text and
 the fallback. Compiled, POSIT costs a few microseconds a pose, well under OpenCV's SQPnP (`pbvs
 bench perception`).
 
@@ -59,6 +60,9 @@ DEFAULT_MAX_ITERATIONS = 100
 # image points beyond this [px] are refused with the non-finite ones: no camera has such pixels,
 # and below it none of POSIT's sums overflows (_posit.c refuses the same)
 MAX_PIXEL = 1e9
+# focal lengths [px] outside this range are refused: no camera has them, and within it 1/f is finite
+FOCAL_RANGE = (1e-6, 1e12)
+MAX_ITERATIONS_LIMIT = 2**31 - 1  # a C long on every platform (_posit.c)
 
 
 class PoseError(ValueError):
@@ -216,8 +220,8 @@ def validate_image_points(image_points: np.ndarray, n_model: int) -> np.ndarray:
         raise PoseError(f"{len(image_points)} image points for a model of {n_model} points")
     if len(image_points) < 4:
         raise PoseError(f"pose needs at least 4 points, got {len(image_points)}")
-    if not np.all(np.isfinite(image_points)):
-        raise PoseError("image points must be finite")
+    if not np.abs(image_points).max() <= MAX_PIXEL:  # NaN too
+        raise PoseError(_NOT_FINITE)
     return image_points
 
 
@@ -241,8 +245,8 @@ class Posit:
                  max_iterations: int = DEFAULT_MAX_ITERATIONS, compiled: bool | None = None) -> None:
         if compiled and _posit is None:
             raise PoseError("compiled POSIT was not built (no C compiler at install time): use compiled=False")
-        if max_iterations < 1:
-            raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+        if not 1 <= max_iterations <= MAX_ITERATIONS_LIMIT:
+            raise ValueError(f"max_iterations must be in [1, {MAX_ITERATIONS_LIMIT}], got {max_iterations}")
         self.compiled = _posit is not None if compiled is None else bool(compiled)
         self.object_points = np.array(object_points, dtype=float, order="C")  # C order: _posit.c reads it
         if self.object_points.ndim != 2 or self.object_points.shape[1] != 3:
@@ -273,8 +277,9 @@ class Posit:
         uv = np.ascontiguousarray(image_points, dtype=float)
         if uv.shape != self._shape:
             validate_image_points(uv, len(self._model))
-        if not (intrinsics.fx > 0.0 and intrinsics.fy > 0.0):
-            raise PoseError(f"focal lengths must be positive, got fx={intrinsics.fx}, fy={intrinsics.fy}")
+        low, high = FOCAL_RANGE
+        if not (low <= intrinsics.fx <= high and low <= intrinsics.fy <= high):
+            raise PoseError(f"focal lengths must be in [{low:g}, {high:g}] px, got fx={intrinsics.fx}, fy={intrinsics.fy}")
         if self.compiled:
             if not uv.flags.aligned:  # a view into a packed record, say: the C steps read aligned doubles
                 uv = uv.copy()
@@ -297,7 +302,12 @@ class Posit:
         leaves (I', J') = fx (I, J), fy (I, J)'s J part likewise, as affine functions of q.
         Returns (G_u, G_v, 1/fx, 1/fy). PoseError for a point non-finite or beyond MAX_PIXEL.
         """
-        if not np.abs(uv).max() <= MAX_PIXEL:  # NaN too
+        if self._vectorised:
+            within = np.abs(uv).max() <= MAX_PIXEL  # NaN too
+        else:  # plain floats: cheaper than numpy's abs and max on a few points
+            flat = uv.ravel().tolist()
+            within = max(flat) <= MAX_PIXEL and min(flat) >= -MAX_PIXEL  # a NaN may pass: the terms' sum catches it
+        if not within:
             raise PoseError(_NOT_FINITE)
         gu, gv = np.dot(uv.T, self.W).tolist()
         if not math.isfinite(sum(gu) + sum(gv)):  # a model so small that W overflows
