@@ -229,8 +229,9 @@ def test_no_iteration_or_focal_length_that_cannot_give_a_pose_is_taken():
                       model, CAMERA)[0]
     for compiled in (True, False) if _posit is not None else (False,):
         for fx, fy in ((0.0, 800.0), (800.0, -1.0), (np.nan, 800.0), (1e-310, 1e-310), (800.0, np.inf), (1e13, 800.0)):
-            with pytest.raises(PoseError, match="focal lengths must be in"):
-                Posit(model, compiled=compiled).estimate(uv, CameraIntrinsics(fx=fx, fy=fy))
+            for method in ("posit", "posit_lm", "sqpnp"):
+                with pytest.raises(PoseError, match="focal lengths must be in"):
+                    PoseEstimator(model, compiled=compiled).estimate(uv, CameraIntrinsics(fx=fx, fy=fy), method)
 
 
 class _Refuses:

@@ -225,6 +225,13 @@ def validate_image_points(image_points: np.ndarray, n_model: int) -> np.ndarray:
     return image_points
 
 
+def validate_intrinsics(intrinsics: CameraIntrinsics) -> None:
+    """PoseError for focal lengths outside FOCAL_RANGE (NaN too)."""
+    low, high = FOCAL_RANGE
+    if not (low <= intrinsics.fx <= high and low <= intrinsics.fy <= high):
+        raise PoseError(f"focal lengths must be in [{low:g}, {high:g}] px, got fx={intrinsics.fx}, fy={intrinsics.fy}")
+
+
 class Posit:
     """POSIT for one model: object vectors, their pseudo-inverse and W are computed once here.
 
@@ -277,9 +284,7 @@ class Posit:
         uv = np.ascontiguousarray(image_points, dtype=float)
         if uv.shape != self._shape:
             validate_image_points(uv, len(self._model))
-        low, high = FOCAL_RANGE
-        if not (low <= intrinsics.fx <= high and low <= intrinsics.fy <= high):
-            raise PoseError(f"focal lengths must be in [{low:g}, {high:g}] px, got fx={intrinsics.fx}, fy={intrinsics.fy}")
+        validate_intrinsics(intrinsics)
         if self.compiled:
             if not uv.flags.aligned:  # a view into a packed record, say: the C steps read aligned doubles
                 uv = uv.copy()
@@ -444,5 +449,6 @@ class PoseEstimator:
         if method == "posit_lm":
             return refine_lm(self.posit.estimate(image_points, intrinsics), self.object_points, image_points, intrinsics)
         if method == "sqpnp":
+            validate_intrinsics(intrinsics)
             return sqpnp(self.object_points, image_points, intrinsics)
         raise ValueError(f"unknown pose method {method!r}: choose one of {', '.join(METHODS)}")
