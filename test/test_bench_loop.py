@@ -2,7 +2,8 @@
 
 No speed is asserted (that is the bench's output): only that its latency covers exactly the frames
 it measured, which a command publisher discovering the bench's subscription late (the first
-frames' commands lost to it) or stamps counted beyond the measured frames would break; and that
+frames' commands lost to it) or stamps counted beyond the measured frames would break, and so does
+the floor's (test_bench_floor checks that the floor is the same graph); and that
 a node dying mid-run ends the bench with a message naming it, not a wait or a traceback.
 """
 import json
@@ -34,6 +35,12 @@ def test_bench_loop_matches_the_image_and_command_of_every_measured_frame():
     # the three stages of a frame add up to its latency, so no stage's median exceeds the latency's p99
     assert max(figures[f"stage_{stage}_ms_p50"] for stage in ("image_to_points", "points_to_pose", "pose_to_command")) \
         <= figures["latency_ms_p99"]
+    # the floor (the graph without its work) is measured over the same frames, each answered
+    assert figures["floor_frames_measured"] == figures["floor_latency_samples"] == frames - 10, done.stderr
+    for name in ("sim", "led_detector", "pose_estimator", "controller", "monitor"):
+        assert figures[f"floor_cpu_ms_per_frame_{name}"] > 0.0
+    assert figures["lockstep_over_floor"] == pytest.approx(figures["lockstep_hz"] / figures["floor_lockstep_hz"])
+    assert figures["latency_over_floor"] == pytest.approx(figures["latency_ms_p50"] / figures["floor_latency_ms_p50"])
 
 
 def test_bench_loop_names_a_node_that_dies_mid_run():

@@ -81,7 +81,7 @@ def measure(args: argparse.Namespace, work: Path) -> dict:
     with netns.HostNetwork(("a", "b", "c")) as network:
         on_b = [f"--netns={node}={network.netns(host)}" for node, host in SPLIT.items() if host == "b"]
         everywhere = [f"--netns={node}={network.netns(host)}" for node, host in SPLIT.items()]
-        loop = ["bench", "loop", "--json", "--frames", str(args.frames), "--law", args.law]
+        loop = ["bench", "loop", "--json", "--frames", str(args.frames), "--law", args.law, "--no-floor"]  # one host is the baseline
         split_loop = pbvs_json(network, "a", [*loop, *on_b])
         one_loop = pbvs_json(network, "a", loop)
         launch = ["launch", "--json", "--law", args.law]

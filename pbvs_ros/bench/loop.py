@@ -5,9 +5,12 @@ the publishers' own write times, DDS source timestamps (one host clock), read by
 subscriber, so the monitor's own scheduling does not enter. It spans the image's transport,
 detection, pose estimation, the law and the two hops between them. In lockstep the stamps are sim
 time, so the image's publication stands for its stamp. Baselines in the same run: a DDS hop
-between two Python nodes, and the sim's render time per frame at the true poses of the frames
+between two Python nodes; the sim's render time per frame at the true poses of the frames
 measured, most of them at the goal, where the LEDs' images are largest (the lockstep period cannot
-go below it).
+go below it); and the floor (`floor_*`, not with --no-floor), the same figures of the same graph
+without its work (pbvs_ros.bench._floor: each node's topics, types and QoS, nothing computed),
+measured as the graph is, after it: what rclpy and DDS alone cost on this host.
+`lockstep_over_floor` and `latency_over_floor` compare the two.
 
 The frames measured are frames 10 to FRAMES - 1 by their stamps (sim time k / rate_hz),
 FRAMES - 10 of them whatever the timing, and the latency covers exactly those (`latency_samples` =
@@ -54,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stages", action="store_true",
                         help="also time each stage: image -> /leds/points -> /target/pose -> command -> next image "
                         "(the extra subscriptions to /leds/points and /target/pose add load)")
+    parser.add_argument("--no-floor", dest="floor", action="store_false",
+                        help="skip the floor, the same graph without its work (floor_* and the *_over_floor ratios)")
     parser.add_argument("--netns", action="append", default=[], metavar="NODE=NETNS",
                         help="run NODE in Linux network namespace NETNS (as pbvs launch --netns; pbvs bench hosts uses it)")
 
@@ -176,40 +181,183 @@ def percentiles(prefix: str, values_ms: np.ndarray) -> dict[str, float]:
     return {f"{prefix}_ms_p50": float(np.percentile(values_ms, 50)), f"{prefix}_ms_p99": float(np.percentile(values_ms, 99))}
 
 
+class WriteTimes:
+    """The publishers' DDS write times [ns] (source timestamps, this host's clock) of the loop's
+    messages, by kind and header stamp, as this process receives them: raw, on the monitor's
+    EventsExecutor, only the stamps read and no message deserialized (the image is 300 kB), so that
+    the monitor takes as little as it can of the two cores."""
+
+    def __init__(self) -> None:
+        self.published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
+        self.latest_stamp, self.latest_written = -1, 0  # of the images received
+
+    def _recorder(self, kind: str):
+        from pbvs_ros.msgconv import header_stamp_ns
+
+        times = self.published[kind]
+        if kind != "image":
+            return lambda data, info: times.setdefault(header_stamp_ns(data), info["source_timestamp"])
+
+        def image(data, info) -> None:
+            stamp = header_stamp_ns(data)
+            times.setdefault(stamp, info["source_timestamp"])
+            self.latest_stamp, self.latest_written = max(self.latest_stamp, stamp), max(self.latest_written, info["source_timestamp"])
+
+        return image
+
+    def subscribe(self, node, stages: bool, prefix: str = "") -> None:
+        """Subscribe `node` to the image and command (with `stages` the points and pose too), each
+        topic under `prefix` (a namespace, "/NS/") or relative to the node's namespace."""
+        from geometry_msgs.msg import PolygonStamped, PoseStamped, TwistStamped
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image
+
+        from pbvs_ros.nodes._attributed import AttributedSubscription
+
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        topics = [(Image, names.IMAGE, "image"), (TwistStamped, names.CMD_TWIST, "command")]
+        if stages:
+            topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
+        for msg_type, topic, kind in topics:
+            AttributedSubscription(node, msg_type, prefix + topic, self._recorder(kind), qos, raw=True)
+
+    def wait_for_image(self, stamp_ns: int, written_after_ns: int, death, period_ns: int, logs: Path) -> None:
+        """Until an image of frame stamp_ns or later, written after written_after_ns, has come in;
+        SystemExit if `death()` names a dead node or STALL_TIMEOUT passes without a new image."""
+        images = self.published["image"]
+        count, since = len(images), time.monotonic()
+        while not (self.latest_stamp >= stamp_ns and self.latest_written > written_after_ns):
+            dead = death()
+            if dead is not None:
+                raise SystemExit(f"pbvs bench loop: {dead}")
+            if len(images) != count:
+                count, since = len(images), time.monotonic()
+            elif time.monotonic() - since > STALL_TIMEOUT:
+                raise SystemExit(f"pbvs bench loop: no new image for {STALL_TIMEOUT:g} s, {len(images)} received, "
+                                 f"before frame {stamp_ns // period_ns}'s; the nodes' logs are in {logs}")
+            time.sleep(0.01)
+
+    def measure_cpu(self, pids: dict[str, int], first_ns: int, end_ns: int, death, period_ns: int, logs: Path) -> tuple[dict, int, int]:
+        """CPU time [s] of each process in `pids` and of this one ("monitor") from the image of frame
+        first_ns to that of frame end_ns, with the two readings' times [ns, the DDS clock]."""
+        self.wait_for_image(first_ns, 0, death, period_ns, logs)
+        start = {name: cpu_seconds(pid) for name, pid in {**pids, "monitor": os.getpid()}.items()}
+        from_ns = time.time_ns()  # the clock of the DDS source timestamps
+        # and an image written since the first reading, so that at least one frame lies between the two
+        self.wait_for_image(end_ns, from_ns, death, period_ns, logs)
+        cpu = {name: cpu_seconds(pid) - start[name] for name, pid in {**pids, "monitor": os.getpid()}.items()}
+        return cpu, from_ns, time.time_ns()
+
+    def figures(self, stamps: list[int], end_ns: int, period_ns: int, cpu: tuple[dict, int, int], stages: bool,
+                what: str = "") -> dict:
+        """Latency, lockstep rate, stage delays and CPU per frame of the frames `stamps`; SystemExit
+        when too little came in to tell. `what` names the graph in messages ("the floor's ")."""
+        images, commands = self.published["image"], self.published["command"]
+        frames = len(stamps)
+        lockstep_hz = lockstep_rate(images, stamps[0], end_ns, period_ns)
+        if lockstep_hz is None:
+            raise SystemExit(f"pbvs bench loop: no image of {what}frames {stamps[0] // period_ns} to {stamps[-1] // period_ns} came here")
+        seconds, from_ns, to_ns = cpu
+        cpu_frames = frames_written(images, from_ns, to_ns, period_ns)
+        if not cpu_frames:  # the wait for frame FRAMES's image saw one written between the readings
+            raise SystemExit(f"pbvs bench loop: no image of {what}graph written between the two readings of CPU time came here "
+                             "(did the clock step?)")
+        answered = [s for s in stamps if s in images and s in commands]
+        if not answered:
+            raise SystemExit(f"pbvs bench loop: no image of {what}graph answered by a command "
+                             f"({len(images)} images, {len(commands)} commands seen)")
+        missed = frames - len(answered)
+        if missed:
+            lacking = {kind: [s // period_ns for s in stamps if s not in seen] for kind, seen in (("image", images), ("command", commands))}
+            named = "; ".join(f"{kind} of frame{'s' * (len(ks) > 1)} {', '.join(map(str, ks[:8]))}{', ...' if len(ks) > 8 else ''}"
+                              for kind, ks in lacking.items() if ks)
+            print(f"pbvs bench loop: {missed} of the {frames} frames measured of {what or 'the '}graph lack their image "
+                  f"({len(lacking['image'])}) or command ({len(lacking['command'])}) here: {named}. A reliable writer keeps "
+                  "its last 10 samples, so this process was that far behind (a loaded machine), or it matched the writer late",
+                  file=sys.stderr)
+        latency_ms = frame_delays_ms(images, commands, answered)
+        figures = {
+            "latency_ms_p50": float(np.percentile(latency_ms, 50)),
+            "latency_ms_p99": float(np.percentile(latency_ms, 99)),
+            "lockstep_hz": lockstep_hz,
+            "frames_measured": frames,
+            "latency_samples": int(len(latency_ms)),
+        }
+        if stages:
+            for first, then in STAGES:
+                figures.update(percentiles(f"stage_{first}_to_{then}", frame_delays_ms(self.published[first], self.published[then], answered)))
+            # the sim's part: frame k's command to frame k + 1's image (a hop, the step, the render, the other topics)
+            next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
+            figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
+        figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / cpu_frames for name, value in seconds.items()})
+        figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * seconds[name] / cpu_frames for name in graph.PIPELINE_NODES if name in seconds)
+        return figures
+
+
+FLOOR_NAMESPACE = "/pbvs_bench_floor"  # the floor's graph, apart from the measured one's
+
+
+def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image: bool, logs: Path) -> dict:
+    """Baseline: the loop's figures (the same frames, `stages` and CPU per node) of the graph with no
+    work (pbvs_ros.bench._floor), each prefixed `floor_`: what rclpy and DDS alone cost this host.
+    `node` is this process's, spun elsewhere; the stand-ins' logs go to `logs`."""
+    from rosgraph_msgs.msg import Clock
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from pbvs_ros.graph import Processes
+
+    period_ns = round(1e9 / values["rate_hz"])
+    times = WriteTimes()
+    times.subscribe(node, stages, FLOOR_NAMESPACE + "/")
+    # the true pose as the run's monitor takes it (typed), and the sim time every node takes
+    node.create_subscription(PoseStamped, f"{FLOOR_NAMESPACE}/{names.TRUE_POSE}", lambda msg: None,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(Clock, names.clock_topic(FLOOR_NAMESPACE), lambda msg: None,
+                             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    width, height = int(values["camera.width"]), int(values["camera.height"])
+    processes = Processes()
+
+    def start(role: str, *options: str) -> None:
+        argv = [sys.executable, "-m", "pbvs_ros.bench._floor", role, "--width", str(width), "--height", str(height), *options,
+                "--ros-args", *names.node_ros_args(FLOOR_NAMESPACE)]
+        processes.start(role, argv, logs / f"floor_{role}.log")
+
+    def death() -> str | None:
+        dead = processes.dead()
+        if not dead:
+            return None
+        name, code = next(iter(dead.items()))
+        return f"the floor's stand-in {name} exited with {code}; see {logs / f'floor_{name}.log'}"
+
+    try:
+        for role in reversed(graph.PIPELINE_NODES):
+            start(role, *(["--reliable-image"] if role == "led_detector" and reliable_image else []))
+        # the sim last, once the pipeline's publishers are up: as the real graph's, it then waits for its readers
+        deadline = time.monotonic() + 60
+        while any(node.count_publishers(f"{FLOOR_NAMESPACE}/{topic}") == 0 for topic in (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST)):
+            dead = death()
+            if dead is not None or time.monotonic() > deadline:
+                raise SystemExit(f"pbvs bench loop: {dead or 'the floor stand-ins did not come up within 60 s'}")
+            time.sleep(0.05)
+        start("sim", "--frames", str(frames), "--period-ns", str(period_ns), "--image-readers", "2")
+        stamps = [k * period_ns for k in range(WARMUP_FRAMES, frames)]
+        pids = {name: process.pid for name, process in processes.running.items()}
+        cpu = times.measure_cpu(pids, stamps[0], frames * period_ns, death, period_ns, logs)
+        end = time.monotonic() + 10
+        while stamps[-1] not in times.published["command"] and time.monotonic() < end and death() is None:
+            time.sleep(0.01)
+    finally:
+        processes.stop_all()
+    return {f"floor_{name}": value for name, value in times.figures(stamps, frames * period_ns, period_ns, cpu, stages, "the floor's ").items()}
+
+
 def run(args: argparse.Namespace) -> dict:
     import rclpy
-    from geometry_msgs.msg import PolygonStamped, PoseStamped, TwistStamped
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import Image
 
-    from pbvs_ros.msgconv import header_stamp_ns
-    from pbvs_ros.nodes._attributed import AttributedSubscription
     from pbvs_ros.run import GraphRun
 
-    # stamp key -> the publisher's DDS source timestamp [ns] (its write time, this host's clock)
-    published: dict[str, dict[int, int]] = {"image": {}, "points": {}, "pose": {}, "command": {}}
-    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-
-    latest = {"stamp": -1, "written": 0}  # of the images received: the latest stamp, the latest write time
-
-    def recorder(name: str):
-        return lambda data, info: published[name].setdefault(header_stamp_ns(data), info["source_timestamp"])
-
-    def image_recorder(data, info) -> None:
-        stamp = header_stamp_ns(data)
-        published["image"].setdefault(stamp, info["source_timestamp"])
-        latest["stamp"], latest["written"] = max(latest["stamp"], stamp), max(latest["written"], info["source_timestamp"])
-
-    def subscribe(node) -> None:
-        # raw, on the monitor's EventsExecutor: only the stamps are read, no message deserialized
-        # (the image is 300 kB), so that the monitor takes as little as it can of the two cores
-        topics = [(Image, names.IMAGE, "image"), (TwistStamped, names.CMD_TWIST, "command")]
-        if args.stages:
-            topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
-        # GraphRun starts the sim once those of the pipeline's topics have matched their publishers
-        for msg_type, topic, name in topics:
-            AttributedSubscription(node, msg_type, topic, image_recorder if name == "image" else recorder(name), qos, raw=True)
-
+    times = WriteTimes()
     # frame 0 also waits for this process's own image and command subscriptions
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     try:
@@ -218,88 +366,39 @@ def run(args: argparse.Namespace) -> dict:
         graph.check_netns(placement, graph.run_nodes(spec))
     except ValueError as error:
         raise UsageError(str(error)) from None
-    warmup = WARMUP_FRAMES
     values = sim_values(spec)
     period_ns = round(1e9 / values["rate_hz"])  # the sim's stamps are k period_ns
-    stamps = [k * period_ns for k in range(warmup, args.frames)]  # the frames measured: 10 to FRAMES - 1
+    stamps = [k * period_ns for k in range(WARMUP_FRAMES, args.frames)]  # the frames measured: 10 to FRAMES - 1
     end = args.frames * period_ns  # frame FRAMES, whose image ends the last measured period
-    images, commands = published["image"], published["command"]
+    commands = times.published["command"]
     log_dir = Path(tempfile.mkdtemp(prefix="pbvs-bench-loop-"))
-    with GraphRun(spec, log_dir, on_node=subscribe) as run:
-
-        def wait_for_image(stamp_ns: int, written_after_ns: int = 0) -> None:
-            """Until an image of frame stamp_ns or later, written after written_after_ns, has come in;
-            SystemExit if a node dies or STALL_TIMEOUT passes without a new image."""
-            count, since = len(images), time.monotonic()
-            while not (latest["stamp"] >= stamp_ns and latest["written"] > written_after_ns):
-                death = run.death()
-                if death is not None:
-                    raise SystemExit(f"pbvs bench loop: {death}")
-                if len(images) != count:
-                    count, since = len(images), time.monotonic()
-                elif time.monotonic() - since > STALL_TIMEOUT:
-                    raise SystemExit(f"pbvs bench loop: no new image for {STALL_TIMEOUT:g} s, {len(images)} received, "
-                                     f"before frame {stamp_ns // period_ns}'s; the nodes' logs are in {log_dir}")
-                time.sleep(0.01)
-
-        wait_for_image(stamps[0])
+    # GraphRun starts the sim once those of the pipeline's topics have matched their publishers
+    with GraphRun(spec, log_dir, on_node=lambda node: times.subscribe(node, args.stages)) as run:
         pids = {name: p.pid for name, p in run.processes.running.items()}
-        cpu_start = {name: cpu_seconds(pid) for name, pid in pids.items()}
-        cpu_start["monitor"] = cpu_seconds(os.getpid())
-        cpu_from_ns = time.time_ns()  # the clock of the DDS source timestamps
-        # and an image written since the first reading, so that at least one frame lies between the two
-        wait_for_image(end, cpu_from_ns)
-        cpu = {name: cpu_seconds(pid) - cpu_start[name] for name, pid in pids.items()}
-        cpu["monitor"] = cpu_seconds(os.getpid()) - cpu_start["monitor"]  # this process: the truth, image and command readers
-        cpu_to_ns = time.time_ns()
+        cpu = times.measure_cpu(pids, stamps[0], end, run.death, period_ns, log_dir)
         # stopped once the last measured frame is answered and the true poses of frames 0 to FRAMES - 1
         # have come in (the monitor takes them typed, behind the raw images on a loaded machine)
         run.wait_until(lambda: stamps[-1] in commands and run.progress.frames >= args.frames, timeout=10)
         truth = {round(stamp * 1e9): c_M_o for stamp, c_M_o in run.progress.history}
-        run.processes.stop("sim")  # the graph idles while the baseline is measured
+        run.processes.stop("sim")  # first, as a lockstep run stops: no frame is left unanswered
+        run.processes.stop_all()  # the graph is gone while the baselines are measured
         hops = dds_hop_ms(run.node)
+        reliable_image = graph.node_parameters(spec)["led_detector"].get("image_qos", "sensor_data") == "reliable"
+        floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir) if args.floor else {}
     rclpy.try_shutdown()
-    frames = len(stamps)
-    lockstep_hz = lockstep_rate(images, stamps[0], end, period_ns)
-    if lockstep_hz is None:
-        raise SystemExit(f"pbvs bench loop: no image of frames {warmup} to {args.frames - 1} came here")
-    cpu_frames = frames_written(images, cpu_from_ns, cpu_to_ns, period_ns)
-    if not cpu_frames:  # the wait for frame FRAMES's image saw one written between the readings
-        raise SystemExit("pbvs bench loop: no image written between the two readings of CPU time came here (did the clock step?)")
+    figures = times.figures(stamps, end, period_ns, cpu, args.stages)
     poses = [truth[s] for s in stamps if s in truth]
     if not poses:
-        raise SystemExit(f"pbvs bench loop: no true pose of the {frames} frames measured came ({len(truth)} of other frames)")
-    answered = [s for s in stamps if s in images and s in commands]
-    if not answered:
-        raise SystemExit(f"pbvs bench loop: no image answered by a command ({len(images)} images, {len(commands)} commands seen)")
-    missed = frames - len(answered)
-    if missed:
-        lacking = {kind: [s // period_ns for s in stamps if s not in seen] for kind, seen in (("image", images), ("command", commands))}
-        named = "; ".join(f"{kind} of frame{'s' * (len(ks) > 1)} {', '.join(map(str, ks[:8]))}{', ...' if len(ks) > 8 else ''}"
-                          for kind, ks in lacking.items() if ks)
-        print(f"pbvs bench loop: {missed} of the {frames} frames measured lack their image ({len(lacking['image'])}) "
-              f"or command ({len(lacking['command'])}) here: {named}. A reliable writer keeps its last 10 samples, "
-              "so this process was that far behind (a loaded machine), or it matched the writer late", file=sys.stderr)
-    latency_ms = frame_delays_ms(images, commands, answered)
-    figures = {
-        "latency_ms_p50": float(np.percentile(latency_ms, 50)),
-        "latency_ms_p99": float(np.percentile(latency_ms, 99)),
-        "lockstep_hz": lockstep_hz,
-        "frames_measured": frames,
-        "latency_samples": int(len(latency_ms)),
-        "baseline_render_ms_median": render_ms_median(values, poses),
-    }
+        raise SystemExit(f"pbvs bench loop: no true pose of the {len(stamps)} frames measured came ({len(truth)} of other frames)")
+    figures["baseline_render_ms_median"] = render_ms_median(values, poses)
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
+    figures.update(floor)
     # image -> points -> pose -> command is three hops plus the three nodes' work
     figures["latency_over_dds_hop"] = figures["latency_ms_p50"] / figures["baseline_dds_hop_ms_p50"]
     figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
-    if args.stages:
-        for first, then in STAGES:
-            figures.update(percentiles(f"stage_{first}_to_{then}", frame_delays_ms(published[first], published[then], answered)))
-        # the sim's part: frame k's command to frame k + 1's image (a hop, the step, the render, the other topics)
-        next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
-        figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
-    figures.update({f"cpu_s_per_100_iterations_{name}": 100.0 * value / cpu_frames for name, value in cpu.items() if name in pids})
-    figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / cpu_frames for name, value in cpu.items()})
-    figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * cpu[name] / cpu_frames for name in graph.PIPELINE_NODES if name in cpu)
+    if floor:  # the graph against itself without its work: how far the nodes' own costs keep it from the floor
+        figures["lockstep_over_floor"] = figures["lockstep_hz"] / figures["floor_lockstep_hz"]
+        figures["latency_over_floor"] = figures["latency_ms_p50"] / figures["floor_latency_ms_p50"]
+    figures.update({f"cpu_s_per_100_iterations_{name}": figures[f"cpu_ms_per_frame_{name}"] / 10.0
+                    for name in pids})
     return figures

@@ -1,0 +1,165 @@
+"""The graph with no work: the baseline of `pbvs bench loop` (`floor_*`).
+
+`python -m pbvs_ros.bench._floor ROLE [options] [--ros-args ...]`, ROLE one of the four nodes of the
+loop. Each stand-in has the real node's subscriptions and per-frame publications, with their message
+types and QoS, and sim time (use_sim_time, as config/pbvs.yaml gives every node, the sim included,
+so that /clock reaches each of them as it reaches the real ones), but does nothing with a message beyond building the next: the sim publishes each frame's
+clock, joint states, camera info, true pose and an image of the camera's size (all zero) and waits
+for the command stamped with it; the detector answers an image with LED_COUNT points, the pose
+estimator points with a pose, the controller a pose with a twist. What the loop then costs is
+rclpy's and DDS's share alone.
+"""
+from __future__ import annotations
+
+import argparse
+import array
+import sys
+import time
+
+from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped, TwistStamped
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray
+
+from pbvs_ros import names
+from pbvs_ros.nodes._ros import main_for, make_executor, running
+
+ROLES = ("sim", "led_detector", "pose_estimator", "controller")
+LED_COUNT = 4  # the paper's target
+ANSWER_TIMEOUT = 1.0  # [s, wall] the sim waits for a frame's command before the next frame
+# the real nodes' QoS (pbvs_ros.nodes.*): reliable or best effort, keep last, volatile
+SIM_SMALL_DEPTH = 100  # sim.SMALL_TOPIC_DEPTH: clock, joint states, camera info, truth
+
+
+def qos(reliable: bool, depth: int = 10) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, durability=DurabilityPolicy.VOLATILE,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m pbvs_ros.bench._floor")
+    parser.add_argument("role", choices=ROLES)
+    parser.add_argument("--frames", type=int, default=300, help="sim: frames 0 to FRAMES, then idle")
+    parser.add_argument("--period-ns", type=int, default=20_000_000, help="sim: stamp of frame k = k PERIOD_NS")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--joints", type=int, default=6)
+    parser.add_argument("--image-readers", type=int, default=1, help="sim: image subscriptions to wait for before frame 0")
+    parser.add_argument("--reliable-image", action="store_true", help="led_detector: image_qos reliable")
+    return parser.parse_args(argv)
+
+
+class StandIn(Node):
+    """One of the loop's nodes, its topics without its work."""
+
+    def __init__(self, options: argparse.Namespace) -> None:
+        super().__init__(f"pbvs_bench_floor_{options.role}", parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self.options = options
+        getattr(self, f"_{options.role}")()
+
+    def _sim(self) -> None:
+        small, image = qos(True, SIM_SMALL_DEPTH), qos(True)
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, small)
+        self.joint_pub = self.create_publisher(JointState, names.JOINT_STATES, small)
+        self.info_pub = self.create_publisher(CameraInfo, names.CAMERA_INFO, small)
+        self.image_pub = self.create_publisher(Image, names.IMAGE, image)
+        self.truth_pub = self.create_publisher(PoseStamped, names.TRUE_POSE, small)
+        self.answered = -1  # the stamp [ns] of the latest command
+        self.twist_sub = self.create_subscription(TwistStamped, names.CMD_TWIST, self._on_twist, image)
+        self.create_subscription(Float64MultiArray, names.JOINT_COMMANDS, lambda msg: None, image)
+        self.pixels = bytes(self.options.width * self.options.height)
+        self.info = CameraInfo(width=self.options.width, height=self.options.height, distortion_model="plumb_bob",
+                               d=[0.0] * 5, k=[0.0] * 9, r=[0.0] * 9, p=[0.0] * 12)
+
+    def _on_twist(self, msg: TwistStamped) -> None:
+        self.answered = max(self.answered, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+
+    def publish_frame(self, stamp_ns: int) -> None:
+        """What the real sim publishes for a frame, in its order, the image last."""
+        stamp = Clock().clock
+        stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        self.clock_pub.publish(Clock(clock=stamp))
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.name = [f"joint_{i + 1}" for i in range(self.options.joints)]
+        joints.position = [0.0] * self.options.joints
+        joints.velocity = [0.0] * self.options.joints
+        self.joint_pub.publish(joints)
+        self.info.header.stamp = stamp
+        self.info_pub.publish(self.info)
+        truth = PoseStamped()
+        truth.header.stamp, truth.header.frame_id = stamp, "camera"
+        truth.pose.orientation.w = 1.0
+        self.truth_pub.publish(truth)
+        image = Image()
+        image.header.stamp, image.header.frame_id = stamp, "camera"
+        image.height, image.width, image.encoding, image.step = self.options.height, self.options.width, "mono8", self.options.width
+        data = array.array("B")
+        data.frombytes(self.pixels)
+        image.data = data
+        self.image_pub.publish(image)
+
+    def _led_detector(self) -> None:
+        points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, qos(True))
+
+        def on_image(msg: Image) -> None:
+            points = PolygonStamped()
+            points.header = msg.header
+            points.polygon.points = [Point32(x=float(i), y=float(i), z=1.0) for i in range(LED_COUNT)]
+            points_pub.publish(points)
+
+        self.create_subscription(Image, names.IMAGE, on_image, qos(self.options.reliable_image))
+
+    def _pose_estimator(self) -> None:
+        pose_pub = self.create_publisher(PoseStamped, names.TARGET_POSE, qos(True))
+
+        def on_points(msg: PolygonStamped) -> None:
+            pose = PoseStamped(header=msg.header)
+            pose.pose.position.z, pose.pose.orientation.w = 1.0, 1.0
+            pose_pub.publish(pose)
+
+        self.create_subscription(CameraInfo, names.CAMERA_INFO, lambda msg: None, qos(False))
+        self.create_subscription(PolygonStamped, names.LED_POINTS, on_points, qos(False))
+
+    def _controller(self) -> None:
+        twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, qos(True))
+        self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, qos(True))
+        self.create_subscription(PoseStamped, names.TARGET_POSE, lambda msg: twist_pub.publish(TwistStamped(header=msg.header)), qos(False))
+        self.create_subscription(JointState, names.JOINT_STATES, lambda msg: None, qos(False))
+
+
+def run(node: StandIn) -> None:
+    """Spin; the sim stand-in first runs its frames in lockstep, as the real sim does."""
+    executor = make_executor()
+    executor.add_node(node)
+    if node.options.role == "sim":
+        while running(node) and not (node.image_pub.get_subscription_count() >= node.options.image_readers
+                                     and node.twist_sub.get_publisher_count() >= 1):
+            executor.spin_once(timeout_sec=0.05)
+        settle = time.monotonic() + 1.0  # the other matches (clock, camera info, joint states) a little later
+        while running(node) and time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.05)
+        for k in range(node.options.frames + 1):
+            if not running(node):
+                return
+            stamp_ns = k * node.options.period_ns
+            node.publish_frame(stamp_ns)
+            deadline = time.monotonic() + ANSWER_TIMEOUT
+            while running(node) and node.answered < stamp_ns and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+    while running(node):
+        executor.spin_once(timeout_sec=0.1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ros_args = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    options = parse(argv[:ros_args])
+    return main_for(lambda: StandIn(options), run=run)([sys.argv[0], *argv[ros_args:]])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
