@@ -1,10 +1,12 @@
-"""`ros2 launch pbvs_ros pbvs.launch.py [scenario:=paper-exp] [theta_x:=15] [law:=screw] [output:=twist] [record:=BAG_DIR] [namespace:=NS]`.
+"""`ros2 launch pbvs_ros pbvs.launch.py [scenario:=paper-exp] [theta_x:=15] [law:=screw] [output:=twist] [record:=BAG_DIR] [namespace:=NS] [composed:=true]`.
 
 The same graph as `pbvs launch`: the parameters come from pbvs_ros.graph, on top of
 config/pbvs.yaml, so both ways of starting a run start the same run. `namespace:=NS` (nested in a
 namespace pushed by an including launch file, `PushRosNamespace`) puts every node in NS and
 remaps its /clock to NS/clock, as `pbvs launch --namespace NS` does; the run's parameter file
-is keyed `/**/NODE`, so its values apply in any namespace.
+is keyed `/**/NODE`, so its values apply in any namespace. `composed:=true` starts the executable
+`composed` (the four nodes in one process, as `pbvs launch --composed`) without a node name, which
+would rename each of its nodes.
 """
 import tempfile
 from pathlib import Path
@@ -25,6 +27,7 @@ ARGUMENTS = {
     "lockstep": ("true", "true: the sim waits for each command; false: free-running"),
     "record": ("", "bag directory to record every topic to; empty: no recording"),
     "namespace": ("", "namespace of every node (its sim time on NAMESPACE/clock); empty: the including file's, or none"),
+    "composed": ("false", "true: sim, led_detector, pose_estimator and controller in one process (the executable composed)"),
 }
 PUSHED_NAMESPACE = "ros_namespace"  # the launch configuration launch_ros' PushRosNamespace sets
 
@@ -42,6 +45,7 @@ def nodes(context):
         record=value["record"] or None,
         monitor=False,  # no ground-truth monitor here: the sim does not wait for one
         namespace=namespace,
+        composed=value["composed"].lower() == "true",
     )
     # one section per node in a file of its own: launch_ros writes a dict under /**, which the
     # nodes' sections in config/pbvs.yaml would outrank
@@ -51,7 +55,7 @@ def nodes(context):
     # launch stops its processes with SIGINT: they then exit 0 ("process has finished cleanly"), as
     # rclcpp nodes do, not 130 (pbvs_ros.stopping); the recorder's values are in the run's file too
     return [
-        Node(package="pbvs_ros", executable=name, name=name, namespace=namespace, output="screen",
+        Node(package="pbvs_ros", executable=name, name=None if name == graph.COMPOSED else name, namespace=namespace, output="screen",
              parameters=[str(graph.params_file()), str(run_params)], remappings=remappings,
              additional_env={stopping.SIGNAL_STOP_IS_SUCCESS_ENV: "1"})
         for name in graph.run_nodes(spec)

@@ -49,6 +49,7 @@ GRAPH_READERS: dict[str, tuple[str, ...]] = {
 DEFAULT_POSE_TIMEOUT = 0.2  # [s] the controller's, when config/pbvs.yaml does not set it
 MONITOR_NODE = "pbvs_launch_monitor"  # `pbvs launch`'s ground-truth monitor
 RECORDER_NODE = "recorder"
+COMPOSED = "composed"  # the process of a composed run: the four NODES in one (pbvs_ros.nodes.composed)
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ class RunSpec:
     namespace: str = names.ROOT  # every node in it, its clock NS/clock (pbvs_ros.names.node_ros_args)
     # NODE -> the Linux network namespace its process runs in (pbvs_ros.netns); the others run in the launcher's
     netns: dict[str, str] = field(default_factory=dict)
+    composed: bool = False  # the four nodes in one process (COMPOSED), the recorder in its own
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "namespace", names.namespace(self.namespace))  # ValueError saying what is wrong
@@ -164,8 +166,9 @@ def node_parameters(spec: RunSpec) -> dict[str, dict[str, Any]]:
 
 
 def run_nodes(spec: RunSpec) -> tuple[str, ...]:
-    """The nodes of a run: with a recording the recorder first (so it is listening early), then the graph's."""
-    return ((RECORDER_NODE,) if spec.record else ()) + NODES
+    """The processes of a run, by node: with a recording the recorder first (so it is listening
+    early), then the graph's nodes, or the one process holding them all (COMPOSED)."""
+    return ((RECORDER_NODE,) if spec.record else ()) + ((COMPOSED,) if spec.composed else NODES)
 
 
 def write_run_params(params: dict[str, dict[str, Any]], path: Path) -> Path:

@@ -132,6 +132,7 @@ class GraphRun:
         self.namespace = spec.namespace
         self.netns = dict(spec.netns)
         self.lockstep = bool(self.params["sim"]["lockstep"])
+        self.composed = spec.composed
         self.processes = graph.Processes()
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
@@ -192,9 +193,18 @@ class GraphRun:
         return self
 
     def _start_processes(self) -> None:
+        if self.composed:
+            # the pipeline cannot be up before the sim: frame 0 waits, in the sim's own wait for its
+            # readers, for the monitor's readers of the pipeline's topics too
+            self.params["sim"]["startup_readers"] = [*self.params["sim"]["startup_readers"], *self.monitor_readers()]
         run_params = graph.write_run_params(self.params, self.log_dir / "run_params.yaml")
         if self.record:
             self.start_node(graph.RECORDER_NODE, run_params)
+        if self.composed:
+            # the recorder's subscriptions to the pipeline's topics are among the sim's startup readers
+            if not self.interrupted():
+                self.start_node(graph.COMPOSED, run_params)
+            return
         # the sim last, so that the pipeline is listening when frame 0 is rendered
         for name in graph.PIPELINE_NODES:
             self.start_node(name, run_params)
@@ -251,6 +261,15 @@ class GraphRun:
         readers = [(sub.topic_name, sub) for sub in self.node.subscriptions]
         readers += [(sub.topic, sub) for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
         return sorted({topic for topic, reader in readers if topic in topics and reader.get_publisher_count() == 0})
+
+    def monitor_readers(self) -> list[str]:
+        """TOPIC@MONITOR_NODE (relative) of the monitor's subscriptions to the pipeline's topics."""
+        from pbvs_ros.nodes._attributed import AttributedSubscription
+
+        relative = {names.resolve(t, self.namespace): t for t in graph.PIPELINE_TOPICS}
+        topics = [sub.topic_name for sub in self.node.subscriptions]
+        topics += [sub.topic for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
+        return sorted({f"{relative[topic]}@{graph.MONITOR_NODE}" for topic in topics if topic in relative})
 
     def monitor_matched(self) -> bool:
         return not self.monitor_unmatched()
@@ -412,6 +431,7 @@ class GraphRun:
             # first: the robot then stops by its own command_timeout, as when its controller exits,
             # and the controller does not see the sim's clock stand still (clock_timeout's zeros)
             order = graph.NODES if self.lockstep else ("controller", *(name for name in graph.NODES if name != "controller"))
+            order = (graph.COMPOSED, *order)  # a composed run's one process, before the recorder
             for name in order:
                 self.processes.stop(name)
             if "recorder" in self.processes.running:

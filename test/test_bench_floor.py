@@ -5,7 +5,8 @@ as DDS discovers them: every subscription and every publisher with its topic, ty
 durability, so that the floor's messages take the paths of the real graph's. The real nodes run as
 the bench runs them (config/pbvs.yaml and the bench's run parameters: lockstep, the detector's
 reliable image) in one namespace, the stand-ins with the bench's options in another, and a third
-node reads both graphs from discovery.
+node reads both graphs from discovery; composed, the four real nodes in one process
+(pbvs_ros.nodes.composed) against the four stand-ins in one.
 """
 import contextlib
 import subprocess
@@ -40,19 +41,21 @@ def endpoints(node, namespace: str) -> dict[str, set]:
     return found
 
 
-def test_each_stand_in_has_the_endpoints_of_its_real_node(tmp_path):
+@pytest.mark.parametrize("composed", [False, True], ids=["separate", "composed"])
+def test_each_stand_in_has_the_endpoints_of_its_real_node(tmp_path, composed):
     real_ns, floor_ns = "/real", "/floor"
-    spec = graph.RunSpec()
+    spec = graph.RunSpec(composed=composed)
     run_params = graph.write_run_params(graph.node_parameters(spec), tmp_path / "run.yaml")
     reliable_image = graph.node_parameters(spec)["led_detector"].get("image_qos") == "reliable"
     assert reliable_image  # what the bench's lockstep run gives the detector
     with contextlib.ExitStack() as stack:
         processes = []
-        for name in graph.NODES:
+        for name in graph.run_nodes(spec):
             argv = graph.node_argv(name, run_params, ["-p", "startup_timeout:=0.0"] if name == "sim" else [], namespace=real_ns)
             processes.append(subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             argv = [sys.executable, "-m", "pbvs_ros.bench._floor", name, "--frames", "0",
-                    *(["--reliable-image"] if name == "led_detector" else []), "--ros-args", *names.node_ros_args(floor_ns)]
+                    *(["--reliable-image"] if name in ("led_detector", graph.COMPOSED) else []),
+                    "--ros-args", *names.node_ros_args(floor_ns)]
             processes.append(subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         for process in processes:
             stack.callback(stop, process)
@@ -63,7 +66,7 @@ def test_each_stand_in_has_the_endpoints_of_its_real_node(tmp_path):
 
         deadline = time.monotonic() + 60
         real, floor = both()
-        # discovery settles when all eight nodes are seen and two readings a second apart agree
+        # discovery settles when all eight nodes are seen (in two processes when composed) and two readings a second apart agree
         while time.monotonic() < deadline:
             time.sleep(1.0)
             again = both()

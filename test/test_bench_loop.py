@@ -66,3 +66,16 @@ def test_bench_loop_names_a_node_that_dies_mid_run():
     assert bench.returncode == 1, err[-2000:]
     assert f"pbvs bench loop: node controller exited with {-signal.SIGKILL}; see " in err and "controller.log" in err, err[-2000:]
     assert "Traceback" not in err and not out
+
+
+def test_bench_loop_composed_measures_the_one_process_against_its_composed_floor():
+    frames = 30
+    done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "loop", "--json", "--frames", str(frames), "--composed"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(done.stdout)
+    assert figures["frames_measured"] == figures["latency_samples"] == frames - 10, done.stderr
+    assert figures["floor_frames_measured"] == figures["floor_latency_samples"] == frames - 10, done.stderr
+    # one process, CPU per frame of it, the graph's and the floor's; no per-node figure to mislead
+    assert figures["cpu_ms_per_frame_composed"] > 0.0 and figures["floor_cpu_ms_per_frame_composed"] > 0.0
+    assert not any(key.endswith(("_sim", "_controller", "_pipeline")) for key in figures), sorted(figures)

@@ -142,8 +142,9 @@ def node_overrides(node_name: str, argv: list[str]) -> dict:
 
 
 def launch_argv(node: dict) -> list[str]:
-    """The --ros-args launch_ros gives a Node action's process: name, namespace, remappings, params files."""
-    argv = ["--ros-args", "-r", f"__node:={node['name']}", "-r", f"__ns:={node['namespace']}"]
+    """The --ros-args launch_ros gives a Node action's process: name (none without one), namespace,
+    remappings, params files."""
+    argv = ["--ros-args", *(["-r", f"__node:={node['name']}"] if node["name"] else []), "-r", f"__ns:={node['namespace']}"]
     for old, new in node["remappings"]:
         argv += ["-r", f"{old}:={new}"]
     for path in node["parameters"]:
@@ -196,6 +197,18 @@ def test_launch_file_starts_the_graphs_nodes_with_its_parameters_in_any_namespac
             ((True, None) if namespace == "/" else (None, f"{namespace}/.*"))
 
 
+def test_launch_file_composed_starts_one_unnamed_process_whose_nodes_take_their_sections(monkeypatch):
+    from pbvs_ros import graph
+
+    nodes = launch_file_nodes(monkeypatch, {"composed": "true", "law": "screw", "namespace": "robot1"})
+    assert [n["executable"] for n in nodes] == [graph.COMPOSED]
+    assert nodes[0]["name"] is None  # a name would rename each of its four nodes (-r __node:=)
+    argv = launch_argv(nodes[0])
+    assert node_overrides("controller", argv)["law"] == "screw"
+    assert node_overrides("sim", argv)["lockstep"] is True
+    assert node_overrides("sim", argv)["namespace"] == "/robot1"
+
+
 @pytest.mark.dds
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
@@ -208,17 +221,20 @@ def test_every_node_shuts_down_cleanly_on_signal(signal_name, tmp_path):
         "recorder": ["-p", f"output:={tmp_path / 'bag'}", "-p", "all_topics:=true"],
         "player": ["-p", f"bag:={ROOT / 'bags' / 'sample_demo'}", "-p", "loop:=true"],
     }
+    # the composed process's four nodes in a namespace of their own, apart from the separate ones
+    namespaces = {graph.COMPOSED: "/composed"}
     for node in NODES:
         extra = extras.get(node, [])
-        processes[node] = subprocess.Popen(graph.node_argv(node, extra_args=extra), cwd=ROOT,
-                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        argv = graph.node_argv(node, extra_args=extra, namespace=namespaces.get(node, "/"))
+        processes[node] = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     from rosproc import listening, stop
 
+    spinning = [f"/composed/{node}" for node in graph.NODES] + [f"/{node}" for node in processes if node != graph.COMPOSED]
     try:
         # up and spinning, each answering its parameter service (a fixed sleep was too short for
         # cv2's import on a loaded machine, and a signal during an import is a traceback)
         with listening(name="shutdown_probe") as listener:
-            up = listener.wait_spinning([f"/{node}" for node in processes], 120.0)
+            up = listener.wait_spinning(spinning, 120.0)
         assert up, {node: p.poll() for node, p in processes.items()}
         for process in processes.values():
             process.send_signal(getattr(signal, signal_name))

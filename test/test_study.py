@@ -218,6 +218,8 @@ runs:
     ("grid: {law: [screw]}\nruns: [{law: screw, kinematic: true, sim.robot_dynamics: dynamic}]\n",
      "sim.robot_dynamics has no counterpart in the kinematic loop"),
     ("grid: {law: [screw], noise: [0.3]}\n", "noise is the kinematic loop's"),
+    ("grid: {law: [screw]}\nruns: [{law: task_function, kinematic: true, composed: true}]\n",
+     "composed: True has no counterpart in the kinematic loop"),
     ("grid: {law: [screw]}\nconditions: {a: {}, a b: {}}\n", "conditions.a b must be letters"),
     # a spreadsheet opening results.csv would take the condition column's =1+2 for a formula
     ("grid: {law: [screw]}\nconditions: {a: {}, =1+2: {}}\n", "conditions.=1+2 must be letters"),
@@ -483,3 +485,15 @@ def test_a_graph_study_with_every_domain_held_is_one_line_and_exit_1(tmp_path):
     assert done.returncode == 1 and error_lines(done.stderr) == [
         "pbvs study: no ROS_DOMAIN_ID is free: every usable one is held by another study's runs"], done.stderr
     assert results(tmp_path / "out") == {} and attempts(tmp_path / "out") == {}  # the run was not begun
+
+
+def test_a_composed_graph_study_launches_each_run_composed(tmp_path):
+    from pbvs_ros.study import spec
+
+    study = spec.load(str(write_spec(tmp_path / "c.yaml", "base: {composed: true}\ngrid: {law: [screw, task_function]}\n")))
+    assert [run.composed for run in study.runs] == [True, True]
+    assert all("--composed" in run.launch_args() and run.parameters()["composed"] is True for run in study.runs)
+    # the same results composed or not (test_composed): the same run, the same id
+    plain = spec.load(str(write_spec(tmp_path / "p.yaml", "grid: {law: [screw, task_function]}\n")))
+    assert [run.run_id for run in study.runs] == [run.run_id for run in plain.runs]
+    assert not any("--composed" in run.launch_args() for run in plain.runs)

@@ -1,7 +1,8 @@
 """The graph with no work: the baseline of `pbvs bench loop` (`floor_*`).
 
 `python -m pbvs_ros.bench._floor ROLE [options] [--ros-args ...]`, ROLE one of the four nodes of the
-loop. Each stand-in has the real node's subscriptions and per-frame publications, with their message
+loop, or `composed`: the four in one process on one executor, as pbvs_ros.nodes.composed runs the
+real ones. Each stand-in has the real node's subscriptions and per-frame publications, with their message
 types and QoS, and sim time (use_sim_time, as config/pbvs.yaml gives every node, the sim included,
 so that /clock reaches each of them as it reaches the real ones), but does nothing with a message beyond building the next: the sim publishes each frame's
 clock, joint states, camera info, true pose and an image of the camera's size (all zero) and waits
@@ -25,9 +26,10 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import names
-from pbvs_ros.nodes._ros import main_for, make_executor, running
+from pbvs_ros.nodes._ros import main_for_nodes, make_executor, running
 
-ROLES = ("sim", "led_detector", "pose_estimator", "controller")
+COMPOSED = "composed"  # all four in one process
+ROLES = ("sim", "led_detector", "pose_estimator", "controller", COMPOSED)
 LED_COUNT = 4  # the paper's target
 ANSWER_TIMEOUT = 1.0  # [s, wall] the sim waits for a frame's command before the next frame
 # the real nodes' QoS (pbvs_ros.nodes.*): reliable or best effort, keep last, volatile
@@ -131,26 +133,35 @@ class StandIn(Node):
         self.create_subscription(JointState, names.JOINT_STATES, lambda msg: None, qos(False))
 
 
-def run(node: StandIn) -> None:
-    """Spin; the sim stand-in first runs its frames in lockstep, as the real sim does."""
+def run_frames(sim: StandIn, executor) -> None:
+    """The sim stand-in's frames in lockstep, as the real sim runs them, then idle until stopped."""
+    while running(sim) and not (sim.image_pub.get_subscription_count() >= sim.options.image_readers
+                                and sim.twist_sub.get_publisher_count() >= 1):
+        executor.spin_once(timeout_sec=0.05)
+    settle = time.monotonic() + 1.0  # the other matches (clock, camera info, joint states) a little later
+    while running(sim) and time.monotonic() < settle:
+        executor.spin_once(timeout_sec=0.05)
+    for k in range(sim.options.frames + 1):
+        if not running(sim):
+            return
+        stamp_ns = k * sim.options.period_ns
+        sim.publish_frame(stamp_ns)
+        deadline = time.monotonic() + ANSWER_TIMEOUT
+        while running(sim) and sim.answered < stamp_ns and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+    while running(sim):
+        executor.spin_once(timeout_sec=0.1)
+
+
+def run(nodes: list[StandIn]) -> None:
+    """Spin the stand-ins on one executor; the sim's frames drive it where the sim is among them."""
     executor = make_executor()
-    executor.add_node(node)
-    if node.options.role == "sim":
-        while running(node) and not (node.image_pub.get_subscription_count() >= node.options.image_readers
-                                     and node.twist_sub.get_publisher_count() >= 1):
-            executor.spin_once(timeout_sec=0.05)
-        settle = time.monotonic() + 1.0  # the other matches (clock, camera info, joint states) a little later
-        while running(node) and time.monotonic() < settle:
-            executor.spin_once(timeout_sec=0.05)
-        for k in range(node.options.frames + 1):
-            if not running(node):
-                return
-            stamp_ns = k * node.options.period_ns
-            node.publish_frame(stamp_ns)
-            deadline = time.monotonic() + ANSWER_TIMEOUT
-            while running(node) and node.answered < stamp_ns and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-    while running(node):
+    for node in nodes:
+        executor.add_node(node)
+    sim = next((node for node in nodes if node.options.role == "sim"), None)
+    if sim is not None:
+        run_frames(sim, executor)
+    while running(nodes[0]):
         executor.spin_once(timeout_sec=0.1)
 
 
@@ -158,7 +169,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ros_args = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     options = parse(argv[:ros_args])
-    return main_for(lambda: StandIn(options), run=run)([sys.argv[0], *argv[ros_args:]])
+    # composed: the four in one process, the sim last, as pbvs_ros.nodes.composed holds the real ones
+    roles = ("controller", "pose_estimator", "led_detector", "sim") if options.role == COMPOSED else (options.role,)
+    stand_ins = [lambda role=role: StandIn(argparse.Namespace(**{**vars(options), "role": role})) for role in roles]
+    return main_for_nodes(stand_ins, run)([sys.argv[0], *argv[ros_args:]])
 
 
 if __name__ == "__main__":

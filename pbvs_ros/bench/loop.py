@@ -57,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stages", action="store_true",
                         help="also time each stage: image -> /leds/points -> /target/pose -> command -> next image "
                         "(the extra subscriptions to /leds/points and /target/pose add load)")
+    parser.add_argument("--composed", action="store_true",
+                        help="the graph's four nodes in one process (pbvs launch --composed), the floor's stand-ins too")
     parser.add_argument("--no-floor", dest="floor", action="store_false",
                         help="skip the floor, the same graph without its work (floor_* and the *_over_floor ratios)")
     parser.add_argument("--netns", action="append", default=[], metavar="NODE=NETNS",
@@ -290,17 +292,20 @@ class WriteTimes:
             next_images = {s: images[s + period_ns] for s in answered if s + period_ns in images}
             figures.update(percentiles("stage_command_to_image", frame_delays_ms(commands, next_images, answered)))
         figures.update({f"cpu_ms_per_frame_{name}": 1e3 * value / cpu_frames for name, value in seconds.items()})
-        figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * seconds[name] / cpu_frames for name in graph.PIPELINE_NODES if name in seconds)
+        if any(name in seconds for name in graph.PIPELINE_NODES):  # not of a composed graph: one process
+            figures["cpu_ms_per_frame_pipeline"] = sum(1e3 * seconds[name] / cpu_frames for name in graph.PIPELINE_NODES if name in seconds)
         return figures
 
 
 FLOOR_NAMESPACE = "/pbvs_bench_floor"  # the floor's graph, apart from the measured one's
 
 
-def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image: bool, logs: Path) -> dict:
+def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image: bool, logs: Path,
+                  composed: bool = False) -> dict:
     """Baseline: the loop's figures (the same frames, `stages` and CPU per node) of the graph with no
-    work (pbvs_ros.bench._floor), each prefixed `floor_`: what rclpy and DDS alone cost this host.
-    `node` is this process's, spun elsewhere; the stand-ins' logs go to `logs`."""
+    work (pbvs_ros.bench._floor; `composed`: its four stand-ins in one process), each prefixed
+    `floor_`: what rclpy and DDS alone cost this host. `node` is this process's, spun elsewhere;
+    the stand-ins' logs go to `logs`."""
     from rosgraph_msgs.msg import Clock
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -330,17 +335,23 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
         name, code = next(iter(dead.items()))
         return f"the floor's stand-in {name} exited with {code}; see {logs / f'floor_{name}.log'}"
 
+    image = ["--reliable-image"] if reliable_image else []
+    sim = ["--frames", str(frames), "--period-ns", str(period_ns), "--image-readers", "2"]  # the detector's and this process's
     try:
-        for role in reversed(graph.PIPELINE_NODES):
-            start(role, *(["--reliable-image"] if role == "led_detector" and reliable_image else []))
-        # the sim last, once the pipeline's publishers are up: as the real graph's, it then waits for its readers
-        deadline = time.monotonic() + 60
-        while any(node.count_publishers(f"{FLOOR_NAMESPACE}/{topic}") == 0 for topic in (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST)):
-            dead = death()
-            if dead is not None or time.monotonic() > deadline:
-                raise SystemExit(f"pbvs bench loop: {dead or 'the floor stand-ins did not come up within 60 s'}")
-            time.sleep(0.05)
-        start("sim", "--frames", str(frames), "--period-ns", str(period_ns), "--image-readers", "2")
+        if composed:
+            start(graph.COMPOSED, *image, *sim)
+        else:
+            for role in reversed(graph.PIPELINE_NODES):
+                start(role, *(image if role == "led_detector" else []))
+            # the sim last, once the pipeline's publishers are up: as the real graph's, it then waits for its readers
+            deadline = time.monotonic() + 60
+            while any(node.count_publishers(f"{FLOOR_NAMESPACE}/{topic}") == 0
+                      for topic in (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST)):
+                dead = death()
+                if dead is not None or time.monotonic() > deadline:
+                    raise SystemExit(f"pbvs bench loop: {dead or 'the floor stand-ins did not come up within 60 s'}")
+                time.sleep(0.05)
+            start("sim", *sim)
         stamps = [k * period_ns for k in range(WARMUP_FRAMES, frames)]
         pids = {name: process.pid for name, process in processes.running.items()}
         cpu = times.measure_cpu(pids, stamps[0], frames * period_ns, death, period_ns, logs)
@@ -362,7 +373,7 @@ def run(args: argparse.Namespace) -> dict:
     monitor = tuple(f"{topic}@{graph.MONITOR_NODE}" for topic in (names.IMAGE, names.CMD_TWIST))
     try:
         placement = graph.parse_netns(args.netns)
-        spec = graph.RunSpec(law=args.law, extra_readers=monitor, netns=placement)
+        spec = graph.RunSpec(law=args.law, extra_readers=monitor, netns=placement, composed=args.composed)
         graph.check_netns(placement, graph.run_nodes(spec))
     except ValueError as error:
         raise UsageError(str(error)) from None
@@ -384,7 +395,8 @@ def run(args: argparse.Namespace) -> dict:
         run.processes.stop_all()  # the graph is gone while the baselines are measured
         hops = dds_hop_ms(run.node)
         reliable_image = graph.node_parameters(spec)["led_detector"].get("image_qos", "sensor_data") == "reliable"
-        floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir) if args.floor else {}
+        floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir,
+                              args.composed) if args.floor else {}
     rclpy.try_shutdown()
     figures = times.figures(stamps, end, period_ns, cpu, args.stages)
     poses = [truth[s] for s in stamps if s in truth]

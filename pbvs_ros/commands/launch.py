@@ -1,4 +1,4 @@
-"""`pbvs launch`: the whole graph, one OS process per node, watched until it converges.
+"""`pbvs launch`: the whole graph, one OS process per node (--composed: the four in one), watched until it converges.
 
 Convergence, iterations and speeds are measured on the simulator's ground truth
 (`/sim/target_pose_true`), never on the estimate the controller sees. Exit status
@@ -39,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing = parser.add_mutually_exclusive_group()
     timing.add_argument("--lockstep", dest="lockstep", action="store_true", default=True, help="sim waits for each command (default)")
     timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
+    parser.add_argument("--composed", action="store_true",
+                        help="run sim, led_detector, pose_estimator and controller in one process (the executable "
+                             "`composed`): the same nodes, topics and parameters, about half the CPU per frame")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="run every node in namespace NS, its sim time on NS/clock (two robots can share a domain)")
     parser.add_argument("--wait-for", dest="wait_for", action="append", default=[], metavar="TOPIC@NODE",
@@ -107,7 +110,8 @@ def spec_from_args(args: argparse.Namespace) -> graph.RunSpec:
             record, compression = str(Path(args.report) / "bag"), "zstd"
         spec = graph.RunSpec(args.scenario, args.theta_x, args.law, args.output, args.robot, args.lockstep,
                              record=record, record_compression=compression, overrides=overrides,
-                             namespace=namespace, extra_readers=tuple(args.wait_for), netns=placement)
+                             namespace=namespace, extra_readers=tuple(args.wait_for), netns=placement,
+                             composed=getattr(args, "composed", False))
         graph.check_netns(placement, graph.run_nodes(spec))
         checked = check_run_parameters(graph.node_parameters(spec), str(graph.params_file()), spec.namespace)
     except ValueError as error:

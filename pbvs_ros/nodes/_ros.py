@@ -426,25 +426,37 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin)
     START_REFUSALS error in its constructor) or PBVS_EXECUTOR is unknown, with the reason and no
     traceback.
     """
+    return main_for_nodes([node_class], lambda nodes: run(nodes[0]))
+
+
+def main_for_nodes(node_classes: Sequence[Callable[[], Node]], run: Callable[[list[Node]], None]) -> Callable[[Sequence[str] | None], int]:
+    """main_for of several nodes in one process (pbvs_ros.nodes.composed): each constructed in
+    turn, `run(nodes)`, then each waits for its acknowledgements and is destroyed; a refusal is
+    told by the class that refused (rcl's, before any node, by the first)."""
 
     def main(args: Sequence[str] | None = None) -> int:
         keep_freed_memory()
-        node = None
+        nodes: list[Node] = []
+        constructing = node_classes[0]
         with StopSignals() as stopped:
             try:
                 rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             except RCLError as error:  # a --ros-args rcl cannot parse, a params file it cannot read
-                print(f"{node_class.__name__}: {rcl_reason(error)}", file=sys.stderr)
+                print(f"{constructing.__name__}: {rcl_reason(error)}", file=sys.stderr)
                 return exit_status.USAGE
             try:
                 executor_choice()
-                node = node_class()
-                node.stop_signals = stopped
-                refuse_undeclared_parameters(node)
+                for constructing in node_classes:
+                    node = constructing()
+                    node.stop_signals = stopped
+                    refuse_undeclared_parameters(node)
+                    nodes.append(node)
+                constructing = None
                 watch_parent()
                 if stopped.received is None:
-                    run(node)
-                    wait_for_acknowledgements(node)
+                    run(nodes)
+                    for node in nodes:
+                        wait_for_acknowledgements(node)
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             except RCLError:
@@ -453,12 +465,12 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin)
                     raise
             except START_REFUSALS as error:
                 if stopped.received is None:  # a construction cut short by a signal is not refused
-                    if node is not None:
+                    if constructing is None:
                         raise
-                    print(f"{node_class.__name__}: {error}", file=sys.stderr)
+                    print(f"{constructing.__name__}: {error}", file=sys.stderr)
                     return exit_status.USAGE
             finally:
-                if node is not None:
+                for node in reversed(nodes):
                     node.destroy_node()
                 rclpy.try_shutdown()
         return stopped.node_status()

@@ -111,6 +111,7 @@ RUN_KEYS = {
     "max_iterations": lambda v, k: _integer(v, k, 1),
     "timeout": lambda v, k: _number(v, k, 0.0, open_low=True),  # [s] wall time of a graph run
     "kinematic": _boolean,  # on the perfect model (run_loop), not the graph
+    "composed": _boolean,  # graph runs: the four nodes in one process (pbvs launch --composed), the same results
     "noise": lambda v, k: _number(v, k, 0.0),  # kinematic: sensor-signal noise fraction (paper: 0.3)
     "seed": lambda v, k: _integer(v, k, 0),  # kinematic: seed of that noise
 }
@@ -130,6 +131,7 @@ class Run:
     max_iterations: int = GRAPH_MAX_ITERATIONS
     timeout: float = GRAPH_TIMEOUT
     kinematic: bool = False
+    composed: bool = False
     noise: float = 0.0
     seed: int = 0
     overrides: dict[str, Any] = field(default_factory=dict)  # "node.param" -> value
@@ -138,7 +140,7 @@ class Run:
         """Every setting, for result.json and the CSV."""
         return {"run_id": self.run_id, "condition": self.condition, "law": self.law, "theta_x_deg": self.theta_x,
                 "scenario": self.scenario, "robot": self.robot, "output": self.output, "kinematic": self.kinematic,
-                "noise": self.noise, "seed": self.seed, "max_iterations": self.max_iterations,
+                "composed": self.composed, "noise": self.noise, "seed": self.seed, "max_iterations": self.max_iterations,
                 "timeout_s": self.timeout, **self.overrides}
 
     def launch_args(self) -> list[str]:
@@ -147,6 +149,8 @@ class Run:
                 "--max-iterations", str(self.max_iterations), "--timeout", repr(self.timeout)]
         if self.theta_x is not None:
             args += ["--theta-x", repr(self.theta_x)]
+        if self.composed:
+            args.append("--composed")
         for key, value in self.overrides.items():
             args += ["-p", f"{key}:={json.dumps(value)}"]
         return args
@@ -375,7 +379,7 @@ def kinematic_loop_args(run: Run) -> dict[str, Any]:
     as are a robot or output other than the defaults (the loop is the perfect camera)."""
     from pbvs_ros.nodes._start_checks import checked_values, node_checks
 
-    for key, default in (("robot", "cartesian6"), ("output", "twist")):
+    for key, default in (("robot", "cartesian6"), ("output", "twist"), ("composed", False)):
         if getattr(run, key) != default:
             raise ValueError(f"{key}: {getattr(run, key)!r} has no counterpart in the kinematic loop (the perfect camera)")
     checks = node_checks()
