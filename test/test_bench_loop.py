@@ -3,7 +3,7 @@
 No speed is asserted (that is the bench's output): only that its latency covers exactly the frames
 it measured, which a command publisher discovering the bench's subscription late (the first
 frames' commands lost to it) or stamps counted beyond the measured frames would break, and so does
-the floor's (test_bench_floor checks that the floor is the same graph); and that
+the floor's (test_bench_floor checks its endpoints, QoS and message sizes against the graph's); and that
 a node dying mid-run ends the bench with a message naming it, not a wait or a traceback.
 """
 import json
@@ -69,7 +69,7 @@ def test_bench_loop_names_a_node_that_dies_mid_run():
 
 
 def test_bench_loop_composed_measures_the_one_process_against_its_composed_floor():
-    frames = 30
+    frames = 11  # one frame measured: the floor's frame FRAMES too may come before its first CPU reading
     done = subprocess.run([sys.executable, "-m", "pbvs_ros.cli", "bench", "loop", "--json", "--frames", str(frames), "--composed"],
                           cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stderr

@@ -7,8 +7,12 @@ types and QoS, and sim time (use_sim_time, as config/pbvs.yaml gives every node,
 so that /clock reaches each of them as it reaches the real ones), but does nothing with a message beyond building the next: the sim publishes each frame's
 clock, joint states, camera info, true pose and an image of the camera's size (all zero) and waits
 for the command stamped with it; the detector answers an image with LED_COUNT points, the pose
-estimator points with a pose, the controller a pose with a twist. What the loop then costs is
-rclpy's and DDS's share alone.
+estimator points with a pose, the controller a pose with a twist (and runs the real one's 25 Hz
+watchdog timer, on sim time, with nothing in it). The messages have the real ones' sizes (the
+same frame id, point count, joint count, array lengths); the subscriptions the real nodes take
+with their publisher's identity (the sim's commands, the controller's poses) are
+AttributedSubscriptions here too. What the loop then costs is rclpy's and DDS's share alone.
+The sim stand-in runs frames until it is stopped, as the real one in a bench.
 """
 from __future__ import annotations
 
@@ -26,11 +30,13 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import names
-from pbvs_ros.nodes._ros import main_for_nodes, make_executor, running
+from pbvs_ros.nodes._attributed import AttributedSubscription
+from pbvs_ros.nodes._ros import CAMERA_FRAME, main_for_nodes, make_executor, running
 
 COMPOSED = "composed"  # all four in one process
 ROLES = ("sim", "led_detector", "pose_estimator", "controller", COMPOSED)
 LED_COUNT = 4  # the paper's target
+WATCHDOG_RATE_HZ = 25.0  # the controller's watchdog_rate default
 ANSWER_TIMEOUT = 1.0  # [s, wall] the sim waits for a frame's command before the next frame
 # the real nodes' QoS (pbvs_ros.nodes.*): reliable or best effort, keep last, volatile
 SIM_SMALL_DEPTH = 100  # sim.SMALL_TOPIC_DEPTH: clock, joint states, camera info, truth
@@ -44,7 +50,6 @@ def qos(reliable: bool, depth: int = 10) -> QoSProfile:
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m pbvs_ros.bench._floor")
     parser.add_argument("role", choices=ROLES)
-    parser.add_argument("--frames", type=int, default=300, help="sim: frames 0 to FRAMES, then idle")
     parser.add_argument("--period-ns", type=int, default=20_000_000, help="sim: stamp of frame k = k PERIOD_NS")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
@@ -70,13 +75,13 @@ class StandIn(Node):
         self.image_pub = self.create_publisher(Image, names.IMAGE, image)
         self.truth_pub = self.create_publisher(PoseStamped, names.TRUE_POSE, small)
         self.answered = -1  # the stamp [ns] of the latest command
-        self.twist_sub = self.create_subscription(TwistStamped, names.CMD_TWIST, self._on_twist, image)
-        self.create_subscription(Float64MultiArray, names.JOINT_COMMANDS, lambda msg: None, image)
+        self.twist_sub = AttributedSubscription(self, TwistStamped, names.CMD_TWIST, self._on_twist, image)
+        AttributedSubscription(self, Float64MultiArray, names.JOINT_COMMANDS, lambda msg, publisher, arrival: None, image)
         self.pixels = bytes(self.options.width * self.options.height)
         self.info = CameraInfo(width=self.options.width, height=self.options.height, distortion_model="plumb_bob",
                                d=[0.0] * 5, k=[0.0] * 9, r=[0.0] * 9, p=[0.0] * 12)
 
-    def _on_twist(self, msg: TwistStamped) -> None:
+    def _on_twist(self, msg: TwistStamped, publisher: bytes, arrival_ns: int) -> None:
         self.answered = max(self.answered, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     def publish_frame(self, stamp_ns: int) -> None:
@@ -90,14 +95,14 @@ class StandIn(Node):
         joints.position = [0.0] * self.options.joints
         joints.velocity = [0.0] * self.options.joints
         self.joint_pub.publish(joints)
-        self.info.header.stamp = stamp
+        self.info.header.stamp, self.info.header.frame_id = stamp, CAMERA_FRAME
         self.info_pub.publish(self.info)
         truth = PoseStamped()
-        truth.header.stamp, truth.header.frame_id = stamp, "camera"
+        truth.header.stamp, truth.header.frame_id = stamp, CAMERA_FRAME
         truth.pose.orientation.w = 1.0
         self.truth_pub.publish(truth)
         image = Image()
-        image.header.stamp, image.header.frame_id = stamp, "camera"
+        image.header.stamp, image.header.frame_id = stamp, CAMERA_FRAME
         image.height, image.width, image.encoding, image.step = self.options.height, self.options.width, "mono8", self.options.width
         data = array.array("B")
         data.frombytes(self.pixels)
@@ -129,28 +134,28 @@ class StandIn(Node):
     def _controller(self) -> None:
         twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, qos(True))
         self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, qos(True))
-        self.create_subscription(PoseStamped, names.TARGET_POSE, lambda msg: twist_pub.publish(TwistStamped(header=msg.header)), qos(False))
+        AttributedSubscription(self, PoseStamped, names.TARGET_POSE,
+                               lambda msg, publisher, arrival: twist_pub.publish(TwistStamped(header=msg.header)), qos(False))
         self.create_subscription(JointState, names.JOINT_STATES, lambda msg: None, qos(False))
+        self.create_timer(1.0 / WATCHDOG_RATE_HZ, lambda: None)
 
 
 def run_frames(sim: StandIn, executor) -> None:
-    """The sim stand-in's frames in lockstep, as the real sim runs them, then idle until stopped."""
+    """The sim stand-in's frames in lockstep, as the real sim runs them, until stopped."""
     while running(sim) and not (sim.image_pub.get_subscription_count() >= sim.options.image_readers
                                 and sim.twist_sub.get_publisher_count() >= 1):
         executor.spin_once(timeout_sec=0.05)
     settle = time.monotonic() + 1.0  # the other matches (clock, camera info, joint states) a little later
     while running(sim) and time.monotonic() < settle:
         executor.spin_once(timeout_sec=0.05)
-    for k in range(sim.options.frames + 1):
-        if not running(sim):
-            return
+    k = 0
+    while running(sim):
         stamp_ns = k * sim.options.period_ns
+        k += 1
         sim.publish_frame(stamp_ns)
         deadline = time.monotonic() + ANSWER_TIMEOUT
         while running(sim) and sim.answered < stamp_ns and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
-    while running(sim):
-        executor.spin_once(timeout_sec=0.1)
 
 
 def run(nodes: list[StandIn]) -> None:

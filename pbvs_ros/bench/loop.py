@@ -8,9 +8,12 @@ time, so the image's publication stands for its stamp. Baselines in the same run
 between two Python nodes; the sim's render time per frame at the true poses of the frames
 measured, most of them at the goal, where the LEDs' images are largest (the lockstep period cannot
 go below it); and the floor (`floor_*`, not with --no-floor), the same figures of the same graph
-without its work (pbvs_ros.bench._floor: each node's topics, types and QoS, nothing computed),
-measured as the graph is, after it: what rclpy and DDS alone cost on this host.
-`lockstep_over_floor` and `latency_over_floor` compare the two.
+without its work (pbvs_ros.bench._floor: each node's topics, types, QoS and message sizes, nothing
+computed; each stand-in in its node's --netns), measured as the graph is, after it: what rclpy and
+DDS alone cost on this host. `lockstep_over_floor` and `latency_over_floor` compare the two. A
+floor that fails (a stand-in dies, a stall) leaves the graph's figures as they are, its own null,
+and says why on stderr. The floor runs some seconds after the graph: on a shared machine the two
+can see different loads, so a single ratio is worth less than the spread of a few.
 
 The frames measured are frames 10 to FRAMES - 1 by their stamps (sim time k / rate_hz),
 FRAMES - 10 of them whatever the timing, and the latency covers exactly those (`latency_samples` =
@@ -37,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pbvs_ros import graph, names
+from pbvs_ros import graph, names, netns as netns_module
 
 from pbvs_ros.commands import UsageError
 from pbvs_ros.commands._arguments import int_at_least
@@ -223,7 +226,7 @@ class WriteTimes:
         for msg_type, topic, kind in topics:
             AttributedSubscription(node, msg_type, prefix + topic, self._recorder(kind), qos, raw=True)
 
-    def wait_for_image(self, stamp_ns: int, written_after_ns: int, death, period_ns: int, logs: Path) -> None:
+    def wait_for_image(self, stamp_ns: int, written_after_ns: int, death, period_ns: int, logs: Path, what: str = "the ") -> None:
         """Until an image of frame stamp_ns or later, written after written_after_ns, has come in;
         SystemExit if `death()` names a dead node or STALL_TIMEOUT passes without a new image."""
         images = self.published["image"]
@@ -235,25 +238,26 @@ class WriteTimes:
             if len(images) != count:
                 count, since = len(images), time.monotonic()
             elif time.monotonic() - since > STALL_TIMEOUT:
-                raise SystemExit(f"pbvs bench loop: no new image for {STALL_TIMEOUT:g} s, {len(images)} received, "
+                raise SystemExit(f"pbvs bench loop: no new image of {what}graph for {STALL_TIMEOUT:g} s, {len(images)} received, "
                                  f"before frame {stamp_ns // period_ns}'s; the nodes' logs are in {logs}")
             time.sleep(0.01)
 
-    def measure_cpu(self, pids: dict[str, int], first_ns: int, end_ns: int, death, period_ns: int, logs: Path) -> tuple[dict, int, int]:
+    def measure_cpu(self, pids: dict[str, int], first_ns: int, end_ns: int, death, period_ns: int, logs: Path,
+                    what: str = "the ") -> tuple[dict, int, int]:
         """CPU time [s] of each process in `pids` and of this one ("monitor") from the image of frame
         first_ns to that of frame end_ns, with the two readings' times [ns, the DDS clock]."""
-        self.wait_for_image(first_ns, 0, death, period_ns, logs)
+        self.wait_for_image(first_ns, 0, death, period_ns, logs, what)
         start = {name: cpu_seconds(pid) for name, pid in {**pids, "monitor": os.getpid()}.items()}
         from_ns = time.time_ns()  # the clock of the DDS source timestamps
         # and an image written since the first reading, so that at least one frame lies between the two
-        self.wait_for_image(end_ns, from_ns, death, period_ns, logs)
+        self.wait_for_image(end_ns, from_ns, death, period_ns, logs, what)
         cpu = {name: cpu_seconds(pid) - start[name] for name, pid in {**pids, "monitor": os.getpid()}.items()}
         return cpu, from_ns, time.time_ns()
 
     def figures(self, stamps: list[int], end_ns: int, period_ns: int, cpu: tuple[dict, int, int], stages: bool,
-                what: str = "") -> dict:
+                what: str = "the ") -> dict:
         """Latency, lockstep rate, stage delays and CPU per frame of the frames `stamps`; SystemExit
-        when too little came in to tell. `what` names the graph in messages ("the floor's ")."""
+        when too little came in to tell. `what` names the graph in messages ("the ", "the floor's ")."""
         images, commands = self.published["image"], self.published["command"]
         frames = len(stamps)
         lockstep_hz = lockstep_rate(images, stamps[0], end_ns, period_ns)
@@ -273,7 +277,7 @@ class WriteTimes:
             lacking = {kind: [s // period_ns for s in stamps if s not in seen] for kind, seen in (("image", images), ("command", commands))}
             named = "; ".join(f"{kind} of frame{'s' * (len(ks) > 1)} {', '.join(map(str, ks[:8]))}{', ...' if len(ks) > 8 else ''}"
                               for kind, ks in lacking.items() if ks)
-            print(f"pbvs bench loop: {missed} of the {frames} frames measured of {what or 'the '}graph lack their image "
+            print(f"pbvs bench loop: {missed} of the {frames} frames measured of {what}graph lack their image "
                   f"({len(lacking['image'])}) or command ({len(lacking['command'])}) here: {named}. A reliable writer keeps "
                   "its last 10 samples, so this process was that far behind (a loaded machine), or it matched the writer late",
                   file=sys.stderr)
@@ -298,15 +302,17 @@ class WriteTimes:
 
 
 FLOOR_NAMESPACE = "/pbvs_bench_floor"  # the floor's graph, apart from the measured one's
+# null when the floor fails (with the reason on stderr), the graph's own figures given all the same
+FLOOR_KEYS = ("floor_lockstep_hz", "floor_latency_ms_p50", "floor_latency_ms_p99", "lockstep_over_floor", "latency_over_floor")
 
 
 def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image: bool, logs: Path,
-                  composed: bool = False) -> dict:
+                  composed: bool = False, placement: dict[str, str] | None = None) -> dict:
     """Baseline: the loop's figures (the same frames, `stages` and CPU per node) of the graph with no
     work (pbvs_ros.bench._floor; `composed`: its four stand-ins in one process), each prefixed
-    `floor_`: what rclpy and DDS alone cost this host. `node` is this process's, spun elsewhere;
-    the stand-ins' logs go to `logs`."""
-    from rosgraph_msgs.msg import Clock
+    `floor_`: what rclpy and DDS alone cost this host. Each stand-in runs in the network namespace
+    `placement` gives its node (--netns). `node` is this process's, spun elsewhere; the stand-ins'
+    logs go to `logs`. SystemExit with the reason if the floor fails."""
     from geometry_msgs.msg import PoseStamped
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -315,18 +321,17 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
     period_ns = round(1e9 / values["rate_hz"])
     times = WriteTimes()
     times.subscribe(node, stages, FLOOR_NAMESPACE + "/")
-    # the true pose as the run's monitor takes it (typed), and the sim time every node takes
+    # the true pose as the run's monitor takes it (typed); the monitor has no sim time, no /clock
     node.create_subscription(PoseStamped, f"{FLOOR_NAMESPACE}/{names.TRUE_POSE}", lambda msg: None,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    node.create_subscription(Clock, names.clock_topic(FLOOR_NAMESPACE), lambda msg: None,
-                             QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     width, height = int(values["camera.width"]), int(values["camera.height"])
     processes = Processes()
 
     def start(role: str, *options: str) -> None:
         argv = [sys.executable, "-m", "pbvs_ros.bench._floor", role, "--width", str(width), "--height", str(height), *options,
                 "--ros-args", *names.node_ros_args(FLOOR_NAMESPACE)]
-        processes.start(role, argv, logs / f"floor_{role}.log")
+        netns = (placement or {}).get(role)
+        processes.start(role, netns_module.in_netns(netns, argv) if netns else argv, logs / f"floor_{role}.log")
 
     def death() -> str | None:
         dead = processes.dead()
@@ -336,7 +341,7 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
         return f"the floor's stand-in {name} exited with {code}; see {logs / f'floor_{name}.log'}"
 
     image = ["--reliable-image"] if reliable_image else []
-    sim = ["--frames", str(frames), "--period-ns", str(period_ns), "--image-readers", "2"]  # the detector's and this process's
+    sim = ["--period-ns", str(period_ns), "--image-readers", "2"]  # the detector's and this process's
     try:
         if composed:
             start(graph.COMPOSED, *image, *sim)
@@ -354,7 +359,7 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
             start("sim", *sim)
         stamps = [k * period_ns for k in range(WARMUP_FRAMES, frames)]
         pids = {name: process.pid for name, process in processes.running.items()}
-        cpu = times.measure_cpu(pids, stamps[0], frames * period_ns, death, period_ns, logs)
+        cpu = times.measure_cpu(pids, stamps[0], frames * period_ns, death, period_ns, logs, "the floor's ")
         end = time.monotonic() + 10
         while stamps[-1] not in times.published["command"] and time.monotonic() < end and death() is None:
             time.sleep(0.01)
@@ -393,22 +398,28 @@ def run(args: argparse.Namespace) -> dict:
         truth = {round(stamp * 1e9): c_M_o for stamp, c_M_o in run.progress.history}
         run.processes.stop("sim")  # first, as a lockstep run stops: no frame is left unanswered
         run.processes.stop_all()  # the graph is gone while the baselines are measured
+        # the graph's figures first: what it measured is told before the baselines are run
+        figures = times.figures(stamps, end, period_ns, cpu, args.stages)
+        poses = [truth[s] for s in stamps if s in truth]
+        if not poses:
+            raise SystemExit(f"pbvs bench loop: no true pose of the {len(stamps)} frames measured came ({len(truth)} of other frames)")
         hops = dds_hop_ms(run.node)
         reliable_image = graph.node_parameters(spec)["led_detector"].get("image_qos", "sensor_data") == "reliable"
-        floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir,
-                              args.composed) if args.floor else {}
+        floor = {}
+        if args.floor:
+            try:
+                floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir, args.composed, placement)
+            except SystemExit as failure:  # the graph's figures stand: the floor's are null, and why is told
+                print(f"{failure} (the floor: its figures are null)", file=sys.stderr)
+                floor = {key: None for key in FLOOR_KEYS}
     rclpy.try_shutdown()
-    figures = times.figures(stamps, end, period_ns, cpu, args.stages)
-    poses = [truth[s] for s in stamps if s in truth]
-    if not poses:
-        raise SystemExit(f"pbvs bench loop: no true pose of the {len(stamps)} frames measured came ({len(truth)} of other frames)")
     figures["baseline_render_ms_median"] = render_ms_median(values, poses)
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))
     figures.update(floor)
     # image -> points -> pose -> command is three hops plus the three nodes' work
     figures["latency_over_dds_hop"] = figures["latency_ms_p50"] / figures["baseline_dds_hop_ms_p50"]
     figures["lockstep_period_over_render"] = (1e3 / figures["lockstep_hz"]) / figures["baseline_render_ms_median"]
-    if floor:  # the graph against itself without its work: how far the nodes' own costs keep it from the floor
+    if floor.get("floor_lockstep_hz"):  # the graph against itself without its work: how far its nodes' own costs keep it from the floor
         figures["lockstep_over_floor"] = figures["lockstep_hz"] / figures["floor_lockstep_hz"]
         figures["latency_over_floor"] = figures["latency_ms_p50"] / figures["floor_latency_ms_p50"]
     figures.update({f"cpu_s_per_100_iterations_{name}": figures[f"cpu_ms_per_frame_{name}"] / 10.0

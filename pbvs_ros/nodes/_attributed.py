@@ -105,6 +105,7 @@ class AttributedSubscription(Waitable):
         super().__init__(node.default_callback_group)
         check_is_valid_msg_type(msg_type)  # imports the type support the rcl subscription needs
         self.msg_type, self.callback, self._node, self.raw = msg_type, callback, node, raw
+        self.qos_profile = qos  # as rclpy's Subscription has it
         self.retained_bytes = retained_bytes  # a take buffer grown beyond this is freed after its message
         with node.handle:
             self.handle = _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
