@@ -137,6 +137,8 @@ class GraphRun:
         self.started = time.monotonic()
         self.on_node = on_node  # called with the monitor node before any process starts
         # waited for (at most RECORDER_TIMEOUT) before the sim starts: a caller's own reader matched, say
+        if before_sim is not None and spec.composed:
+            raise ValueError("before_sim: a composed run starts the sim with the pipeline, in one process")
         self.before_sim = before_sim
         self.stop_signals = stop_signals
         self.recording: dict | None = None  # {"ok", "lost", "dropped", "missed", "bag"} once the recorder has stopped

@@ -85,3 +85,69 @@ def test_a_refused_parameter_exits_2_naming_the_node_that_refused_it(tmp_path):
     assert process.returncode == exit_status.USAGE, out[-3000:]
     assert "Controller: " in out and "pose_max_age" in out, out[-3000:]
     assert "Traceback" not in out, out[-3000:]
+
+
+def test_a_composed_recording_has_each_frames_points_pose_and_command(tmp_path):
+    # stopped in lockstep, the process lets the pipeline answer the frame the sim published last,
+    # as a launcher stopping the separate sim first does: no image without its points, pose, command
+    from mcap.reader import make_reader
+
+    launch("--composed", "--record", str(tmp_path / "bag"))
+    counts: dict[str, int] = {}
+    for path in (tmp_path / "bag").glob("*.mcap"):
+        with open(path, "rb") as stream:
+            for _, channel, _ in make_reader(stream).iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert counts["/camera/image_raw"] > 20, counts
+    assert counts["/leds/points"] == counts["/target/pose"] == counts["/cmd_twist"] == counts["/camera/image_raw"], counts
+
+
+def test_a_composed_process_stops_within_one_acknowledgement_deadline(tmp_path):
+    # a reader that has gone quiet (SIGSTOPped) leaves every reliable writer unacknowledged: the four
+    # nodes share one ACK_TIMEOUT, well within a launcher's 10 s before SIGKILL
+    import time
+
+    from pbvs_ros.nodes._ros import ACK_TIMEOUT
+
+    process = composed_process(tmp_path)
+    reader = subprocess.Popen([sys.executable, "-c", QUIET_READER], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "matched"
+        reader.send_signal(signal.SIGSTOP)
+        time.sleep(1.0)  # the graph's frames pile up unacknowledged
+        started = time.monotonic()
+        process.send_signal(signal.SIGINT)
+        out, _ = process.communicate(timeout=30)
+        took = time.monotonic() - started
+    finally:
+        reader.send_signal(signal.SIGCONT)
+        stop(reader)
+        stop(process)
+    assert process.returncode == exit_status.SIGINT, out[-3000:]
+    assert took < ACK_TIMEOUT + 3.0, f"stopped in {took:.1f} s"
+
+
+# a reliable reader of the graph's commands, poses, points and truth that says "matched" once
+# they all have a publisher, then only spins
+QUIET_READER = """
+import time, rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import PolygonStamped, PoseStamped, TwistStamped
+rclpy.init()
+node = rclpy.create_node("quiet_reader")
+qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+subs = [node.create_subscription(t, n, lambda m: None, qos) for t, n in
+        ((TwistStamped, "cmd_twist"), (PoseStamped, "target/pose"), (PolygonStamped, "leds/points"), (PoseStamped, "sim/target_pose_true"))]
+while not all(s.get_publisher_count() for s in subs):
+    rclpy.spin_once(node, timeout_sec=0.05)
+print("matched", flush=True)
+while True:
+    rclpy.spin_once(node, timeout_sec=0.05)
+"""
+
+
+def test_a_node_name_remap_that_would_give_the_four_one_name_is_refused():
+    argv = graph.node_argv(graph.COMPOSED, extra_args=["-r", "__node:=one"])
+    done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == exit_status.USAGE, done.stderr[-3000:]
+    assert "composed: its nodes would share a name" in done.stderr and "Traceback" not in done.stderr, done.stderr[-3000:]

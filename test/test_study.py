@@ -497,3 +497,16 @@ def test_a_composed_graph_study_launches_each_run_composed(tmp_path):
     plain = spec.load(str(write_spec(tmp_path / "p.yaml", "grid: {law: [screw, task_function]}\n")))
     assert [run.run_id for run in study.runs] == [run.run_id for run in plain.runs]
     assert not any("--composed" in run.launch_args() for run in plain.runs)
+
+
+def test_a_result_recorded_before_the_composed_setting_is_the_result_of_the_same_separate_run(tmp_path):
+    # results.json of a study run before `composed` was a setting lack it: those runs were separate
+    from pbvs_ros.study import spec
+    from pbvs_ros.study.results import ResultsDir
+
+    run = spec.load(str(write_spec(tmp_path / "s.yaml", "grid: {law: [screw]}\n"))).runs[0]
+    results = ResultsDir(tmp_path / "out")
+    older = {key: value for key, value in run.parameters().items() if key != "composed"}
+    results.record(run.run_id, older, {"status": 0})
+    assert results.result(run.run_id, run.parameters()) is not None
+    assert results.result(run.run_id, {**run.parameters(), "composed": True}) is None  # not the composed run's

@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     timing.add_argument("--realtime", dest="lockstep", action="store_false", help="sim free-runs at rate_hz wall time")
     parser.add_argument("--composed", action="store_true",
                         help="run sim, led_detector, pose_estimator and controller in one process (the executable "
-                             "`composed`): the same nodes, topics and parameters, about half the CPU per frame")
+                             "`composed`): the same nodes, topics and parameters, less CPU")
     parser.add_argument("--namespace", default="/", metavar="NS",
                         help="run every node in namespace NS, its sim time on NS/clock (two robots can share a domain)")
     parser.add_argument("--wait-for", dest="wait_for", action="append", default=[], metavar="TOPIC@NODE",

@@ -333,7 +333,7 @@ def spin(node: Node) -> None:
         executor.spin_once(timeout_sec=SPIN_SLICE)
 
 
-def wait_for_acknowledgements(node: Node, timeout: float = ACK_TIMEOUT) -> None:
+def wait_for_acknowledgements(node: Node, timeout: float = ACK_TIMEOUT, deadline: float | None = None) -> None:
     """Until every reliable reader of the node's publishers has acknowledged what they published,
     at most `timeout` [s, wall], or a second SIGINT / SIGTERM.
 
@@ -343,7 +343,7 @@ def wait_for_acknowledgements(node: Node, timeout: float = ACK_TIMEOUT) -> None:
     publisher whose readers are leaving (the whole graph stopping) is not waited for.
     """
     signals = getattr(node, "stop_signals", None)
-    deadline = time.monotonic() + timeout
+    deadline = time.monotonic() + timeout if deadline is None else deadline  # `deadline`: shared by a process's nodes
     waiting = {publisher: publisher.get_subscription_count() for publisher in node.publishers}
     while waiting and time.monotonic() < deadline and rclpy.ok() and (signals is None or signals.count < 2):
         for publisher, readers in list(waiting.items()):
@@ -429,34 +429,48 @@ def main_for(node_class: Callable[[], Node], run: Callable[[Node], None] = spin)
     return main_for_nodes([node_class], lambda nodes: run(nodes[0]))
 
 
-def main_for_nodes(node_classes: Sequence[Callable[[], Node]], run: Callable[[list[Node]], None]) -> Callable[[Sequence[str] | None], int]:
-    """main_for of several nodes in one process (pbvs_ros.nodes.composed): each constructed in
-    turn, `run(nodes)`, then each waits for its acknowledgements and is destroyed; a refusal is
-    told by the class that refused (rcl's, before any node, by the first)."""
+def main_for_nodes(node_classes: Sequence[Callable[[], Node]], run: Callable[[list[Node]], None],
+                   name: str | None = None) -> Callable[[Sequence[str] | None], int]:
+    """main_for of several nodes in one process `name` (pbvs_ros.nodes.composed): each constructed
+    in turn, `run(nodes)`, then their acknowledgements waited for within one ACK_TIMEOUT (a
+    launcher kills a process that takes twice that), each destroyed. A refusal at construction is
+    told by the class that refused; rcl's arguments, PBVS_EXECUTOR and nodes that would share a
+    name (`-r __node:=`) by the process's `name` (of one node: its class)."""
+    process = name or node_classes[0].__name__
 
     def main(args: Sequence[str] | None = None) -> int:
         keep_freed_memory()
         nodes: list[Node] = []
-        constructing = node_classes[0]
+        constructing = None
         with StopSignals() as stopped:
             try:
                 rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
             except RCLError as error:  # a --ros-args rcl cannot parse, a params file it cannot read
-                print(f"{constructing.__name__}: {rcl_reason(error)}", file=sys.stderr)
+                print(f"{process}: {rcl_reason(error)}", file=sys.stderr)
                 return exit_status.USAGE
             try:
-                executor_choice()
+                try:
+                    executor_choice()
+                except ValueError as error:
+                    print(f"{process}: {error}", file=sys.stderr)
+                    return exit_status.USAGE
                 for constructing in node_classes:
                     node = constructing()
                     node.stop_signals = stopped
                     refuse_undeclared_parameters(node)
                     nodes.append(node)
                 constructing = None
+                named = [node.get_fully_qualified_name() for node in nodes]
+                if len(set(named)) < len(named):
+                    print(f"{process}: its nodes would share a name ({', '.join(named)}): a -r __node:= remap renames "
+                          "every node of a process", file=sys.stderr)
+                    return exit_status.USAGE
                 watch_parent()
                 if stopped.received is None:
                     run(nodes)
+                    deadline = time.monotonic() + ACK_TIMEOUT
                     for node in nodes:
-                        wait_for_acknowledgements(node)
+                        wait_for_acknowledgements(node, deadline=deadline)
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             except RCLError:

@@ -26,6 +26,9 @@ from pbvs_ros.study.spec import Study
 
 RESULT = "result.json"
 
+# settings a study's results did not record before they were added, with the value those runs had
+ADDED_SETTINGS = {"composed": False}
+
 
 def write_atomically(path: Path, text: str) -> None:
     """`text` to `path` through a temporary file in the same folder, flushed to disk, then renamed.
@@ -125,8 +128,11 @@ class ResultsDir:
         if not (isinstance(result, dict) and isinstance(result.get("parameters"), dict)
                 and isinstance(result.get("outcome"), dict) and "status" in result["outcome"]):
             return None  # not one that record() wrote (edited by hand): the run is run again
-        if parameters is not None and result["parameters"] != json.loads(json.dumps(parameters)):
-            return None
+        if parameters is not None:
+            # a setting added since (composed) is missing from an older result: it ran at the default
+            recorded = {**ADDED_SETTINGS, **result["parameters"]}
+            if recorded != json.loads(json.dumps({**ADDED_SETTINGS, **parameters})):
+                return None
         return result
 
     def begin(self, run_id: str) -> Path:
