@@ -22,7 +22,9 @@ def qos(profile) -> list:
 def endpoints(node) -> dict:
     found = [("pub", p.topic_name, p.msg_type.__name__, qos(p.qos_profile)) for p in node.publishers]
     found += [("sub", s.topic_name, s.msg_type.__name__, qos(s.qos_profile)) for s in node.subscriptions]
-    found += [("sub", w.topic, w.msg_type.__name__, qos(w.qos_profile)) for w in node.waitables if isinstance(w, AttributedSubscription)]
+    # taken with the publisher's identity (the sim's commands, the controller's poses): another take path
+    found += [("sub-attributed", w.topic, w.msg_type.__name__, qos(w.qos_profile)) for w in node.waitables
+              if isinstance(w, AttributedSubscription)]
     return {"endpoints": sorted(found), "timers": sorted(t.timer_period_ns for t in node.timers)}
 
 

@@ -103,28 +103,36 @@ def test_a_composed_recording_has_each_frames_points_pose_and_command(tmp_path):
 
 
 def test_a_composed_process_stops_within_one_acknowledgement_deadline(tmp_path):
-    # a reader that has gone quiet (SIGSTOPped) leaves every reliable writer unacknowledged: the four
-    # nodes share one ACK_TIMEOUT, well within a launcher's 10 s before SIGKILL
+    # a reader that has gone quiet (SIGSTOPped) leaves the reliable writers unacknowledged: the four
+    # nodes share one ACK_TIMEOUT, well within a launcher's 10 s before SIGKILL (one after another
+    # they took 19 s). The quiet reader does not always hold the writers (a stop can come with all
+    # acknowledged): an attempt without a hold measures nothing, and the next one is tried.
     import time
 
     from pbvs_ros.nodes._ros import ACK_TIMEOUT
 
-    process = composed_process(tmp_path)
-    reader = subprocess.Popen([sys.executable, "-c", QUIET_READER], cwd=ROOT, stdout=subprocess.PIPE, text=True)
-    try:
-        assert reader.stdout.readline().strip() == "matched"
-        reader.send_signal(signal.SIGSTOP)
-        time.sleep(1.0)  # the graph's frames pile up unacknowledged
-        started = time.monotonic()
-        process.send_signal(signal.SIGINT)
-        out, _ = process.communicate(timeout=30)
-        took = time.monotonic() - started
-    finally:
-        reader.send_signal(signal.SIGCONT)
-        stop(reader)
-        stop(process)
-    assert process.returncode == exit_status.SIGINT, out[-3000:]
-    assert took < ACK_TIMEOUT + 3.0, f"stopped in {took:.1f} s"
+    held = []
+    for attempt in range(4):
+        process = composed_process(tmp_path)
+        reader = subprocess.Popen([sys.executable, "-c", QUIET_READER], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        try:
+            assert reader.stdout.readline().strip() == "matched"
+            reader.send_signal(signal.SIGSTOP)
+            time.sleep(2.0)  # the graph's frames pile up unacknowledged
+            started = time.monotonic()
+            process.send_signal(signal.SIGINT)
+            out, _ = process.communicate(timeout=40)
+            took = time.monotonic() - started
+        finally:
+            reader.send_signal(signal.SIGCONT)
+            stop(reader)
+            stop(process)
+        assert process.returncode == exit_status.SIGINT, out[-3000:]
+        if took >= ACK_TIMEOUT - 1.0:
+            held.append(took)
+            break
+    assert held, "the quiet reader held the writers in none of 4 attempts"
+    assert held[0] < ACK_TIMEOUT + 2.0, f"stopped in {held[0]:.1f} s"
 
 
 # a reliable reader of the graph's commands, poses, points and truth that says "matched" once

@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     # composed: the four in one process, the sim last, as pbvs_ros.nodes.composed holds the real ones
     roles = ("controller", "pose_estimator", "led_detector", "sim") if options.role == COMPOSED else (options.role,)
     stand_ins = [lambda role=role: StandIn(argparse.Namespace(**{**vars(options), "role": role})) for role in roles]
-    return main_for_nodes(stand_ins, run)([sys.argv[0], *argv[ros_args:]])
+    return main_for_nodes(stand_ins, run, name=f"pbvs_bench_floor_{options.role}")([sys.argv[0], *argv[ros_args:]])
 
 
 if __name__ == "__main__":

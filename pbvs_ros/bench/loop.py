@@ -302,8 +302,9 @@ class WriteTimes:
 
 
 FLOOR_NAMESPACE = "/pbvs_bench_floor"  # the floor's graph, apart from the measured one's
-# null when the floor fails (with the reason on stderr), the graph's own figures given all the same
-FLOOR_KEYS = ("floor_lockstep_hz", "floor_latency_ms_p50", "floor_latency_ms_p99", "lockstep_over_floor", "latency_over_floor")
+# with the floor's figures (floor_ and the graph's keys); all null when the floor fails (the reason on
+# stderr), the graph's own figures given all the same
+FLOOR_RATIOS = ("lockstep_over_floor", "latency_over_floor")
 
 
 def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image: bool, logs: Path,
@@ -409,9 +410,9 @@ def run(args: argparse.Namespace) -> dict:
         if args.floor:
             try:
                 floor = floor_figures(run.node, values, args.frames, args.stages, reliable_image, log_dir, args.composed, placement)
-            except SystemExit as failure:  # the graph's figures stand: the floor's are null, and why is told
+            except SystemExit as failure:  # the graph's figures stand: the floor's (the same keys) are null, and why is told
                 print(f"{failure} (the floor: its figures are null)", file=sys.stderr)
-                floor = {key: None for key in FLOOR_KEYS}
+                floor = {f"floor_{key}": None for key in figures} | {key: None for key in FLOOR_RATIOS}
     rclpy.try_shutdown()
     figures["baseline_render_ms_median"] = render_ms_median(values, poses)
     figures["baseline_dds_hop_ms_p50"] = float(np.median(hops))

@@ -48,9 +48,13 @@ def run_graph(nodes: list[Node]) -> None:
     for node in nodes:
         executor.add_node(node)
     sim = nodes[-1]
+    # frame 0 also waits for the pipeline's publishers to match their startup readers (a recorder's):
+    # here they come up with the sim, where a launcher starts them before it
+    sim.process_publishers = [publisher for node in nodes[:-1] for publisher in node.publishers]
     sim.run(executor)
     signals = sim.stop_signals
-    if sim.lockstep and signals.received is not None:
+    # stopped while a frame was out (the sim's loop leaves it awaited) and before its answer
+    if sim.lockstep and signals.received is not None and sim.schedule.awaiting is not None:
         deadline = time.monotonic() + LAST_FRAME_SECONDS
         while not sim.schedule.answered and signals.count < 2 and rclpy.ok() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.01)

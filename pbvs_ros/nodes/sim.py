@@ -238,6 +238,7 @@ class SimNode(GuardedNode):
         self.schedule = schedule.Lockstep(self.lockstep)
         # relative names in the node's namespace, as its topics; a bad entry is refused at start
         self.readers = schedule.parse_readers(self.values["startup_readers"], self.get_namespace())
+        self.process_publishers: list = []  # the other nodes' of its process (composed): frame 0 waits for their readers too
 
         qos = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -363,10 +364,26 @@ class SimNode(GuardedNode):
         self.schedule.published(stamp_ns)
         self.image_pub.publish(image)
 
+    def publishers_of_frame0(self) -> list:
+        """The publishers whose readers frame 0 waits for: the sim's, and those of the other nodes of
+        its process (`process_publishers`, set by pbvs_ros.nodes.composed)."""
+        return [self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub, *self.process_publishers]
+
     def matched(self) -> tuple[int, ...]:
         """Matched subscriptions of every publisher and matched publishers of every command topic."""
-        publishers = (self.clock_pub, self.joint_pub, self.info_pub, self.image_pub, self.truth_pub)
-        return tuple(p.get_subscription_count() for p in publishers) + tuple(s.get_publisher_count() for s in self.command_subs)
+        return tuple(p.get_subscription_count() for p in self.publishers_of_frame0()) + tuple(s.get_publisher_count() for s in self.command_subs)
+
+    def unmatched_writers(self) -> list[str]:
+        """Startup readers' topics whose publisher here has matched fewer readers than are named.
+
+        The graph can show a subscription before the publisher has matched it (discovery has two
+        sides): its reader would miss frame 0's message (3 of 117 separate runs lost frame 0 so).
+        """
+        expected: dict[str, int] = {}
+        for reader in self.readers:
+            expected[reader.topic] = expected.get(reader.topic, 0) + reader.count
+        return [f"{p.topic_name} (matched by {p.get_subscription_count()} of {expected[p.topic_name]} readers)"
+                for p in self.publishers_of_frame0() if p.get_subscription_count() < expected.get(p.topic_name, 0)]
 
     def wait_for_readers(self, executor: Executor, deadline: float) -> None:
         """Until `deadline`: wait to be connected, then for the matches to stay unchanged a while.
@@ -400,8 +417,9 @@ class SimNode(GuardedNode):
         )
 
     def missing_readers(self) -> list[str]:
-        """What `connected` still waits for (pbvs_ros.sim.schedule.missing_before_frame0)."""
-        return schedule.missing_before_frame0(self.endpoints(), self.readers, self.lockstep)
+        """What `connected` still waits for (pbvs_ros.sim.schedule.missing_before_frame0), then
+        the publishers' own matches of those readers (`unmatched_writers`)."""
+        return schedule.missing_before_frame0(self.endpoints(), self.readers, self.lockstep) or self.unmatched_writers()
 
     def spin_until(self, executor: Executor, deadline: float, done=lambda: False) -> None:
         """Take callbacks until `done()` or the wall-clock `deadline` (time.monotonic)."""
@@ -431,6 +449,8 @@ class SimNode(GuardedNode):
             else:
                 start, due = schedule.free_run_deadline(start, self.world.frame, rate_hz, time.monotonic())
                 self.spin_until(executor, due)
+            if not running(self):
+                break  # stopped: no frame follows, and the one out stays awaited (the composed graph answers it)
             self.schedule.stepped()
             commanded = self.world.command is not None
             self.world.step_frame()

@@ -133,6 +133,8 @@ class ResultsDir:
             recorded = {**ADDED_SETTINGS, **result["parameters"]}
             if recorded != json.loads(json.dumps({**ADDED_SETTINGS, **parameters})):
                 return None
+        # an older result's row in results.csv shows the setting it ran with, not an empty cell
+        result["parameters"] = {**ADDED_SETTINGS, **result["parameters"]}
         return result
 
     def begin(self, run_id: str) -> Path:
