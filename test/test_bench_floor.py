@@ -52,10 +52,12 @@ def sizes_per_frame(listener_messages: dict, topic: str) -> dict[int, list[int]]
 @pytest.mark.dds
 def test_the_floor_puts_the_real_graphs_messages_on_each_topic_every_frame(tmp_path):
     real_ns, floor_ns = "/real", "/floor"
-    spec = graph.RunSpec(namespace=real_ns, monitor=False)
-    run_params = graph.write_run_params(graph.node_parameters(spec), tmp_path / "run.yaml")
     topics = [names.IMAGE, names.CAMERA_INFO, names.JOINT_STATES, names.TRUE_POSE, names.LED_POINTS, names.TARGET_POSE,
               names.CMD_TWIST]
+    # the real sim's frame 0 waits for this test's readers too (the floor's for its image reader, then a second)
+    readers = tuple(f"{topic}@/floor_sizes" for topic in topics)
+    spec = graph.RunSpec(namespace=real_ns, monitor=False, extra_readers=readers)
+    run_params = graph.write_run_params(graph.node_parameters(spec), tmp_path / "run.yaml")
     with contextlib.ExitStack() as stack:
         listener = stack.enter_context(listening(name="floor_sizes"))
         received: dict[str, list] = defaultdict(list)
@@ -78,12 +80,12 @@ def test_the_floor_puts_the_real_graphs_messages_on_each_topic_every_frame(tmp_p
                 time.sleep(0.5)
         for process in processes:
             stack.callback(stop, process)
-        last = 20 * PERIOD_NS
+        first, last = 30 * PERIOD_NS, 40 * PERIOD_NS
         assert listener.wait_for(lambda: all(any(header_stamp_ns(d) >= last for d in received[f"{ns}/{names.CMD_TWIST}"])
                                                  for ns in (real_ns, floor_ns)), 120), {k: len(v) for k, v in received.items()}
     for topic in [*topics, "clock"]:
         real, floor = sizes_per_frame(received, f"{real_ns}/{topic}"), sizes_per_frame(received, f"{floor_ns}/{topic}")
-        for stamp in range(10 * PERIOD_NS, last, PERIOD_NS):  # frames 10 to 19: both graphs up and in lockstep
+        for stamp in range(first, last, PERIOD_NS):  # frames 30 to 39: both graphs up and in lockstep
             assert len(real[stamp]) == 1, (topic, stamp, real[stamp])
             assert floor[stamp] == real[stamp], (topic, stamp // PERIOD_NS)
 
