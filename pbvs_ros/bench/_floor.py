@@ -55,6 +55,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--joints", type=int, default=6)
     parser.add_argument("--image-readers", type=int, default=1, help="sim: image subscriptions to wait for before frame 0")
+    parser.add_argument("--command-readers", type=int, default=0,
+                        help="composed: matched readers of the command publisher in the process to wait for before frame 0")
     parser.add_argument("--reliable-image", action="store_true", help="led_detector: image_qos reliable")
     return parser.parse_args(argv)
 
@@ -140,10 +142,12 @@ class StandIn(Node):
         self.create_timer(1.0 / WATCHDOG_RATE_HZ, lambda: None)
 
 
-def run_frames(sim: StandIn, executor) -> None:
-    """The sim stand-in's frames in lockstep, as the real sim runs them, until stopped."""
+def run_frames(sim: StandIn, executor, commands: list) -> None:
+    """The sim stand-in's frames in lockstep, as the real sim runs them, until stopped; frame 0 also
+    waits for the command publishers of its process (`commands`, composed) to match their readers."""
     while running(sim) and not (sim.image_pub.get_subscription_count() >= sim.options.image_readers
-                                and sim.twist_sub.get_publisher_count() >= 1):
+                                and sim.twist_sub.get_publisher_count() >= 1
+                                and all(p.get_subscription_count() >= sim.options.command_readers for p in commands)):
         executor.spin_once(timeout_sec=0.05)
     settle = time.monotonic() + 1.0  # the other matches (clock, camera info, joint states) a little later
     while running(sim) and time.monotonic() < settle:
@@ -165,7 +169,8 @@ def run(nodes: list[StandIn]) -> None:
         executor.add_node(node)
     sim = next((node for node in nodes if node.options.role == "sim"), None)
     if sim is not None:
-        run_frames(sim, executor)
+        commands = [p for node in nodes if node is not sim for p in node.publishers if p.topic_name.endswith(names.CMD_TWIST)]
+        run_frames(sim, executor, commands)
     while running(nodes[0]):
         executor.spin_once(timeout_sec=0.1)
 

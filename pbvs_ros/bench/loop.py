@@ -210,9 +210,10 @@ class WriteTimes:
 
         return image
 
-    def subscribe(self, node, stages: bool, prefix: str = "") -> None:
+    def subscribe(self, node, stages: bool, prefix: str = "") -> list:
         """Subscribe `node` to the image and command (with `stages` the points and pose too), each
-        topic under `prefix` (a namespace, "/NS/") or relative to the node's namespace."""
+        topic under `prefix` (a namespace, "/NS/") or relative to the node's namespace; the
+        subscriptions."""
         from geometry_msgs.msg import PolygonStamped, PoseStamped, TwistStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
@@ -223,8 +224,8 @@ class WriteTimes:
         topics = [(Image, names.IMAGE, "image"), (TwistStamped, names.CMD_TWIST, "command")]
         if stages:
             topics += [(PolygonStamped, names.LED_POINTS, "points"), (PoseStamped, names.TARGET_POSE, "pose")]
-        for msg_type, topic, kind in topics:
-            AttributedSubscription(node, msg_type, prefix + topic, self._recorder(kind), qos, raw=True)
+        return [AttributedSubscription(node, msg_type, prefix + topic, self._recorder(kind), qos, raw=True)
+                for msg_type, topic, kind in topics]
 
     def wait_for_image(self, stamp_ns: int, written_after_ns: int, death, period_ns: int, logs: Path, what: str = "the ") -> None:
         """Until an image of frame stamp_ns or later, written after written_after_ns, has come in;
@@ -321,7 +322,7 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
 
     period_ns = round(1e9 / values["rate_hz"])
     times = WriteTimes()
-    times.subscribe(node, stages, FLOOR_NAMESPACE + "/")
+    readers = times.subscribe(node, stages, FLOOR_NAMESPACE + "/")
     # the true pose as the run's monitor takes it (typed); the monitor has no sim time, no /clock
     node.create_subscription(PoseStamped, f"{FLOOR_NAMESPACE}/{names.TRUE_POSE}", lambda msg: None,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -345,14 +346,17 @@ def floor_figures(node, values: dict, frames: int, stages: bool, reliable_image:
     sim = ["--period-ns", str(period_ns), "--image-readers", "2"]  # the detector's and this process's
     try:
         if composed:
-            start(graph.COMPOSED, *image, *sim)
+            # frame 0 waits in the process until its command publisher has matched the sim's reader and this one
+            start(graph.COMPOSED, *image, *sim, "--command-readers", "2")
         else:
             for role in reversed(graph.PIPELINE_NODES):
                 start(role, *(image if role == "led_detector" else []))
             # the sim last, once the pipeline's publishers are up: as the real graph's, it then waits for its readers
             deadline = time.monotonic() + 60
+            # and this process's readers of them have matched them, as a run's monitor waits (GraphRun)
             while any(node.count_publishers(f"{FLOOR_NAMESPACE}/{topic}") == 0
-                      for topic in (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST)):
+                      for topic in (names.LED_POINTS, names.TARGET_POSE, names.CMD_TWIST)) \
+                    or any(reader.get_publisher_count() == 0 for reader in readers if not reader.topic.endswith(names.IMAGE)):
                 dead = death()
                 if dead is not None or time.monotonic() > deadline:
                     raise SystemExit(f"pbvs bench loop: {dead or 'the floor stand-ins did not come up within 60 s'}")
