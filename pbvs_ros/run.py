@@ -257,21 +257,21 @@ class GraphRun:
         its own topics only: a reader discovered late missed the first frames' statuses of a
         lockstep run (72 of 300 in one run; all 20 of a short run on a loaded machine).
         """
-        from pbvs_ros.nodes._attributed import AttributedSubscription
+        return sorted({topic for topic, _, reader in self.pipeline_readers() if reader.get_publisher_count() == 0})
 
-        topics = {names.resolve(t, self.namespace) for t in graph.PIPELINE_TOPICS}
-        readers = [(sub.topic_name, sub) for sub in self.node.subscriptions]
-        readers += [(sub.topic, sub) for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
-        return sorted({topic for topic, reader in readers if topic in topics and reader.get_publisher_count() == 0})
-
-    def monitor_readers(self) -> list[str]:
-        """TOPIC@MONITOR_NODE (relative) of the monitor's subscriptions to the pipeline's topics."""
+    def pipeline_readers(self) -> list[tuple[str, str, object]]:
+        """(absolute topic, relative topic, subscription) of the monitor's subscriptions (its own and
+        `on_node`'s, AttributedSubscriptions included) to the pipeline's topics (graph.PIPELINE_TOPICS)."""
         from pbvs_ros.nodes._attributed import AttributedSubscription
 
         relative = {names.resolve(t, self.namespace): t for t in graph.PIPELINE_TOPICS}
-        topics = [sub.topic_name for sub in self.node.subscriptions]
-        topics += [sub.topic for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
-        return sorted({f"{relative[topic]}@{graph.MONITOR_NODE}" for topic in topics if topic in relative})
+        readers = [(sub.topic_name, sub) for sub in self.node.subscriptions]
+        readers += [(sub.topic, sub) for sub in self.node.waitables if isinstance(sub, AttributedSubscription)]
+        return [(topic, relative[topic], reader) for topic, reader in readers if topic in relative]
+
+    def monitor_readers(self) -> list[str]:
+        """TOPIC@MONITOR_NODE (relative) of the monitor's subscriptions to the pipeline's topics."""
+        return sorted({f"{topic}@{graph.MONITOR_NODE}" for _, topic, _ in self.pipeline_readers()})
 
     def monitor_matched(self) -> bool:
         return not self.monitor_unmatched()
