@@ -1,5 +1,7 @@
 """pbvs_ros.bench.loop's counts of frames from the images' write times, on made-up streams: a
 steady 100 Hz, and the same with images lost to the reader, whose frames the sim still ran."""
+import os
+
 import pytest
 
 from pbvs_ros.bench.loop import frames_written, lockstep_rate
@@ -40,3 +42,38 @@ def test_the_frames_written_between_two_readings_count_lost_images_too():
     lossy = stream(range(0, 100), 8_000_000, {30, 31, 32, 50})
     assert frames_written(lossy, start, stop, PERIOD) == 50
     assert frames_written(images, stop, stop, PERIOD) == 0  # nothing written in an empty window
+
+
+BUSY = """
+import threading, time
+def burn(seconds):
+    end = time.thread_time() + seconds
+    while time.thread_time() < end:
+        pass
+worker = threading.Thread(target=burn, args=(0.3,))
+worker.start(); worker.join()  # a thread that has exited by the reading
+burn(0.2)
+print("ready", flush=True)
+time.sleep(30)
+"""
+
+
+def test_cpu_seconds_reads_every_thread_to_well_under_a_clock_tick():
+    import subprocess
+    import sys
+
+    from pbvs_ros.bench.loop import cpu_seconds, proc_stat
+
+    child = subprocess.Popen([sys.executable, "-c", BUSY], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        seconds, fields = cpu_seconds(child.pid), proc_stat(child.pid)
+        # 0.5 s burnt on the threads' own CPU clocks, the exited thread's included, plus the start-up
+        assert 0.5 <= seconds < 0.5 + 2.0
+        # /proc's user + system time, in ticks, agrees to a tick or two; the clock is read in ns
+        assert abs(seconds - (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")) < 0.025
+        assert round(seconds * 1e9) % 10_000_000 != 0
+        assert cpu_seconds(child.pid) - seconds < 0.005  # asleep: the clock stands still
+    finally:
+        child.kill()
+        child.wait()

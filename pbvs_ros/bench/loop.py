@@ -74,9 +74,15 @@ def proc_stat(pid: int) -> list[str]:
 
 
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process [s], from /proc."""
-    fields = proc_stat(pid)
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """CPU time of a process [s], every thread's, the exited ones' too: its CPU-time clock, to the
+    nanosecond (the clock id glibc's clock_getcpuclockid gives: (~pid << 3) | 2, CPUCLOCK_SCHED).
+    Where that clock cannot be read, /proc's user + system time, in clock ticks (10 ms): a frame
+    of a few ms would then read 0 or 10 ms."""
+    try:
+        return time.clock_gettime_ns(((~pid) << 3) | 2) / 1e9
+    except OSError:
+        fields = proc_stat(pid)
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def dds_hop_ms(node, samples: int = 200) -> np.ndarray:
