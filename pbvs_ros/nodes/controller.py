@@ -40,6 +40,7 @@ from pbvs_ros.control.freshness import Freshness
 from pbvs_ros.control.rate_limit import AccelerationLimits, rate_limited
 from pbvs_ros.control.source_follower import SourceFollower
 from pbvs_ros.robot.kinematics import HARD_STOP_SINGULARITY_THRESHOLD, LOWER_SINGULARITY_THRESHOLD, RobotModel
+from pbvs_ros.nodes._first_readers import FirstReaders
 from pbvs_ros.nodes._ros import (
     CAMERA_FRAME,
     GuardedNode,
@@ -147,6 +148,8 @@ class Controller(GuardedNode):
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         self.twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, reliable)
         self.joint_pub = self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, reliable)
+        # the first commands wait for their readers (the sim's, a recorder's): frame 0's is not lost
+        self.twist_out, self.joint_out = FirstReaders(self, self.twist_pub), FirstReaders(self, self.joint_pub)
         self.status_pub = self.create_publisher(DiagnosticStatus, names.CONTROLLER_STATUS, 10)
         self.error_pub = self.create_publisher(Float64MultiArray, names.TASK_ERROR, 10)
         # best effort accepts both reliable and best-effort pose publishers
@@ -466,7 +469,7 @@ class Controller(GuardedNode):
             msg = TwistStamped()
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
             msg.twist = array_to_twist(c_T)
-            self.twist_pub.publish(msg)
+            self.twist_out.publish(msg)
             self.commanded_twist = twist_to_array(msg.twist)
             return
         if self.q is None:
@@ -487,7 +490,7 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
-        self.joint_pub.publish(Float64MultiArray(data=[float(v) for v in qdot]))
+        self.joint_out.publish(Float64MultiArray(data=[float(v) for v in qdot]))
         self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None and np.any(qdot) else np.zeros(6)
         # the camera twist the joints were given (scaled near a singularity or a position limit,
         # zero without a joint state): the next ramp goes on from it, not from the law's twist

@@ -27,6 +27,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image
 
 from pbvs_ros import names
+from pbvs_ros.nodes._first_readers import FirstReaders
 from pbvs_ros.nodes._ros import GuardedNode, Param, declare, main_for
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.leds import ENCODINGS, DetectorConfig, detect_image
@@ -109,6 +110,7 @@ class LedDetector(GuardedNode):
         self.values = declare(self, PARAMS)
         self.config = detector_config(self.values)
         self.points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, POINTS_QOS)
+        self.points_out = FirstReaders(self, self.points_pub)  # the first points wait for their readers
         if self.values["image_qos"] not in IMAGE_QOS:
             raise ValueError(f"image_qos must be one of {', '.join(IMAGE_QOS)}, got {self.values['image_qos']!r}")
         self.create_subscription(Image, names.IMAGE, self.on_image, IMAGE_QOS[self.values["image_qos"]])
@@ -139,7 +141,7 @@ class LedDetector(GuardedNode):
         points = PolygonStamped()
         points.header = msg.header
         points.polygon.points = [Point32(x=float(b.u), y=float(b.v), z=float(b.area)) for b in blobs]
-        self.points_pub.publish(points)
+        self.points_out.publish(points)
 
 
 main = main_for(LedDetector)

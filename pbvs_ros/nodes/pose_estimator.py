@@ -26,6 +26,7 @@ from sensor_msgs.msg import CameraInfo
 
 from pbvs_ros import names
 from pbvs_ros.msgconv import matrix_to_pose
+from pbvs_ros.nodes._first_readers import FirstReaders
 from pbvs_ros.nodes._ros import CAMERA_FRAME, GuardedNode, Param, declare, main_for
 from pbvs_ros.nodes._throttle import ThrottledWarnings
 from pbvs_ros.perception.camera import CameraIntrinsics, Distortion, camera_matrix_intrinsics, lens_distortion, undistort_points
@@ -111,6 +112,7 @@ class PoseEstimatorNode(GuardedNode):
             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
         )
         self.pose_pub = self.create_publisher(PoseStamped, names.TARGET_POSE, reliable)
+        self.pose_out = FirstReaders(self, self.pose_pub)  # the first poses wait for their readers
         self.create_subscription(CameraInfo, names.CAMERA_INFO, self.on_camera_info, best_effort)
         self.create_subscription(PolygonStamped, names.LED_POINTS, self.on_points, best_effort)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -169,7 +171,7 @@ class PoseEstimatorNode(GuardedNode):
         pose.header.stamp = msg.header.stamp
         pose.header.frame_id = msg.header.frame_id or CAMERA_FRAME
         pose.pose = matrix_to_pose(result.c_M_o)
-        self.pose_pub.publish(pose)
+        self.pose_out.publish(pose)
 
     def undistorted(self, points: np.ndarray) -> np.ndarray:
         """Blob centres (N, 2) as ideal pinhole pixels (through D when the camera has distortion)."""
