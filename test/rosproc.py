@@ -182,7 +182,19 @@ def controller_harness(params: dict) -> Iterator[Listener]:
         listener.params = AsyncParameterClient(listener.node, "/controller")
         assert listener.params.wait_for_services(timeout_sec=20.0)
         assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0, 10.0)
+        settled(listener, "/cmd_twist")
         yield listener
+
+
+def settled(listener: "Listener", topic: str) -> None:
+    """Once `topic`'s publisher (a pipeline node's) is in the graph, wait out its first messages'
+    settling (pbvs_ros.nodes._first_readers): its first output then goes at once, as in a graph
+    whose nodes were up before their inputs came, and not SETTLE_SECONDS after a pose that a test
+    answers before it sends the next (the controller's pose_timeout would run out meanwhile)."""
+    from pbvs_ros.nodes._first_readers import SETTLE_SECONDS
+
+    assert listener.wait_for(lambda: listener.node.count_publishers(topic) > 0, 20.0), f"no publisher of {topic}"
+    time.sleep(SETTLE_SECONDS + 0.2)
 
 
 def parameter_values(listener: "Listener") -> dict:

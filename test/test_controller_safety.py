@@ -23,7 +23,7 @@ from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros.msgconv import twist_to_array
 from pbvs_ros.robot.kinematics import RobotModel
-from rosproc import ROOT, Listener, listening, running_node, stop
+from rosproc import ROOT, Listener, listening, running_node, settled, stop
 from test_controller_node import C_M_O, RELIABLE, expected_twist, pose_msg, stamp_ns
 
 pytestmark = pytest.mark.dds
@@ -56,6 +56,7 @@ def controller_on_test_clock(log, clock_ns: Callable[[], int]):
         listener.poses = listener.publisher("/target/pose", PoseStamped, RELIABLE)
         clock = listener.publisher("/clock", Clock, RELIABLE)
         assert listener.wait_for(lambda: listener.poses.get_subscription_count() > 0 and clock.get_subscription_count() > 0, 20.0)
+        settled(listener, "/cmd_twist")
         ticking = threading.Event()
 
         def tick() -> None:

@@ -4,13 +4,17 @@ Each pipeline node gets one input while nobody reads its output; a reader subscr
 later. On a held sim clock, as in lockstep before frame 0 is answered, the reader still gets the
 answer to that input: without the hold it was sent to nobody and lost, which is how a separate
 lockstep run now and then lost frame 0. On a clock that moves on, the held answer is dropped,
-not sent late: a command computed from an old pose must not steer the robot.
+not sent late (a command computed from an old pose must not steer the robot), and the next input
+is answered; a parameter change drops what was computed with the old values.
 """
+import contextlib
 import time
 
+import numpy as np
 import pytest
-from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped, TwistStamped
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from rosproc import listening, running_node
@@ -18,14 +22,16 @@ from sensor_msgs.msg import CameraInfo, Image
 from test_perception_nodes import INITIAL, camera_info, key, led_image, led_pixels, stamp
 
 from pbvs_ros.msgconv import matrix_to_pose
-from pbvs_ros.nodes._first_readers import HOLD_SECONDS
+from pbvs_ros.nodes._first_readers import HOLD_SECONDS, SETTLE_SECONDS
 from pbvs_ros.perception.leds import detect
 
 pytestmark = pytest.mark.dds
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 K = 7  # the input's frame: stamp(K), which the held clock shows
+K2 = K + 30  # the frame the clock moves on to (1.2 s later), past every held message's age limit
 LATE = 1.0  # [s, wall] the reader subscribes this long after the input
+ACCELERATION = 0.5  # [m/s^2, rad/s^2] the controller's limits in the moving-clock case: 0.02 per 40 ms step
 
 
 def points_of(k: int) -> PolygonStamped:
@@ -43,50 +49,169 @@ def pose_of(k: int) -> PoseStamped:
     return msg
 
 
-# node, its input topics and messages of frame K, its output topic and type
+# node: its input topics with their messages of frame k, its output topic and type
 CASES = {
-    "led_detector": ([("/camera/image_raw", Image, lambda: led_image(INITIAL, K))], "/leds/points", PolygonStamped),
-    "pose_estimator": ([("/camera/camera_info", CameraInfo, lambda: camera_info(K)), ("/leds/points", PolygonStamped, lambda: points_of(K))],
+    "led_detector": ([("/camera/image_raw", Image, lambda k: led_image(INITIAL, k))], "/leds/points", PolygonStamped),
+    "pose_estimator": ([("/camera/camera_info", CameraInfo, camera_info), ("/leds/points", PolygonStamped, points_of)],
                        "/target/pose", PoseStamped),
-    "controller": ([("/target/pose", PoseStamped, lambda: pose_of(K))], "/cmd_twist", TwistStamped),
+    "controller": ([("/target/pose", PoseStamped, pose_of)], "/cmd_twist", TwistStamped),
 }
 
 
-def answer_to_a_late_reader(name: str, clock_moves: bool, tmp_path) -> list:
-    """The outputs a reader subscribed LATE after `name`'s one input gets (on a clock held at frame K
-    or moving with wall time)."""
-    inputs, output, output_type = CASES[name]
-    with running_node(name, params={"use_sim_time": True}, log_path=str(tmp_path / f"{name}.log")), listening(name="first_readers_test") as listener:
-        clock = listener.publisher("/clock", Clock, RELIABLE)
-        publishers = [(listener.publisher(topic, msg_type, RELIABLE), make) for topic, msg_type, make in inputs]
+def at(k: int) -> tuple[int, int]:
+    return stamp(k).sec, stamp(k).nanosec
+
+
+class Late:
+    """A node on sim time from a test clock, its inputs' publishers, and a reader of its output
+    that subscribes only when `subscribe` is called."""
+
+    def __init__(self, name: str, listener) -> None:
+        self.listener = listener
+        inputs, self.output, self.output_type = CASES[name]
+        self.clock = listener.publisher("/clock", Clock, RELIABLE)
+        self.inputs = [(listener.publisher(topic, msg_type, RELIABLE), make) for topic, msg_type, make in inputs]
+        self.params = AsyncParameterClient(listener.node, f"/{name}")
         assert listener.wait_spinning([f"/{name}"], 30.0), f"{name} never answered its parameter services"
-        assert listener.wait_for(lambda: all(p.get_subscription_count() for p, _ in publishers) and clock.get_subscription_count(), 10.0)
-        now = stamp(K)
-        for _ in range(5):  # the node clock reads frame K's stamp before the input comes
-            clock.publish(Clock(clock=now))
+        assert listener.wait_for(lambda: all(p.get_subscription_count() for p, _ in self.inputs) and self.clock.get_subscription_count(), 10.0)
+
+    def clock_at(self, k: int) -> None:
+        for _ in range(5):  # the node clock reads frame k's stamp before anything else comes
+            self.clock.publish(Clock(clock=stamp(k)))
             time.sleep(0.05)
-        for publisher, make in publishers:
-            publisher.publish(make())
+
+    def send(self, k: int) -> None:
+        for publisher, make in self.inputs:
+            publisher.publish(make(k))
             time.sleep(0.1)
-        start = time.monotonic()
-        while time.monotonic() - start < LATE:
-            if clock_moves:
-                ns = now.sec * 1_000_000_000 + now.nanosec + round((time.monotonic() - start) * 1e9)
-                clock.publish(Clock(clock=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
-            time.sleep(0.02)
-        listener.subscribe(output, output_type, RELIABLE)
-        listener.wait_for(lambda: bool(listener.received(output)), HOLD_SECONDS + 2.0)
-        return listener.received(output)
+
+    def subscribe(self) -> None:
+        self.listener.subscribe(self.output, self.output_type, RELIABLE)
+
+    def stamps(self) -> list[tuple[int, int]]:
+        return [key(msg.header) for msg in self.listener.received(self.output)]
+
+
+@contextlib.contextmanager
+def started(name: str, tmp_path, params: dict | None = None):
+    """`name` in its own process on sim time, and a Late around it."""
+    with running_node(name, params={"use_sim_time": True, **(params or {})}, log_path=str(tmp_path / f"{name}.log")), \
+            listening(name="first_readers_test") as listener:
+        yield Late(name, listener)
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_the_first_output_reaches_a_reader_that_matches_late_on_a_held_clock(name, tmp_path):
-    got = answer_to_a_late_reader(name, clock_moves=False, tmp_path=tmp_path)
-    assert [key(msg.header) for msg in got] == [(stamp(K).sec, stamp(K).nanosec)], (tmp_path / f"{name}.log").read_text()[-2000:]
+    with started(name, tmp_path) as late:
+        late.clock_at(K)
+        late.send(K)
+        time.sleep(LATE)  # nobody reads the output yet: without the hold it went to nobody
+        late.subscribe()
+        late.listener.wait_for(lambda: bool(late.stamps()), HOLD_SECONDS + 2.0)
+        assert late.stamps() == [at(K)], (tmp_path / f"{name}.log").read_text()[-2000:]
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_a_held_output_is_dropped_not_sent_late_once_the_clock_moved_on(name, tmp_path):
-    got = answer_to_a_late_reader(name, clock_moves=True, tmp_path=tmp_path)
-    # the controller's watchdog then commands zero, stamped with the clock: not the held answer
-    assert (stamp(K).sec, stamp(K).nanosec) not in [key(msg.header) for msg in got]
+    # the controller: no watchdog nor clock-check zero in between, whose stop would also ramp from rest
+    limits = {"max_linear_acceleration": ACCELERATION, "max_angular_acceleration": ACCELERATION,
+              "pose_timeout": 10.0, "clock_timeout": 0.0} if name == "controller" else {}
+    log = tmp_path / f"{name}.log"
+    with started(name, tmp_path, limits) as late:
+        late.clock_at(K)
+        late.send(K)
+        time.sleep(LATE / 2)
+        late.clock_at(K2)  # the clock moves on while the output is held
+        late.subscribe()
+        time.sleep(SETTLE_SECONDS + 1.0)  # the reader matched and settled: the held output is dropped by now
+        late.send(K2)
+        assert late.listener.wait_for(lambda: at(K2) in late.stamps(), 10.0), log.read_text()[-2000:]
+        assert at(K) not in late.stamps()
+        assert "held first message(s) dropped, unsent: older than" in log.read_text()
+        if name == "controller":
+            # the robot got nothing before: the first command it gets ramps from rest, as the limits allow
+            twist = next(msg.twist for msg in late.listener.received(late.output) if key(msg.header) == at(K2))
+            linear = np.linalg.norm([twist.linear.x, twist.linear.y, twist.linear.z])
+            angular = np.linalg.norm([twist.angular.x, twist.angular.y, twist.angular.z])
+            assert 0.0 < linear <= ACCELERATION * 0.04 + 1e-9 and angular <= ACCELERATION * 0.04 + 1e-9, (linear, angular)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_a_parameter_change_drops_what_is_held(name, tmp_path):
+    parameter = {"controller": ("enabled", False), "led_detector": ("threshold", 200), "pose_estimator": ("method", "sqpnp")}[name]
+    log = tmp_path / f"{name}.log"
+    with started(name, tmp_path) as late:
+        late.clock_at(K)
+        late.send(K)
+        done = late.params.set_parameters([Parameter(parameter[0], value=parameter[1])])
+        assert late.listener.wait_for(done.done, 10.0) and done.result().results[0].successful
+        time.sleep(LATE / 2)
+        late.subscribe()
+        time.sleep(SETTLE_SECONDS + 1.0)
+        assert at(K) not in late.stamps(), log.read_text()[-2000:]  # the disabled controller's full-speed command above all
+        assert f"held first message(s) dropped, unsent: parameters changed: {parameter[0]}" in log.read_text()
+
+
+OTHER_TYPE_READER = """
+import rclpy, sys
+from std_msgs.msg import String
+rclpy.init()
+node = rclpy.create_node("other_type_reader")
+node.create_subscription(String, "/leds/points", lambda msg: None, 10)
+print("ready", flush=True)
+rclpy.spin(node)
+"""
+
+
+def test_readers_that_cannot_match_do_not_hold_the_first_output(tmp_path):
+    import subprocess
+    import sys
+
+    log = tmp_path / "led_detector.log"
+    # a reader of another type (a process of its own: one participant cannot hold two types on a topic)
+    other = subprocess.Popen([sys.executable, "-c", OTHER_TYPE_READER], stdout=subprocess.PIPE, text=True)
+    try:
+        assert other.stdout.readline().strip() == "ready"
+        held_by_nothing(log)
+    finally:
+        other.kill()
+        other.wait()
+    assert "first messages sent after" not in log.read_text(), log.read_text()
+
+
+def held_by_nothing(log) -> None:
+    """The detector's first points reach a compatible reader next to a transient-local one (which
+    cannot match a volatile writer) and one of another type, with no hold waiting for those two."""
+    from rclpy.qos import DurabilityPolicy
+
+    with running_node("led_detector", params={"use_sim_time": True}, log_path=str(log)), listening(name="first_readers_test") as listener:
+        listener.node.create_subscription(PolygonStamped, "/leds/points", lambda msg: None,
+                                          QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        listener.subscribe("/leds/points", PolygonStamped, RELIABLE)
+        clock, images = listener.publisher("/clock", Clock, RELIABLE), listener.publisher("/camera/image_raw", Image, RELIABLE)
+        assert listener.wait_spinning(["/led_detector"], 30.0)
+        assert listener.wait_for(lambda: images.get_subscription_count() and clock.get_subscription_count(), 10.0)
+        for _ in range(5):
+            clock.publish(Clock(clock=stamp(K)))
+            time.sleep(0.05)
+        images.publish(led_image(INITIAL, K))
+        assert listener.wait_for(lambda: bool(listener.received("/leds/points")), HOLD_SECONDS + 2.0)
+        time.sleep(HOLD_SECONDS + 0.5)  # a hold for the two would have ended now, with its warning
+        assert [key(msg.header) for msg in listener.received("/leds/points")] == [(stamp(K).sec, stamp(K).nanosec)]
+
+
+def test_compatible_readers_counts_the_subscriptions_a_writer_can_match():
+    from rclpy.qos import DurabilityPolicy
+
+    from pbvs_ros.nodes._first_readers import compatible_readers
+
+    with listening(name="first_readers_writer") as writer, listening(name="first_readers_readers") as readers:
+        publisher = writer.node.create_publisher(PolygonStamped, "/first_readers/points", RELIABLE)
+        assert compatible_readers(writer.node, publisher) == 0
+        for reliability in (ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT):
+            for durability in (DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL):
+                readers.node.create_subscription(PolygonStamped, "/first_readers/points", lambda msg: None,
+                                                 QoSProfile(depth=1, reliability=reliability, durability=durability))
+        # the two volatile ones match the reliable, volatile writer; the transient-local ones cannot
+        assert writer.wait_for(lambda: publisher.get_subscription_count() == 2, 10.0)
+        assert compatible_readers(writer.node, publisher) == 2

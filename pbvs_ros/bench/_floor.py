@@ -31,6 +31,7 @@ from std_msgs.msg import Float64MultiArray
 
 from pbvs_ros import names
 from pbvs_ros.nodes._attributed import AttributedSubscription
+from pbvs_ros.nodes._first_readers import FirstReaders
 from pbvs_ros.nodes._ros import CAMERA_FRAME, main_for_nodes, make_executor, running
 
 COMPOSED = "composed"  # all four in one process
@@ -112,32 +113,32 @@ class StandIn(Node):
         self.image_pub.publish(image)
 
     def _led_detector(self) -> None:
-        points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, qos(True))
+        points_out = FirstReaders(self, PolygonStamped, names.LED_POINTS, qos(True))
 
         def on_image(msg: Image) -> None:
             points = PolygonStamped()
             points.header = msg.header
             points.polygon.points = [Point32(x=float(i), y=float(i), z=1.0) for i in range(LED_COUNT)]
-            points_pub.publish(points)
+            points_out.publish(points)
 
         self.create_subscription(Image, names.IMAGE, on_image, qos(self.options.reliable_image))
 
     def _pose_estimator(self) -> None:
-        pose_pub = self.create_publisher(PoseStamped, names.TARGET_POSE, qos(True))
+        pose_out = FirstReaders(self, PoseStamped, names.TARGET_POSE, qos(True))
 
         def on_points(msg: PolygonStamped) -> None:
             pose = PoseStamped(header=msg.header)
             pose.pose.position.z, pose.pose.orientation.w = 1.0, 1.0
-            pose_pub.publish(pose)
+            pose_out.publish(pose)
 
         self.create_subscription(CameraInfo, names.CAMERA_INFO, lambda msg: None, qos(False))
         self.create_subscription(PolygonStamped, names.LED_POINTS, on_points, qos(False))
 
     def _controller(self) -> None:
-        twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, qos(True))
-        self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, qos(True))
+        twist_out = FirstReaders(self, TwistStamped, names.CMD_TWIST, qos(True))
+        FirstReaders(self, Float64MultiArray, names.JOINT_COMMANDS, qos(True))
         AttributedSubscription(self, PoseStamped, names.TARGET_POSE,
-                               lambda msg, publisher, arrival: twist_pub.publish(TwistStamped(header=msg.header)), qos(False))
+                               lambda msg, publisher, arrival: twist_out.publish(TwistStamped(header=msg.header)), qos(False))
         self.create_subscription(JointState, names.JOINT_STATES, lambda msg: None, qos(False))
         self.create_timer(1.0 / WATCHDOG_RATE_HZ, lambda: None)
 

@@ -1,91 +1,141 @@
 """A publisher whose first messages wait for their readers: a node's first output is not lost to discovery.
 
 DDS discovery has two sides, and each pair of processes discovers the other on its own time. A
-reliable, volatile writer delivers a message to the readers it has matched when it writes it,
-and to no other: a reader that its writer matches a moment later never gets it. The sim waits
-before frame 0 for its own writers to match their readers, but it cannot see whether the
-detector's writer has matched the pose estimator, or the estimator's the controller. On a loaded
-machine one of them, now and then, had not (3 of 117 lockstep runs): frame 0 went unanswered, the
-sim waited 10 s for it and the run came one frame late, unlike an unhurried one.
+reliable, volatile writer sends a message to the readers it has matched, and a reader drops what
+comes from a writer it has not matched yet: the message is lost to it for good (Fast DDS does not
+send a volatile reader, once matched, what it had dropped). The sim waits before frame 0 for its
+own writers to match their readers and then for the matches to settle, but it cannot see whether
+the detector and the pose estimator, or the estimator and the controller, have matched each
+other. On a loaded machine, now and then, they had not (3 of 117 separate lockstep runs; once
+the detector's writer matched the estimator 1.2 s after frame 0, and the estimator still lost
+it): frame 0 went unanswered, the sim waited 10 s for it and the run came one frame late.
 
 `FirstReaders.publish` therefore holds messages, in order, until the publisher has matched at
 least one reader and every subscription of its type and a compatible QoS that the graph shows on
-its topic (the graph can list a subscription before the writer has matched it), or until
-`HOLD_SECONDS` of wall time have passed since the first one was held (a warning then names the
-readers not matched). Then it sends them and holds nothing more: once the
-first message has gone, a reader that joins later misses what it missed before, as with any
-volatile topic. The wait does not block the node: held messages go out from a wall-clock timer,
-and at most the publisher's depth of them are held (the oldest dropped first, as KEEP_LAST would).
+its topic (the graph lists a subscription before the writer has matched it), and its matches have
+then stayed unchanged for `SETTLE_SECONDS`, as the sim's before frame 0 (the reader's side of a
+match comes about when the writer's does, give or take discovery's delays); or until
+`HOLD_SECONDS` of wall time have passed since the first one was held (then they go, with a
+warning counting the readers not matched): three stages in a row stay within the sim's 10 s
+wait for frame 0's answer. Then nothing more is held: a reader that joins later misses what it
+missed before, as with any volatile topic. A reader the writer's process has not discovered at
+all is not waited for, unless it comes within the settling time of another. A graph started
+before the sim has long settled when frame 0 comes, and nothing waits. The wait does not block
+the node: held messages go out from a wall-clock timer, and at most the publisher's depth of them
+are held (the oldest dropped first, as KEEP_LAST would).
 
-A held message is sent only if the node clock has moved by at most `MAX_HELD_AGE` since it was
-held; older ones are dropped. In lockstep the sim holds the clock until frame 0 is answered, so
-frame 0's messages wait as long as discovery takes; free-running, or on wall time, a command that
-waited is not sent late to steer a robot with an old pose (the next one comes a period later).
+A held message is sent only if the node clock, forward or back, is within `max_age()` of its
+stamp (the controller: pose_max_age from the pose's stamp; the detector and the estimator:
+`MAX_HELD_AGE` from when it was held); older ones are dropped, with a log line. In lockstep the
+sim holds the clock until frame 0 is answered, so frame 0's messages wait as long as discovery
+takes; free-running, a command older than pose_max_age is not sent late to steer a robot. A
+parameter change drops what is held (`drop`): it was computed with the old values, a disabled
+controller's full-speed command for one.
 """
 from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Any
+from typing import Any, Callable
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSCompatibility, qos_check_compatible
+from rclpy.qos import QoSCompatibility, QoSProfile, qos_check_compatible
 
 from pbvs_ros.nodes._ros import interface_name
 
-HOLD_SECONDS = 5.0  # [s, wall] longest hold of a publisher's first messages; the sim waits 10 s for frame 0's answer
+HOLD_SECONDS = 3.0  # [s, wall] longest hold of a publisher's first messages: three in a row stay within the sim's 10 s for frame 0's answer
+SETTLE_SECONDS = 0.5  # [s, wall] the publisher's matches stay unchanged this long before its first message goes (the sim's STARTUP_SETTLE_SECONDS)
 CHECK_PERIOD = 0.005  # [s, wall] how often held messages look for their readers
 MAX_HELD_AGE = 0.1  # [s, node clock] a held message older than this is dropped, not sent (the controller's pose_max_age)
 
 
+def offered_qos(node: Node, publisher: Publisher) -> QoSProfile | None:
+    """The QoS the publisher offers, as the graph shows it (its requested profile's defaults
+    resolved: rcl's check reads an unset deadline as incompatible with any subscription's)."""
+    for info in node.get_publishers_info_by_topic(publisher.topic_name):
+        if (info.node_name, info.node_namespace) == (node.get_name(), node.get_namespace()):
+            return info.qos_profile
+    return None
+
+
 def compatible_readers(node: Node, publisher: Publisher) -> int:
-    """Subscriptions the graph shows on the publisher's topic, of its type, whose QoS can match it."""
-    type_name = interface_name(publisher.msg_type)
-    return sum(info.topic_type == type_name and qos_check_compatible(publisher.qos_profile, info.qos_profile)[0] != QoSCompatibility.ERROR
+    """Subscriptions the graph shows on the publisher's topic, of its type, whose QoS can match it
+    (all of its type while the graph does not show the publisher yet)."""
+    type_name, offered = interface_name(publisher.msg_type), offered_qos(node, publisher)
+    return sum(info.topic_type == type_name
+               and (offered is None or qos_check_compatible(offered, info.qos_profile)[0] != QoSCompatibility.ERROR)
                for info in node.get_subscriptions_info_by_topic(publisher.topic_name))
 
 
 class FirstReaders:
-    """`publish` as the publisher's, but its first messages wait (at most HOLD_SECONDS) for their readers."""
+    """A publisher (`publisher`) of `msg_type` on `topic` with `qos`, whose first messages wait
+    (at most HOLD_SECONDS) for their readers: publish through `publish`.
 
-    def __init__(self, node: Node, publisher: Publisher) -> None:
-        self.node, self.publisher = node, publisher
-        self.held: deque[Any] = deque(maxlen=max(1, publisher.qos_profile.depth))
+    `max_age()` [s] is the oldest a held message may be when sent; `on_drop()` is called when
+    held messages were dropped and none of them sent: no reader has had any message yet."""
+
+    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
+                 max_age: Callable[[], float] = lambda: MAX_HELD_AGE, on_drop: Callable[[], None] = lambda: None) -> None:
+        self.node, self.max_age, self.on_drop = node, max_age, on_drop
+        self.matched_at = time.monotonic()  # none matched yet: a match takes at least SETTLE_SECONDS from now
+        self.publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=self.on_matched))
+        self.held: deque[tuple[Any, int]] = deque(maxlen=max(1, qos.depth))
         self.released = False
         self.deadline = 0.0
         self.timer = None
 
-    def publish(self, msg: Any) -> None:
-        """Send `msg` now, or hold it behind the messages held before it until the readers match."""
+    def on_matched(self, _info: Any) -> None:
+        """A reader matched or unmatched: the matches settle SETTLE_SECONDS from now."""
+        self.matched_at = time.monotonic()
+
+    def publish(self, msg: Any, stamp_ns: int | None = None) -> None:
+        """Send `msg` now, or hold it behind the messages held before it until the readers match;
+        its age is counted from `stamp_ns` [ns, node clock] (default: now)."""
         if self.released:
             self.publisher.publish(msg)
             return
         if not self.held:
             self.deadline = time.monotonic() + HOLD_SECONDS
-        self.held.append((msg, self.node.get_clock().now().nanoseconds))
+        self.held.append((msg, self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns))
         self.check()
         if not self.released and self.timer is None:
             self.timer = self.node.create_timer(CHECK_PERIOD, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def drop(self, why: str) -> None:
+        """Drop what is held (it is out of date: `why`), telling on_drop; later messages are held as before."""
+        if self.held:
+            count = len(self.held)
+            self.held.clear()
+            self.node.get_logger().info(f"{self.publisher.topic_name}: {count} held first message(s) dropped, unsent: {why}")
+            self.on_drop()
+
     def check(self) -> None:
-        """Send the held messages once the readers are matched or the hold is over."""
-        if self.released:
+        """Send the held messages once the readers are matched and settled, or the hold is over."""
+        if self.released or not self.held:
             return
         matched, listed = self.publisher.get_subscription_count(), compatible_readers(self.node, self.publisher)
-        if matched < max(1, listed):
-            if time.monotonic() < self.deadline:
+        now = time.monotonic()
+        if matched < max(1, listed) or now < self.matched_at + SETTLE_SECONDS:
+            if now < self.deadline:
                 return
             if listed > matched:
                 self.node.get_logger().warn(f"{self.publisher.topic_name}: first messages sent after {HOLD_SECONDS:g} s with "
-                                            f"{matched} of {listed} readers matched; the others may miss them")
+                                            f"{matched} of {listed} readers in the graph matched; the others may miss them")
         self.released = True
         if self.timer is not None:
             self.node.destroy_timer(self.timer)
             self.timer = None
-        now_ns = self.node.get_clock().now().nanoseconds
-        while self.held:
-            msg, held_ns = self.held.popleft()
-            if abs(now_ns - held_ns) <= MAX_HELD_AGE * 1e9:
-                self.publisher.publish(msg)
+        now_ns, max_age_ns = self.node.get_clock().now().nanoseconds, self.max_age() * 1e9
+        fresh = [msg for msg, born_ns in self.held if abs(now_ns - born_ns) <= max_age_ns]
+        stale = len(self.held) - len(fresh)
+        self.held.clear()
+        if stale:
+            self.node.get_logger().info(f"{self.publisher.topic_name}: {stale} held first message(s) dropped, unsent: "
+                                        f"older than {self.max_age():g} s of the node clock when their readers matched")
+            if not fresh:
+                self.on_drop()
+        for msg in fresh:
+            self.publisher.publish(msg)

@@ -146,10 +146,12 @@ class Controller(GuardedNode):
         self.source = SourceFollower(float(self.values["pose_timeout"]))
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self.twist_pub = self.create_publisher(TwistStamped, names.CMD_TWIST, reliable)
-        self.joint_pub = self.create_publisher(Float64MultiArray, names.JOINT_COMMANDS, reliable)
         # the first commands wait for their readers (the sim's, a recorder's): frame 0's is not lost
-        self.twist_out, self.joint_out = FirstReaders(self, self.twist_pub), FirstReaders(self, self.joint_pub)
+        # (held commands older than pose_max_age, from the pose's stamp, are dropped: see on_commands_dropped)
+        self.twist_out, self.joint_out = (
+            FirstReaders(self, msg_type, topic, reliable, max_age=lambda: float(self.values["pose_max_age"]), on_drop=self.on_commands_dropped)
+            for msg_type, topic in ((TwistStamped, names.CMD_TWIST), (Float64MultiArray, names.JOINT_COMMANDS))
+        )
         self.status_pub = self.create_publisher(DiagnosticStatus, names.CONTROLLER_STATUS, 10)
         self.error_pub = self.create_publisher(Float64MultiArray, names.TASK_ERROR, 10)
         # best effort accepts both reliable and best-effort pose publishers
@@ -266,6 +268,14 @@ class Controller(GuardedNode):
             self.clock_check = self._clock_check_timer()
         self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
+        for out in (self.twist_out, self.joint_out):  # computed with the values before this change
+            out.drop("parameters changed: " + ", ".join(p.name for p in parameters))
+
+    def on_commands_dropped(self) -> None:
+        """The first commands, held for their readers, were dropped unsent: the robot has had none,
+        so it is at rest, which the rate limiter and the pose filter's prediction start from."""
+        self.last_c_T, self.commanded_twist = np.zeros(6), np.zeros(6)
+        self.commands.clear()
 
     def _apply_command_shaping(self) -> None:
         """The acceleration limits, and the delayed loop's bound: a warning when the law's lambda
@@ -469,7 +479,7 @@ class Controller(GuardedNode):
             msg = TwistStamped()
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
             msg.twist = array_to_twist(c_T)
-            self.twist_out.publish(msg)
+            self.twist_out.publish(msg, stamp.sec * 1_000_000_000 + stamp.nanosec)
             self.commanded_twist = twist_to_array(msg.twist)
             return
         if self.q is None:
@@ -490,7 +500,7 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
-        self.joint_out.publish(Float64MultiArray(data=[float(v) for v in qdot]))
+        self.joint_out.publish(Float64MultiArray(data=[float(v) for v in qdot]), stamp.sec * 1_000_000_000 + stamp.nanosec)
         self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None and np.any(qdot) else np.zeros(6)
         # the camera twist the joints were given (scaled near a singularity or a position limit,
         # zero without a joint state): the next ramp goes on from it, not from the law's twist

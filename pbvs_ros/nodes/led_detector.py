@@ -109,8 +109,7 @@ class LedDetector(GuardedNode):
         cv2.setNumThreads(1)
         self.values = declare(self, PARAMS)
         self.config = detector_config(self.values)
-        self.points_pub = self.create_publisher(PolygonStamped, names.LED_POINTS, POINTS_QOS)
-        self.points_out = FirstReaders(self, self.points_pub)  # the first points wait for their readers
+        self.points_out = FirstReaders(self, PolygonStamped, names.LED_POINTS, POINTS_QOS)  # the first points wait for their readers
         if self.values["image_qos"] not in IMAGE_QOS:
             raise ValueError(f"image_qos must be one of {', '.join(IMAGE_QOS)}, got {self.values['image_qos']!r}")
         self.create_subscription(Image, names.IMAGE, self.on_image, IMAGE_QOS[self.values["image_qos"]])
@@ -129,6 +128,7 @@ class LedDetector(GuardedNode):
     def after_set_parameters(self, parameters: list[Parameter]) -> None:
         self.values.update({p.name: p.value for p in parameters})
         self.config = detector_config(self.values)
+        self.points_out.drop("parameters changed: " + ", ".join(p.name for p in parameters))  # found with the old ones
 
     def on_image(self, msg: Image) -> None:
         try:

@@ -111,8 +111,7 @@ class PoseEstimatorNode(GuardedNode):
             history=HistoryPolicy.KEEP_LAST, depth=10,
             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
         )
-        self.pose_pub = self.create_publisher(PoseStamped, names.TARGET_POSE, reliable)
-        self.pose_out = FirstReaders(self, self.pose_pub)  # the first poses wait for their readers
+        self.pose_out = FirstReaders(self, PoseStamped, names.TARGET_POSE, reliable)  # the first poses wait for their readers
         self.create_subscription(CameraInfo, names.CAMERA_INFO, self.on_camera_info, best_effort)
         self.create_subscription(PolygonStamped, names.LED_POINTS, self.on_points, best_effort)
         self.add_on_set_parameters_callback(self.on_set_parameters)
@@ -138,6 +137,7 @@ class PoseEstimatorNode(GuardedNode):
         elif any(name.startswith("labelling.") for name in names):
             self.labeller.config = labelling_config(self.values)  # same model: the track is kept
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
+        self.pose_out.drop("parameters changed: " + ", ".join(p.name for p in parameters))  # estimated with the old ones
 
     # --- callbacks ------------------------------------------------------------------------------
 
