@@ -187,13 +187,14 @@ def controller_harness(params: dict) -> Iterator[Listener]:
 
 
 def settled(listener: "Listener", topic: str) -> None:
-    """Once `topic`'s publisher (a pipeline node's) is in the graph, wait out its first messages'
+    """Once `topic`'s publisher (a pipeline node's) has matched the listener's readers, wait out its first messages'
     settling (pbvs_ros.nodes._first_readers): its first output then goes at once, as in a graph
     whose nodes were up before their inputs came, and not SETTLE_SECONDS after a pose that a test
     answers before it sends the next (the controller's pose_timeout would run out meanwhile)."""
     from pbvs_ros.nodes._first_readers import SETTLE_SECONDS
 
-    assert listener.wait_for(lambda: listener.node.count_publishers(topic) > 0, 20.0), f"no publisher of {topic}"
+    readers = [sub for sub in listener.node.subscriptions if sub.topic_name == topic]
+    assert listener.wait_for(lambda: all(sub.get_publisher_count() > 0 for sub in readers), 20.0), f"no publisher of {topic} matched"
     time.sleep(SETTLE_SECONDS + 0.2)
 
 

@@ -5,7 +5,8 @@ later. On a held sim clock, as in lockstep before frame 0 is answered, the reade
 answer to that input: without the hold it was sent to nobody and lost, which is how a separate
 lockstep run now and then lost frame 0. On a clock that moves on, the held answer is dropped,
 not sent late (a command computed from an old pose must not steer the robot), and the next input
-is answered; a parameter change drops what was computed with the old values.
+is answered; a stop is never dropped; a change of the controller's parameters makes its held
+command a stop.
 """
 import contextlib
 import time
@@ -127,7 +128,7 @@ def test_a_held_output_is_dropped_not_sent_late_once_the_clock_moved_on(name, tm
         late.send(K2)
         assert late.listener.wait_for(lambda: at(K2) in late.stamps(), 10.0), log.read_text()[-2000:]
         assert at(K) not in late.stamps()
-        assert "held first message(s) dropped, unsent: older than" in log.read_text()
+        assert "held first message(s) dropped, unsent: more than" in log.read_text()
         if name == "controller":
             # the robot got nothing before: the first command it gets ramps from rest, as the limits allow
             twist = next(msg.twist for msg in late.listener.received(late.output) if key(msg.header) == at(K2))
@@ -137,7 +138,9 @@ def test_a_held_output_is_dropped_not_sent_late_once_the_clock_moved_on(name, tm
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_a_parameter_change_drops_what_is_held(name, tmp_path):
+def test_a_parameter_change_makes_the_held_command_a_stop_and_leaves_points_and_poses(name, tmp_path):
+    """The controller's held command was computed with the old values (enabled, say): a stop with
+    its stamp answers the frame instead. Points and poses answered their frames as any in flight."""
     parameter = {"controller": ("enabled", False), "led_detector": ("threshold", 200), "pose_estimator": ("method", "sqpnp")}[name]
     log = tmp_path / f"{name}.log"
     with started(name, tmp_path) as late:
@@ -147,9 +150,47 @@ def test_a_parameter_change_drops_what_is_held(name, tmp_path):
         assert late.listener.wait_for(done.done, 10.0) and done.result().results[0].successful
         time.sleep(LATE / 2)
         late.subscribe()
-        time.sleep(SETTLE_SECONDS + 1.0)
-        assert at(K) not in late.stamps(), log.read_text()[-2000:]  # the disabled controller's full-speed command above all
-        assert f"held first message(s) dropped, unsent: parameters changed: {parameter[0]}" in log.read_text()
+        assert late.listener.wait_for(lambda: bool(late.stamps()), HOLD_SECONDS + 2.0), log.read_text()[-2000:]
+        time.sleep(0.5)
+        assert late.stamps() == [at(K)], log.read_text()[-2000:]
+        if name == "controller":  # not the disabled controller's full-speed command
+            assert not np.any(twist_array(late.listener.received(late.output)[0]))
+            assert "1 held first message(s) replaced by a stop, unsent: parameters changed: enabled" in log.read_text()
+
+
+def test_a_parameter_set_to_its_value_changes_nothing_held(tmp_path):
+    with started("controller", tmp_path) as late:
+        late.clock_at(K)
+        late.send(K)
+        done = late.params.set_parameters([Parameter("enabled", value=True)])
+        assert late.listener.wait_for(done.done, 10.0) and done.result().results[0].successful
+        time.sleep(LATE / 2)
+        late.subscribe()
+        assert late.listener.wait_for(lambda: bool(late.stamps()), HOLD_SECONDS + 2.0)
+        assert late.stamps() == [at(K)] and np.any(twist_array(late.listener.received(late.output)[0]))
+
+
+def test_a_held_stop_is_sent_whatever_its_age_after_the_command_before_it(tmp_path):
+    """A stale pose is answered by a stop stamped like it, out of age by definition: dropping it
+    would leave the robot on the command before it."""
+    log = tmp_path / "controller.log"
+    with started("controller", tmp_path, {"clock_timeout": 0.0}) as late:
+        late.clock_at(K)
+        late.send(K)  # acted on: a command, held
+        late.send(K - 30)  # 1.2 s old: refused, a stop stamped K - 30, held
+        time.sleep(LATE / 2)
+        late.subscribe()
+        assert late.listener.wait_for(lambda: len(late.stamps()) >= 2, HOLD_SECONDS + 2.0), log.read_text()[-2000:]
+        time.sleep(0.5)
+        got = late.listener.received(late.output)
+        assert late.stamps() == [at(K), at(K - 30)], log.read_text()[-2000:]
+        assert np.any(twist_array(got[0])) and not np.any(twist_array(got[1]))
+        assert "refused, stale" in log.read_text()
+
+
+def twist_array(msg: TwistStamped) -> np.ndarray:
+    t = msg.twist
+    return np.array([t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z])
 
 
 OTHER_TYPE_READER = """

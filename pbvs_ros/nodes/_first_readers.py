@@ -16,7 +16,7 @@ its topic (the graph lists a subscription before the writer has matched it), and
 then stayed unchanged for `SETTLE_SECONDS`, as the sim's before frame 0 (the reader's side of a
 match comes about when the writer's does, give or take discovery's delays); or until
 `HOLD_SECONDS` of wall time have passed since the first one was held (then they go, with a
-warning counting the readers not matched): three stages in a row stay within the sim's 10 s
+warning saying whether readers were unmatched or their matches still changing): three stages in a row stay within the sim's 10 s
 wait for frame 0's answer. Then nothing more is held: a reader that joins later misses what it
 missed before, as with any volatile topic. A reader the writer's process has not discovered at
 all is not waited for, unless it comes within the settling time of another. A graph started
@@ -24,13 +24,17 @@ before the sim has long settled when frame 0 comes, and nothing waits. The wait 
 the node: held messages go out from a wall-clock timer, and at most the publisher's depth of them
 are held (the oldest dropped first, as KEEP_LAST would).
 
-A held message is sent only if the node clock, forward or back, is within `max_age()` of its
-stamp (the controller: pose_max_age from the pose's stamp; the detector and the estimator:
-`MAX_HELD_AGE` from when it was held); older ones are dropped, with a log line. In lockstep the
-sim holds the clock until frame 0 is answered, so frame 0's messages wait as long as discovery
-takes; free-running, a command older than pose_max_age is not sent late to steer a robot. A
-parameter change drops what is held (`drop`): it was computed with the old values, a disabled
-controller's full-speed command for one.
+A held message is sent only if the node clock, forward or back, is within `max_age()` of the
+stamp of the data it answers (the controller: its pose_max_age; the detector and the estimator:
+`MAX_HELD_AGE`); older ones are dropped, with a log line, but a stop command never is (a zero is
+safe to send late, and the robot must not be left on the command before it). In lockstep the sim
+holds the clock until frame 0 is answered, so frame 0's messages wait as long as discovery takes;
+free-running, a command older than pose_max_age is not sent late to steer a robot. A change of
+the controller's parameters replaces its held commands by one stop with the newest one's stamp
+(`replace_held`): they were computed with the old values, a disabled controller's full-speed
+command for one, and the stop still answers a lockstep frame. The detector's and the estimator's
+held outputs stay: they answered their frames with the values then in force, as any message in
+flight.
 """
 from __future__ import annotations
 
@@ -49,7 +53,7 @@ from pbvs_ros.nodes._ros import interface_name
 HOLD_SECONDS = 3.0  # [s, wall] longest hold of a publisher's first messages: three in a row stay within the sim's 10 s for frame 0's answer
 SETTLE_SECONDS = 0.5  # [s, wall] the publisher's matches stay unchanged this long before its first message goes (the sim's STARTUP_SETTLE_SECONDS)
 CHECK_PERIOD = 0.005  # [s, wall] how often held messages look for their readers
-MAX_HELD_AGE = 0.1  # [s, node clock] a held message older than this is dropped, not sent (the controller's pose_max_age)
+MAX_HELD_AGE = 0.1  # [s, node clock] held points and poses further than this from their stamps are dropped, not sent
 
 
 def offered_qos(node: Node, publisher: Publisher) -> QoSProfile | None:
@@ -74,16 +78,18 @@ class FirstReaders:
     """A publisher (`publisher`) of `msg_type` on `topic` with `qos`, whose first messages wait
     (at most HOLD_SECONDS) for their readers: publish through `publish`.
 
-    `max_age()` [s] is the oldest a held message may be when sent; `on_drop()` is called when
-    held messages were dropped and none of them sent: no reader has had any message yet."""
+    `max_age()` [s] is the oldest a held message may be when sent, unless `always(msg)`: a stop
+    command is safe to send late, and is never dropped for its age. `on_drop()` is called when
+    held messages were dropped and none of them sent. `sent` tells whether any message has left."""
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 max_age: Callable[[], float] = lambda: MAX_HELD_AGE, on_drop: Callable[[], None] = lambda: None) -> None:
-        self.node, self.max_age, self.on_drop = node, max_age, on_drop
+                 max_age: Callable[[], float] = lambda: MAX_HELD_AGE, always: Callable[[Any], bool] = lambda msg: False,
+                 on_drop: Callable[[], None] = lambda: None) -> None:
+        self.node, self.max_age, self.always, self.on_drop = node, max_age, always, on_drop
         self.matched_at = time.monotonic()  # none matched yet: a match takes at least SETTLE_SECONDS from now
         self.publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=self.on_matched))
         self.held: deque[tuple[Any, int]] = deque(maxlen=max(1, qos.depth))
-        self.released = False
+        self.released = self.sent = False
         self.deadline = 0.0
         self.timer = None
 
@@ -91,26 +97,27 @@ class FirstReaders:
         """A reader matched or unmatched: the matches settle SETTLE_SECONDS from now."""
         self.matched_at = time.monotonic()
 
-    def publish(self, msg: Any, stamp_ns: int | None = None) -> None:
+    def publish(self, msg: Any, stamp_ns: int) -> None:
         """Send `msg` now, or hold it behind the messages held before it until the readers match;
-        its age is counted from `stamp_ns` [ns, node clock] (default: now)."""
+        its age is counted from `stamp_ns` [ns, node clock]: the stamp of the data it answers."""
         if self.released:
             self.publisher.publish(msg)
+            self.sent = True
             return
         if not self.held:
             self.deadline = time.monotonic() + HOLD_SECONDS
-        self.held.append((msg, self.node.get_clock().now().nanoseconds if stamp_ns is None else stamp_ns))
+        self.held.append((msg, stamp_ns))
         self.check()
         if not self.released and self.timer is None:
             self.timer = self.node.create_timer(CHECK_PERIOD, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def drop(self, why: str) -> None:
-        """Drop what is held (it is out of date: `why`), telling on_drop; later messages are held as before."""
+    def replace_held(self, replacement: Callable[[Any], Any], why: str) -> None:
+        """Hold `replacement(newest)` (with the newest's stamp) instead of what is held, which is out of date (`why`)."""
         if self.held:
-            count = len(self.held)
+            count, (newest, stamp_ns) = len(self.held), self.held[-1]
             self.held.clear()
-            self.node.get_logger().info(f"{self.publisher.topic_name}: {count} held first message(s) dropped, unsent: {why}")
-            self.on_drop()
+            self.held.append((replacement(newest), stamp_ns))
+            self.node.get_logger().info(f"{self.publisher.topic_name}: {count} held first message(s) replaced by a stop, unsent: {why}")
 
     def check(self) -> None:
         """Send the held messages once the readers are matched and settled, or the hold is over."""
@@ -118,24 +125,26 @@ class FirstReaders:
             return
         matched, listed = self.publisher.get_subscription_count(), compatible_readers(self.node, self.publisher)
         now = time.monotonic()
-        if matched < max(1, listed) or now < self.matched_at + SETTLE_SECONDS:
+        unmatched, unsettled = matched < max(1, listed), now < self.matched_at + SETTLE_SECONDS
+        if unmatched or unsettled:
             if now < self.deadline:
                 return
-            if listed > matched:
-                self.node.get_logger().warn(f"{self.publisher.topic_name}: first messages sent after {HOLD_SECONDS:g} s with "
-                                            f"{matched} of {listed} readers in the graph matched; the others may miss them")
+            why = f"{matched} of {max(1, listed)} readers in the graph matched" if unmatched else "its readers' matches still changing"
+            self.node.get_logger().warn(f"{self.publisher.topic_name}: first messages sent after {HOLD_SECONDS:g} s, {why}; "
+                                        "a reader may miss them")
         self.released = True
         if self.timer is not None:
             self.node.destroy_timer(self.timer)
             self.timer = None
         now_ns, max_age_ns = self.node.get_clock().now().nanoseconds, self.max_age() * 1e9
-        fresh = [msg for msg, born_ns in self.held if abs(now_ns - born_ns) <= max_age_ns]
+        fresh = [msg for msg, born_ns in self.held if abs(now_ns - born_ns) <= max_age_ns or self.always(msg)]
         stale = len(self.held) - len(fresh)
         self.held.clear()
         if stale:
             self.node.get_logger().info(f"{self.publisher.topic_name}: {stale} held first message(s) dropped, unsent: "
-                                        f"older than {self.max_age():g} s of the node clock when their readers matched")
+                                        f"more than {self.max_age():g} s of the node clock from their stamps when their readers matched")
             if not fresh:
                 self.on_drop()
         for msg in fresh:
             self.publisher.publish(msg)
+        self.sent = self.sent or bool(fresh)

@@ -147,11 +147,11 @@ class Controller(GuardedNode):
 
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
         # the first commands wait for their readers (the sim's, a recorder's): frame 0's is not lost
-        # (held commands older than pose_max_age, from the pose's stamp, are dropped: see on_commands_dropped)
-        self.twist_out, self.joint_out = (
-            FirstReaders(self, msg_type, topic, reliable, max_age=lambda: float(self.values["pose_max_age"]), on_drop=self.on_commands_dropped)
-            for msg_type, topic in ((TwistStamped, names.CMD_TWIST), (Float64MultiArray, names.JOINT_COMMANDS))
-        )
+        # (held commands further than pose_max_age from their pose's stamp are dropped, never a stop: see on_commands_dropped)
+        self.twist_out = FirstReaders(self, TwistStamped, names.CMD_TWIST, reliable, max_age=lambda: float(self.values["pose_max_age"]),
+                                      always=lambda msg: not np.any(twist_to_array(msg.twist)), on_drop=self.on_commands_dropped)
+        self.joint_out = FirstReaders(self, Float64MultiArray, names.JOINT_COMMANDS, reliable, max_age=lambda: float(self.values["pose_max_age"]),
+                                      always=lambda msg: not any(msg.data), on_drop=self.on_commands_dropped)
         self.status_pub = self.create_publisher(DiagnosticStatus, names.CONTROLLER_STATUS, 10)
         self.error_pub = self.create_publisher(Float64MultiArray, names.TASK_ERROR, 10)
         # best effort accepts both reliable and best-effort pose publishers
@@ -247,6 +247,7 @@ class Controller(GuardedNode):
         return SetParametersResult(successful=True)
 
     def after_set_parameters(self, parameters: list[Parameter]) -> None:
+        changed = [p.name for p in parameters if self.values.get(p.name) != p.value]
         self.values.update({p.name: p.value for p in parameters})
         previous = self.robot
         self._apply(self._pending)  # built from exactly these values by on_set_parameters
@@ -268,14 +269,19 @@ class Controller(GuardedNode):
             self.clock_check = self._clock_check_timer()
         self._apply_command_shaping()
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
-        for out in (self.twist_out, self.joint_out):  # computed with the values before this change
-            out.drop("parameters changed: " + ", ".join(p.name for p in parameters))
+        if changed:  # held commands were computed with the values before: a stop, stamped as the newest, answers instead
+            self.twist_out.replace_held(lambda msg: TwistStamped(header=msg.header), "parameters changed: " + ", ".join(changed))
+            self.joint_out.replace_held(lambda msg: Float64MultiArray(data=[0.0] * len(msg.data)), "parameters changed: " + ", ".join(changed))
+            if self.twist_out.held or self.joint_out.held:
+                self.on_commands_dropped()
 
     def on_commands_dropped(self) -> None:
-        """The first commands, held for their readers, were dropped unsent: the robot has had none,
-        so it is at rest, which the rate limiter and the pose filter's prediction start from."""
-        self.last_c_T, self.commanded_twist = np.zeros(6), np.zeros(6)
-        self.commands.clear()
+        """The first commands, held for their readers, were dropped or replaced by a stop: if no
+        command has left yet (by either output), the robot is at rest, which the rate limiter and
+        the pose filter's prediction then start from."""
+        if not (self.twist_out.sent or self.joint_out.sent):
+            self.last_c_T, self.commanded_twist = np.zeros(6), np.zeros(6)
+            self.commands.clear()
 
     def _apply_command_shaping(self) -> None:
         """The acceleration limits, and the delayed loop's bound: a warning when the law's lambda

@@ -128,7 +128,6 @@ class LedDetector(GuardedNode):
     def after_set_parameters(self, parameters: list[Parameter]) -> None:
         self.values.update({p.name: p.value for p in parameters})
         self.config = detector_config(self.values)
-        self.points_out.drop("parameters changed: " + ", ".join(p.name for p in parameters))  # found with the old ones
 
     def on_image(self, msg: Image) -> None:
         try:
@@ -141,7 +140,7 @@ class LedDetector(GuardedNode):
         points = PolygonStamped()
         points.header = msg.header
         points.polygon.points = [Point32(x=float(b.u), y=float(b.v), z=float(b.area)) for b in blobs]
-        self.points_out.publish(points)
+        self.points_out.publish(points, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
 
 main = main_for(LedDetector)

@@ -137,7 +137,6 @@ class PoseEstimatorNode(GuardedNode):
         elif any(name.startswith("labelling.") for name in names):
             self.labeller.config = labelling_config(self.values)  # same model: the track is kept
         self.get_logger().info("set " + ", ".join(f"{p.name}={p.value}" for p in parameters))
-        self.pose_out.drop("parameters changed: " + ", ".join(p.name for p in parameters))  # estimated with the old ones
 
     # --- callbacks ------------------------------------------------------------------------------
 
@@ -171,7 +170,7 @@ class PoseEstimatorNode(GuardedNode):
         pose.header.stamp = msg.header.stamp
         pose.header.frame_id = msg.header.frame_id or CAMERA_FRAME
         pose.pose = matrix_to_pose(result.c_M_o)
-        self.pose_out.publish(pose)
+        self.pose_out.publish(pose, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
 
     def undistorted(self, points: np.ndarray) -> np.ndarray:
         """Blob centres (N, 2) as ideal pinhole pixels (through D when the camera has distortion)."""
