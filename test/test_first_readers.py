@@ -3,9 +3,9 @@
 Each pipeline node gets one input while nobody reads its output; a reader subscribes a second
 later. On a held sim clock, as in lockstep before frame 0 is answered, the reader still gets the
 answer to that input: without the hold it was sent to nobody and lost, which is how a separate
-lockstep run now and then lost frame 0. On a clock that moves on, the held answer is dropped,
-not sent late (a command computed from an old pose must not steer the robot), and the next input
-is answered; a stop is never dropped; a change of the controller's parameters makes its held
+lockstep run now and then lost frame 0. On a clock that moves on, the controller's held answer is dropped,
+not sent late (a command computed from an old pose must not steer the robot), held points and
+poses are sent, and the next input is answered; a stop is never dropped; a change of the controller's parameters makes its held
 command a stop.
 """
 import contextlib
@@ -113,7 +113,8 @@ def test_the_first_output_reaches_a_reader_that_matches_late_on_a_held_clock(nam
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_a_held_output_is_dropped_not_sent_late_once_the_clock_moved_on(name, tmp_path):
+def test_a_held_command_is_dropped_not_sent_late_once_the_clock_moved_on(name, tmp_path):
+    """Held points and poses are sent all the same: the controller refuses a stale pose itself."""
     # the controller: no watchdog nor clock-check zero in between, whose stop would also ramp from rest
     limits = {"max_linear_acceleration": ACCELERATION, "max_angular_acceleration": ACCELERATION,
               "pose_timeout": 10.0, "clock_timeout": 0.0} if name == "controller" else {}
@@ -127,6 +128,9 @@ def test_a_held_output_is_dropped_not_sent_late_once_the_clock_moved_on(name, tm
         time.sleep(SETTLE_SECONDS + 1.0)  # the reader matched and settled: the held output is dropped by now
         late.send(K2)
         assert late.listener.wait_for(lambda: at(K2) in late.stamps(), 10.0), log.read_text()[-2000:]
+        if name != "controller":
+            assert late.stamps() == [at(K), at(K2)], log.read_text()[-2000:]
+            return
         assert at(K) not in late.stamps()
         assert "held first message(s) dropped, unsent: more than" in log.read_text()
         if name == "controller":

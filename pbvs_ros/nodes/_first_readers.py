@@ -21,12 +21,13 @@ wait for frame 0's answer. Then nothing more is held: a reader that joins later 
 missed before, as with any volatile topic. A reader the writer's process has not discovered at
 all is not waited for, unless it comes within the settling time of another. A graph started
 before the sim has long settled when frame 0 comes, and nothing waits. The wait does not block
-the node: held messages go out from a wall-clock timer, and at most the publisher's depth of them
-are held (the oldest dropped first, as KEEP_LAST would).
+the node: held messages go out from a wall-clock timer, every one of them (up to `MAX_HELD`, the
+oldest dropped first), a history's depth at a time (waiting at most `ACK_SECONDS` for each to
+be acknowledged): a reader that was there all along, only not yet settled, misses none.
 
-A held message is sent only if the node clock, forward or back, is within `max_age()` of the
-stamp of the data it answers (the controller: its pose_max_age; the detector and the estimator:
-`MAX_HELD_AGE`); older ones are dropped, with a log line, but a stop command never is (a zero is
+A held command is sent only if the node clock, forward or back, is within the controller's
+pose_max_age (`max_age()`) of the stamp of the pose it answers; older ones are dropped, with a log
+line, but a stop command never is (a zero is
 safe to send late, and the robot must not be left on the command before it). In lockstep the sim
 holds the clock until frame 0 is answered, so frame 0's messages wait as long as discovery takes;
 free-running, a command older than pose_max_age is not sent late to steer a robot. A change of
@@ -34,15 +35,18 @@ the controller's parameters replaces its held commands by one stop with the newe
 (`replace_held`): they were computed with the old values, a disabled controller's full-speed
 command for one, and the stop still answers a lockstep frame. The detector's and the estimator's
 held outputs stay: they answered their frames with the values then in force, as any message in
-flight.
+flight. Points and poses are never dropped for their age: the controller refuses a stale pose
+itself, and their stamps may come from a camera's clock that the node's does not share.
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from typing import Any, Callable
 
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.publisher import Publisher
@@ -52,8 +56,9 @@ from pbvs_ros.nodes._ros import interface_name
 
 HOLD_SECONDS = 3.0  # [s, wall] longest hold of a publisher's first messages: three in a row stay within the sim's 10 s for frame 0's answer
 SETTLE_SECONDS = 0.5  # [s, wall] the publisher's matches stay unchanged this long before its first message goes (the sim's STARTUP_SETTLE_SECONDS)
+MAX_HELD = 1000  # messages held at most (the oldest dropped first): the pipeline's are small, and a reader matched at once must get every one
+ACK_SECONDS = 0.2  # [s, wall] longest wait, at the release, for the readers to acknowledge one history's worth
 CHECK_PERIOD = 0.005  # [s, wall] how often held messages look for their readers
-MAX_HELD_AGE = 0.1  # [s, node clock] held points and poses further than this from their stamps are dropped, not sent
 
 
 def offered_qos(node: Node, publisher: Publisher) -> QoSProfile | None:
@@ -83,12 +88,12 @@ class FirstReaders:
     held messages were dropped and none of them sent. `sent` tells whether any message has left."""
 
     def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile,
-                 max_age: Callable[[], float] = lambda: MAX_HELD_AGE, always: Callable[[Any], bool] = lambda msg: False,
+                 max_age: Callable[[], float] = lambda: math.inf, always: Callable[[Any], bool] = lambda msg: False,
                  on_drop: Callable[[], None] = lambda: None) -> None:
         self.node, self.max_age, self.always, self.on_drop = node, max_age, always, on_drop
         self.matched_at = time.monotonic()  # none matched yet: a match takes at least SETTLE_SECONDS from now
         self.publisher = node.create_publisher(msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(matched=self.on_matched))
-        self.held: deque[tuple[Any, int]] = deque(maxlen=max(1, qos.depth))
+        self.held: deque[tuple[Any, int]] = deque(maxlen=MAX_HELD)
         self.released = self.sent = False
         self.deadline = 0.0
         self.timer = None
@@ -145,6 +150,9 @@ class FirstReaders:
                                         f"more than {self.max_age():g} s of the node clock from their stamps when their readers matched")
             if not fresh:
                 self.on_drop()
-        for msg in fresh:
+        depth = max(1, self.publisher.qos_profile.depth)
+        for index, msg in enumerate(fresh):
+            if index and index % depth == 0:  # a burst beyond the writer's history would overwrite what is not yet acknowledged
+                self.publisher.wait_for_all_acked(Duration(seconds=ACK_SECONDS))
             self.publisher.publish(msg)
         self.sent = self.sent or bool(fresh)
