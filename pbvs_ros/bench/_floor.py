@@ -119,7 +119,7 @@ class StandIn(Node):
             points = PolygonStamped()
             points.header = msg.header
             points.polygon.points = [Point32(x=float(i), y=float(i), z=1.0) for i in range(LED_COUNT)]
-            points_out.publish(points, stamp_ns(msg))
+            points_out.publish(points)
 
         self.create_subscription(Image, names.IMAGE, on_image, qos(self.options.reliable_image))
 
@@ -129,7 +129,7 @@ class StandIn(Node):
         def on_points(msg: PolygonStamped) -> None:
             pose = PoseStamped(header=msg.header)
             pose.pose.position.z, pose.pose.orientation.w = 1.0, 1.0
-            pose_out.publish(pose, stamp_ns(msg))
+            pose_out.publish(pose)
 
         self.create_subscription(CameraInfo, names.CAMERA_INFO, lambda msg: None, qos(False))
         self.create_subscription(PolygonStamped, names.LED_POINTS, on_points, qos(False))
@@ -138,14 +138,9 @@ class StandIn(Node):
         twist_out = FirstReaders(self, TwistStamped, names.CMD_TWIST, qos(True))
         FirstReaders(self, Float64MultiArray, names.JOINT_COMMANDS, qos(True))
         AttributedSubscription(self, PoseStamped, names.TARGET_POSE,
-                               lambda msg, publisher, arrival: twist_out.publish(TwistStamped(header=msg.header), stamp_ns(msg)), qos(False))
+                               lambda msg, publisher, arrival: twist_out.publish(TwistStamped(header=msg.header)), qos(False))
         self.create_subscription(JointState, names.JOINT_STATES, lambda msg: None, qos(False))
         self.create_timer(1.0 / WATCHDOG_RATE_HZ, lambda: None)
-
-
-def stamp_ns(msg) -> int:
-    """A message's header stamp [ns]."""
-    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
 def run_frames(sim: StandIn, executor, commands: list) -> None:

@@ -22,8 +22,8 @@ missed before, as with any volatile topic. A reader the writer's process has not
 all is not waited for, unless it comes within the settling time of another. A graph started
 before the sim has long settled when frame 0 comes, and nothing waits. The wait does not block
 the node: held messages go out from a wall-clock timer, every one of them (up to `MAX_HELD`, the
-oldest dropped first), a history's depth at a time (waiting at most `ACK_SECONDS` for each to
-be acknowledged): a reader that was there all along, only not yet settled, misses none.
+oldest dropped first), one per `CHECK_PERIOD`, later messages queued behind them: a reader that
+was there all along, only not yet settled, misses none (a burst overwrote what it had not taken).
 
 A held command is sent only if the node clock, forward or back, is within the controller's
 pose_max_age (`max_age()`) of the stamp of the pose it answers; older ones are dropped, with a log
@@ -46,7 +46,6 @@ from collections import deque
 from typing import Any, Callable
 
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.publisher import Publisher
@@ -57,7 +56,6 @@ from pbvs_ros.nodes._ros import interface_name
 HOLD_SECONDS = 3.0  # [s, wall] longest hold of a publisher's first messages: three in a row stay within the sim's 10 s for frame 0's answer
 SETTLE_SECONDS = 0.5  # [s, wall] the publisher's matches stay unchanged this long before its first message goes (the sim's STARTUP_SETTLE_SECONDS)
 MAX_HELD = 1000  # messages held at most (the oldest dropped first): the pipeline's are small, and a reader matched at once must get every one
-ACK_SECONDS = 0.2  # [s, wall] longest wait, at the release, for the readers to acknowledge one history's worth
 CHECK_PERIOD = 0.005  # [s, wall] how often held messages look for their readers
 
 
@@ -102,19 +100,37 @@ class FirstReaders:
         """A reader matched or unmatched: the matches settle SETTLE_SECONDS from now."""
         self.matched_at = time.monotonic()
 
-    def publish(self, msg: Any, stamp_ns: int) -> None:
+    def publish(self, msg: Any, stamp_ns: int = 0) -> None:
         """Send `msg` now, or hold it behind the messages held before it until the readers match;
-        its age is counted from `stamp_ns` [ns, node clock]: the stamp of the data it answers."""
-        if self.released:
+        its age is counted from `stamp_ns` [ns, node clock], the stamp of the data it answers
+        (needed only with a finite max_age: the controller's commands)."""
+        if self.released and not self.held:
             self.publisher.publish(msg)
             self.sent = True
             return
-        if not self.held:
+        if not self.released and not self.held:
             self.deadline = time.monotonic() + HOLD_SECONDS
         self.held.append((msg, stamp_ns))
-        self.check()
-        if not self.released and self.timer is None:
-            self.timer = self.node.create_timer(CHECK_PERIOD, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if not self.released:
+            self.check()
+        if self.held and self.timer is None:
+            self.timer = self.node.create_timer(CHECK_PERIOD, self.tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def tick(self) -> None:
+        """Held: look for the readers; released: send the next held message, one a tick (a burst
+        would overwrite what the readers have not taken yet); nothing left: stop ticking."""
+        if not self.released:
+            self.check()
+        elif self.held:
+            self.send_next()
+        if self.released and not self.held and self.timer is not None:
+            self.node.destroy_timer(self.timer)
+            self.timer = None
+
+    def send_next(self) -> None:
+        msg, _ = self.held.popleft()
+        self.publisher.publish(msg)
+        self.sent = True
 
     def replace_held(self, replacement: Callable[[Any], Any], why: str) -> None:
         """Hold `replacement(newest)` (with the newest's stamp) instead of what is held, which is out of date (`why`)."""
@@ -125,7 +141,7 @@ class FirstReaders:
             self.node.get_logger().info(f"{self.publisher.topic_name}: {count} held first message(s) replaced by a stop, unsent: {why}")
 
     def check(self) -> None:
-        """Send the held messages once the readers are matched and settled, or the hold is over."""
+        """Release the held messages once the readers are matched and settled, or the hold is over."""
         if self.released or not self.held:
             return
         matched, listed = self.publisher.get_subscription_count(), compatible_readers(self.node, self.publisher)
@@ -138,21 +154,14 @@ class FirstReaders:
             self.node.get_logger().warn(f"{self.publisher.topic_name}: first messages sent after {HOLD_SECONDS:g} s, {why}; "
                                         "a reader may miss them")
         self.released = True
-        if self.timer is not None:
-            self.node.destroy_timer(self.timer)
-            self.timer = None
         now_ns, max_age_ns = self.node.get_clock().now().nanoseconds, self.max_age() * 1e9
-        fresh = [msg for msg, born_ns in self.held if abs(now_ns - born_ns) <= max_age_ns or self.always(msg)]
+        fresh = deque((entry for entry in self.held if abs(now_ns - entry[1]) <= max_age_ns or self.always(entry[0])), maxlen=MAX_HELD)
         stale = len(self.held) - len(fresh)
-        self.held.clear()
+        self.held = fresh
         if stale:
             self.node.get_logger().info(f"{self.publisher.topic_name}: {stale} held first message(s) dropped, unsent: "
                                         f"more than {self.max_age():g} s of the node clock from their stamps when their readers matched")
             if not fresh:
                 self.on_drop()
-        depth = max(1, self.publisher.qos_profile.depth)
-        for index, msg in enumerate(fresh):
-            if index and index % depth == 0:  # a burst beyond the writer's history would overwrite what is not yet acknowledged
-                self.publisher.wait_for_all_acked(Duration(seconds=ACK_SECONDS))
-            self.publisher.publish(msg)
-        self.sent = self.sent or bool(fresh)
+        if self.held:
+            self.send_next()  # the first at once: in lockstep it is the only one

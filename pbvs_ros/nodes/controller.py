@@ -481,11 +481,12 @@ class Controller(GuardedNode):
         elif not self.acceleration_limits.off:
             c_T = rate_limited(c_T, self.last_c_T, self.acceleration_limits, float(self.values["sample_period"]))
         self.last_c_T = c_T
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec  # the pose's: a held command's age counts from it
         if self.values["output"] == "twist":
             msg = TwistStamped()
             msg.header.stamp, msg.header.frame_id = stamp, CAMERA_FRAME
             msg.twist = array_to_twist(c_T)
-            self.twist_out.publish(msg, stamp.sec * 1_000_000_000 + stamp.nanosec)
+            self.twist_out.publish(msg, stamp_ns)
             self.commanded_twist = twist_to_array(msg.twist)
             return
         if self.q is None:
@@ -506,7 +507,7 @@ class Controller(GuardedNode):
                 qdot = np.zeros(self.robot.dof)
         if not np.all(np.isfinite(qdot)):
             qdot = np.zeros(self.robot.dof)
-        self.joint_out.publish(Float64MultiArray(data=[float(v) for v in qdot]), stamp.sec * 1_000_000_000 + stamp.nanosec)
+        self.joint_out.publish(Float64MultiArray(data=[float(v) for v in qdot]), stamp_ns)
         self.commanded_twist = self.robot.jacobian(self.q) @ qdot if self.q is not None and np.any(qdot) else np.zeros(6)
         # the camera twist the joints were given (scaled near a singularity or a position limit,
         # zero without a joint state): the next ramp goes on from it, not from the law's twist

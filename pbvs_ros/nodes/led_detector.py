@@ -140,7 +140,7 @@ class LedDetector(GuardedNode):
         points = PolygonStamped()
         points.header = msg.header
         points.polygon.points = [Point32(x=float(b.u), y=float(b.v), z=float(b.area)) for b in blobs]
-        self.points_out.publish(points, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.points_out.publish(points)
 
 
 main = main_for(LedDetector)

@@ -170,7 +170,7 @@ class PoseEstimatorNode(GuardedNode):
         pose.header.stamp = msg.header.stamp
         pose.header.frame_id = msg.header.frame_id or CAMERA_FRAME
         pose.pose = matrix_to_pose(result.c_M_o)
-        self.pose_out.publish(pose, msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        self.pose_out.publish(pose)
 
     def undistorted(self, points: np.ndarray) -> np.ndarray:
         """Blob centres (N, 2) as ideal pinhole pixels (through D when the camera has distortion)."""
