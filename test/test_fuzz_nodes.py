@@ -28,7 +28,7 @@ from pbvs_ros.control import se3
 from pbvs_ros.msgconv import array_to_twist, matrix_to_pose, pose_to_matrix, twist_to_array
 from pbvs_ros.robot.kinematics import RobotModel
 from pbvs_ros.robot.urdf import ROBOTS
-from rosproc import listening, running_node
+from rosproc import listening, running_node, settled
 from test_perception_nodes import CAMERA, INITIAL, MODEL, camera_info
 from test_labelling import pinhole
 
@@ -445,6 +445,8 @@ def controllers(tmp_path_factory):
         listener.subscribe("/joint_velocity_controller/commands", Float64MultiArray, RELIABLE)
         nodes = Controllers(listener, {"controller": twist, "controller_joint": joint}, logs)
         nodes.commands = Commands(listener)
+        for topic in ("/cmd_twist", "/joint_velocity_controller/commands"):
+            settled(listener, topic)  # else the first answers wait, and on wall time only their stops outlive the hold
         nodes.baseline_twist = nodes.answer_twist(None, timeout=30.0)
         assert nodes.baseline_twist is not None, (logs / "controller.log").read_text()
         nodes.baseline_qdot = nodes.answer_qdot(None, timeout=30.0)
