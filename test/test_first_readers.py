@@ -229,20 +229,15 @@ def held_by_nothing(log) -> None:
     cannot match a volatile writer) and one of another type, with no hold waiting for those two."""
     from rclpy.qos import DurabilityPolicy
 
-    with running_node("led_detector", params={"use_sim_time": True}, log_path=str(log)), listening(name="first_readers_test") as listener:
-        listener.node.create_subscription(PolygonStamped, "/leds/points", lambda msg: None,
-                                          QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        listener.subscribe("/leds/points", PolygonStamped, RELIABLE)
-        clock, images = listener.publisher("/clock", Clock, RELIABLE), listener.publisher("/camera/image_raw", Image, RELIABLE)
-        assert listener.wait_spinning(["/led_detector"], 30.0)
-        assert listener.wait_for(lambda: images.get_subscription_count() and clock.get_subscription_count(), 10.0)
-        for _ in range(5):
-            clock.publish(Clock(clock=stamp(K)))
-            time.sleep(0.05)
-        images.publish(led_image(INITIAL, K))
-        assert listener.wait_for(lambda: bool(listener.received("/leds/points")), HOLD_SECONDS + 2.0)
+    with started("led_detector", log.parent) as late:
+        late.listener.node.create_subscription(PolygonStamped, "/leds/points", lambda msg: None,
+                                               QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        late.subscribe()
+        late.clock_at(K)
+        late.send(K)
+        assert late.listener.wait_for(lambda: bool(late.stamps()), HOLD_SECONDS + 2.0)
         time.sleep(HOLD_SECONDS + 0.5)  # a hold for the two would have ended now, with its warning
-        assert [key(msg.header) for msg in listener.received("/leds/points")] == [(stamp(K).sec, stamp(K).nanosec)]
+        assert late.stamps() == [at(K)]
 
 
 def test_compatible_readers_counts_the_subscriptions_a_writer_can_match():
